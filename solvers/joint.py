@@ -1,0 +1,198 @@
+"""The joint fit (beyond the note): all 64 numbers at once, with the block as a nuisance.
+
+Order of calls: `fit_joint(apparatus, measurements)` -> FitResult. Inside: a start from
+the analytic solver, Levenberg-Marquardt (scipy, MINPACK) on the smooth parameters of
+`solvers.projection` plus the block's transverse offset (and optionally its rotation) with
+the analytic Jacobian, outlier rejection of whole spots, covariance
+sigma^2 (J^T J)^-1 with sigma from the residuals, and an observability report.
+
+The block's rotation is degenerate with psi (a roll of the camera and a turn of the block
+about the view axis look alike); fit it only with a prior (`rotation_prior_mrad`), which
+enters as one extra residual.
+"""
+from __future__ import annotations
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from virtual_bench.apparatus import Apparatus, Measurements
+from virtual_bench.camera import Camera
+from virtual_bench.sensors import sensor_for_code
+
+from .projection import (CONSTANTS, INTERNAL, constants_jacobian, from_internal, project,
+                         to_internal)
+from .result import FitResult
+
+NUISANCE = ("block_dx_mm", "block_dy_mm", "block_rot_mrad")
+
+
+class _Problem:
+    """The fixed geometry of one calibration: per spot, its orientation's mount frame and
+    its listed global source position. Spots are the C-order (2, 4, 4) cells."""
+
+    def __init__(self, apparatus: Apparatus, spots_um: np.ndarray, sensor_code: int):
+        self.front = sensor_code > 0
+        self.centre = np.asarray(sensor_for_code(sensor_code).centre_um)
+        self.obs = spots_um.reshape(-1, 2)  # (32, 2)
+        g = apparatus.sources_global()  # (2, 4, 3), listed rotation applied
+        self.c_xy = apparatus.sources_xy_mm.mean(axis=0)
+        self.g = np.broadcast_to(g[:, None], (2, 4, 4, 3)).reshape(-1, 3)  # (32, 3)
+        Rt = np.stack([apparatus.T_global_mount(k).R.T for k in range(4)])
+        cone = np.stack([apparatus.T_global_mount(k).t for k in range(4)])
+        self.Rt = np.broadcast_to(Rt[None, :, None], (2, 4, 4, 3, 3)).reshape(-1, 3, 3)
+        self.cone = np.broadcast_to(cone[None, :, None], (2, 4, 4, 3)).reshape(-1, 3)
+
+    def sources(self, nuis: np.ndarray):
+        """Mount source positions (32, 3) and d s / d nuisance (32, 3, 3)."""
+        th = nuis[2] * 1e-3
+        c, s = np.cos(th), np.sin(th)
+        rel = self.g[:, :2] - self.c_xy
+        g = self.g.copy()
+        g[:, 0] = self.c_xy[0] + c * rel[:, 0] - s * rel[:, 1] + nuis[0]
+        g[:, 1] = self.c_xy[1] + s * rel[:, 0] + c * rel[:, 1] + nuis[1]
+        dg = np.zeros((len(g), 3, 3))
+        dg[:, 0, 0] = dg[:, 1, 1] = 1.0
+        dg[:, 0, 2] = (-s * rel[:, 0] - c * rel[:, 1]) * 1e-3
+        dg[:, 1, 2] = (c * rel[:, 0] - s * rel[:, 1]) * 1e-3
+        s_m = np.einsum("nij,nj->ni", self.Rt, g - self.cone)
+        return s_m, np.einsum("nij,njk->nik", self.Rt, dg)
+
+    def residuals(self, x: np.ndarray, use: np.ndarray, want_jacobian: bool = True):
+        """(model - measured) of the used spots, (2 n,) um, and its Jacobian (2 n, 12)."""
+        s_m, ds = self.sources(x[9:12])
+        pred, J, Js = project(x, s_m, front=self.front, centre_um=self.centre,
+                              want_jacobian=want_jacobian)
+        r = (pred - self.obs)[use].reshape(-1)
+        if not want_jacobian:
+            return r, None
+        Jfull = np.concatenate([J, np.einsum("nij,njk->nik", Js, ds)], axis=2)
+        return r, Jfull[use].reshape(-1, 12)
+
+
+def fit_joint(apparatus: Apparatus, measurements: Measurements, *, sensor_code: int = 1,
+              fit_rotation: bool = False, rotation_prior_mrad: tuple[float, float] | None = None,
+              reject_sigma: float = 4.0, max_reject: int = 4, initial: Camera | None = None,
+              device_id: str = "BCAM") -> FitResult:
+    """Least-squares fit of the nine constants and the block offset to all 64 numbers.
+
+    fit_rotation: also fit the block's rotation (needs rotation_prior_mrad = (value,
+    sigma), otherwise it is degenerate with psi). reject_sigma: a spot whose residual
+    length exceeds reject_sigma times the robust residual scale is dropped and the fit
+    repeated, at most max_reject spots. It does not model correlated spot errors.
+    Diagnostics: block offset (and rotation) with sigmas, the rejected spots, the
+    estimated spot sigma, and `observability` (see `observability_report`).
+    """
+    if fit_rotation and rotation_prior_mrad is None:
+        raise ValueError("fit_rotation=True needs rotation_prior_mrad=(value, sigma): the "
+                         "block's rotation is degenerate with psi")
+    if initial is None:
+        from .analytic import fit_analytic
+        try:
+            initial = fit_analytic(apparatus, measurements, sensor_code=sensor_code).camera
+        except (ValueError, np.linalg.LinAlgError, FloatingPointError):
+            initial = Camera([10.0, 17.0, -16.0], [0, 0], 154.0, 0.0, sensor_code=sensor_code)
+    prob = _Problem(apparatus, measurements.spots_um, sensor_code)
+    free = list(range(11)) + ([11] if fit_rotation else [])
+    x = np.concatenate([to_internal(initial), np.zeros(3)])
+    use = np.isfinite(prob.obs).all(axis=1)
+    rejected: list[int] = []
+    while True:
+        x = _solve(prob, x, free, use, rotation_prior_mrad if fit_rotation else None)
+        r, _ = prob.residuals(x, use, want_jacobian=False)
+        lengths = np.hypot(*r.reshape(-1, 2).T)
+        scale = 1.4826 * np.median(lengths) / np.sqrt(np.log(4))  # Rayleigh median -> sigma
+        worst = int(np.argmax(lengths))
+        if (reject_sigma is None or len(rejected) >= max_reject or scale == 0
+                or lengths[worst] <= reject_sigma * max(scale, 1e-12)):
+            break
+        idx = np.flatnonzero(use)[worst]
+        use[idx] = False
+        rejected.append(int(idx))
+    return _result(prob, x, free, use, rejected, sensor_code, device_id,
+                   rotation_prior_mrad if fit_rotation else None)
+
+
+def _solve(prob, x0, free, use, prior):
+    def fun(p):
+        x = x0.copy()
+        x[free] = p
+        r, _ = prob.residuals(x, use, want_jacobian=False)
+        return r if prior is None else np.append(r, (x[11] - prior[0]) / prior[1])
+
+    def jac(p):
+        x = x0.copy()
+        x[free] = p
+        _, J = prob.residuals(x, use)
+        J = J[:, free]
+        if prior is not None:
+            row = np.zeros(len(free))
+            row[-1] = 1.0 / prior[1]
+            J = np.vstack([J, row])
+        return J
+
+    sol = least_squares(fun, x0[free], jac=jac, method="lm", xtol=1e-15, ftol=1e-15,
+                        gtol=1e-15, max_nfev=200)
+    x = x0.copy()
+    x[free] = sol.x
+    return x
+
+
+def _result(prob, x, free, use, rejected, sensor_code, device_id, prior) -> FitResult:
+    r, J = prob.residuals(x, use)
+    J = J[:, free]
+    n, p = J.shape
+    dof = max(n - p + (1 if prior is not None else 0), 1)
+    s2 = float(r @ r) / dof
+    JtJ = J.T @ J
+    if prior is not None:
+        JtJ[-1, -1] += 1.0 / prior[1] ** 2
+    cov = np.linalg.pinv(JtJ) * s2
+    C = np.zeros((12, 12))
+    C[np.ix_(free, free)] = cov
+    Jc = np.eye(12)
+    Jc[:9, :9] = constants_jacobian(x)
+    Jc[11, 11] = 1.0
+    cov_c = Jc @ C @ Jc.T
+    camera = from_internal(x, sensor_code=sensor_code, id=device_id)
+    residuals = np.full((32, 2), np.nan)
+    full, _ = prob.residuals(x, np.ones(32, bool), want_jacobian=False)
+    residuals[use] = -full.reshape(32, 2)[use]  # measured minus model
+    sig = np.sqrt(np.diag(cov_c))
+    diag = {"block_offset_mm": x[9:11].tolist(), "block_offset_sigma_mm": sig[9:11].tolist(),
+            "rejected_spots": [_spot_name(i) for i in rejected],
+            "n_rejected": len(rejected), "spot_sigma_um_per_axis": float(np.sqrt(s2)),
+            "dof": dof, "covariance": cov_c[:9, :9].tolist(),
+            "observability": observability_report(J, [_param_names()[i] for i in free])}
+    if prior is not None:
+        diag["block_rotation_mrad"] = float(x[11])
+        diag["block_rotation_sigma_mrad"] = float(sig[11])
+    return FitResult("joint", camera, sig[:9], residuals.reshape(2, 4, 4, 2), diag)
+
+
+def _param_names():
+    return list(INTERNAL) + list(NUISANCE)
+
+
+def _spot_name(i: int) -> str:
+    r, k, s = np.unravel_index(i, (2, 4, 4))
+    return f"{('near', 'far')[r]} {(0, 90, 180, 270)[k]} deg source index {s}"
+
+
+def observability_report(J: np.ndarray, names: list[str], *, n_weakest: int = 3) -> dict:
+    """The weakest parameter combinations: eigenvectors of the column-normalised J^T J with
+    the smallest eigenvalues, each as its three largest components. J: (n, p)."""
+    norms = np.linalg.norm(J, axis=0)
+    norms[norms == 0] = 1.0
+    Jn = J / norms
+    w, V = np.linalg.eigh(Jn.T @ Jn)
+    weakest = []
+    for i in range(min(n_weakest, len(w))):
+        v = V[:, i]
+        top = np.argsort(-np.abs(v))[:3]
+        weakest.append({"eigenvalue": float(w[i]),
+                        "combination": " ".join(f"{v[j]:+.2f}*{names[j]}" for j in top)})
+    return {"condition_number": float(np.sqrt(w[-1] / max(w[0], 1e-300))),
+            "weakest": weakest}
+
+
+assert len(CONSTANTS) == 9

@@ -1,0 +1,186 @@
+"""`bcam-lab`: thin command-line wrappers over the library.
+
+Commands: fit, compare, image, bearing, calibrate. Bad input exits with code 2 and one
+line on stderr, and writes nothing. Heavy imports (scipy, the solvers) happen inside the
+commands that need them, so `image` and `bearing` answer fast.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+
+import numpy as np
+
+
+class UsageError(Exception):
+    """Bad input from the user: one line, exit code 2."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, exit 2 (argparse prints usage too)
+        raise UsageError(f"{self.prog}: {message}")
+
+
+def _camera_arg(text: str):
+    """A camera from a camera string or from a constants JSON file (fit --json)."""
+    from .camera import Camera
+    if os.path.isfile(text):
+        try:
+            with open(text, encoding="utf-8") as f:
+                js = json.load(f)
+        except (OSError, json.JSONDecodeError) as e:
+            raise UsageError(f"{text}: not a constants JSON file: {e}") from None
+        try:
+            code = js.get("sensor_code")
+            if code is None:
+                code = int(js["camera_string"].split()[6])
+            return Camera(pivot_mm=js["pivot_mm"], axis_mrad=js["axis_mrad"],
+                          ccd_to_pivot_mm=js["ccd_to_pivot_mm"],
+                          ccd_rotation_mrad=js["ccd_rotation_mrad"],
+                          distortion=js.get("distortion", [0, 0]), sensor_code=code,
+                          id=str(js.get("device_id", "BCAM")))
+        except (KeyError, TypeError, ValueError, IndexError) as e:
+            raise UsageError(f"{text}: field missing or malformed in constants JSON: {e}") from None
+    try:
+        return Camera.from_string(text)
+    except ValueError as e:
+        raise UsageError(f"CAMERA: {e} (or give a constants JSON file)") from None
+
+
+def _numbers(values, names):
+    out = []
+    for v, n in zip(values, names):
+        try:
+            out.append(float(v))
+        except ValueError:
+            raise UsageError(f"{n} is {v!r}, expected a number") from None
+        if not np.isfinite(out[-1]):
+            raise UsageError(f"{n} is {v!r}, expected a finite number")
+    return np.array(out)
+
+
+def cmd_image(a) -> int:
+    cam = _camera_arg(a.camera)
+    p = cam.image_of(_numbers([a.x, a.y, a.z], ["X", "Y", "Z"]))
+    if not np.all(np.isfinite(p)):
+        raise UsageError("the source lies in the pivot's plane: no image")
+    print(json.dumps({"x_um": p[0], "y_um": p[1]}) if a.json else f"{p[0]:.4f} {p[1]:.4f}")
+    return 0
+
+
+def cmd_bearing(a) -> int:
+    cam = _camera_arg(a.camera)
+    origin, d = cam.bearing(_numbers([a.x_um, a.y_um], ["X_UM", "Y_UM"]))
+    if a.json:
+        print(json.dumps({"pivot_mm": origin.tolist(), "direction": d.tolist()}))
+    else:
+        print(" ".join(f"{v:.6f}" for v in origin) + " " + " ".join(f"{v:.9f}" for v in d))
+    return 0
+
+
+def _load(a):
+    from .calibration_db import CalibrationFileError, load_calibration
+    try:
+        app, meas, _, dev = load_calibration(a.file, device_id=a.device_id)
+    except CalibrationFileError as e:
+        raise UsageError(str(e)) from None
+    return app, meas, dev.fields["device_id"]
+
+
+def cmd_fit(a) -> int:
+    from .fitting import result_json, result_table, run_method
+    app, meas, dev_id = _load(a)
+    res = run_method(a.method, app, meas, sensor_code=a.sensor_code, device_id=dev_id)
+    if a.json:
+        print(json.dumps(result_json(res, dev_id)))
+    else:
+        print(f"device {dev_id} from {a.file}")
+        print(result_table(res))
+        print("camera string: " + res.camera.to_string())
+    return 0
+
+
+def cmd_compare(a) -> int:
+    from .fitting import compare_table, run_method
+    app, meas, dev_id = _load(a)
+    an = run_method("analytic", app, meas, sensor_code=a.sensor_code, device_id=dev_id)
+    gl = run_method("global", app, meas, sensor_code=a.sensor_code, device_id=dev_id)
+    print(f"device {dev_id}: analytic minus global (the note's Table 6)")
+    print(compare_table(an, gl))
+    return 0
+
+
+def cmd_calibrate(a) -> int:
+    from .model_calibration import run_model_calibration, summary_text
+    summary = run_model_calibration(a.out, seed=a.seed, camera_id=a.camera_id,
+                                    spot_sigma_um=a.spot_sigma_um)
+    print(json.dumps(summary) if a.json else summary_text(summary) + f"\nwritten to {a.out}")
+    return 0
+
+
+def _sensor_code(text: str) -> int:
+    try:
+        code = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if abs(code) not in (1, 2):
+        raise argparse.ArgumentTypeError(f"{code} is not a sensor code: expected 1, 2 "
+                                         "(TC255P, ICX424), negative for rear-facing")
+    return code
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from .fitting import METHODS
+    p = _Parser(prog="bcam-lab", description="The virtual BCAM calibration lab.")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    f = sub.add_parser("fit", help="fit the constants of a calibration database file")
+    f.add_argument("file")
+    f.add_argument("--device-id")
+    f.add_argument("--method", choices=METHODS, default="joint")
+    f.add_argument("--sensor-code", type=_sensor_code, default=1,
+                   help="signed sensor code of the camera (default 1: TC255P, front-facing)")
+    f.add_argument("--json", action="store_true")
+    f.set_defaults(run=cmd_fit)
+    c = sub.add_parser("compare", help="analytic minus global (the note's Table 6)")
+    c.add_argument("file")
+    c.add_argument("--device-id")
+    c.add_argument("--sensor-code", type=_sensor_code, default=1)
+    c.set_defaults(run=cmd_compare)
+    i = sub.add_parser("image", help="image point (um) of a source at mount X Y Z (mm)")
+    i.add_argument("camera")
+    for n in ("x", "y", "z"):
+        i.add_argument(n)
+    i.add_argument("--json", action="store_true")
+    i.set_defaults(run=cmd_image)
+    b = sub.add_parser("bearing", help="bearing line (mount) of an image point (um)")
+    b.add_argument("camera")
+    b.add_argument("x_um")
+    b.add_argument("y_um")
+    b.add_argument("--json", action="store_true")
+    b.set_defaults(run=cmd_bearing)
+    k = sub.add_parser("calibrate", help="virtual calibration on the default bench")
+    k.add_argument("--out", default="runs/default")
+    k.add_argument("--seed", type=int, default=1)
+    k.add_argument("--camera-id", default="41", help="a camera of the note's Table 5")
+    k.add_argument("--spot-sigma-um", type=float, default=0.3)
+    k.add_argument("--json", action="store_true")
+    k.set_defaults(run=cmd_calibrate)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    try:
+        args = build_parser().parse_args(argv)
+        return args.run(args)
+    except UsageError as e:
+        print(f"bcam-lab: error: {e}".replace("\n", " "), file=sys.stderr)
+        return 2
+    except ValueError as e:  # invalid values caught by the library
+        print(f"bcam-lab: error: {e}".replace("\n", " "), file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

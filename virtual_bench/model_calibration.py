@@ -1,0 +1,83 @@
+"""`bcam-lab calibrate` for now: a virtual calibration of a note camera on the default bench.
+
+Order of calls: `run_model_calibration(out_dir, seed=..., camera_id=...)` draws the 64
+numbers from the nine-constant model (virtual_bench.synthetic), writes them and the
+apparatus as a database file in the field's format, fits them with all three solvers and
+writes each result (JSON, camera string) beside the truth, every file atomically.
+
+What it does not do yet: render images (the Mitsuba bench), analyse spots, the source
+block calibration and the Freiburg tests. Those replace the model camera here when they
+land; the session layout stays.
+"""
+from __future__ import annotations
+
+import json
+import os
+
+import numpy as np
+
+from .calibration_db import calibration_text, load_calibration, write_atomic
+from .fitting import METHODS, result_json, run_method
+from .note_bench import note_apparatus, note_cameras
+from .synthetic import synthetic_measurements
+
+
+def run_model_calibration(out_dir: str, *, seed: int = 1, camera_id: str = "41",
+                          spot_sigma_um: float = 0.3, block_offset_sigma_mm: float = 0.5
+                          ) -> dict:
+    """Calibrate note camera `camera_id` (Table 5) from model data; returns the summary.
+
+    Writes to out_dir: calibration.txt (the field's format), truth.json, and per method
+    <method>.json; summary.json holds all of it with the seed."""
+    cams = {c.id.removeprefix("BCAM"): c for c in note_cameras()}
+    if camera_id not in cams:
+        raise ValueError(f"unknown camera {camera_id!r}: expected one of {', '.join(cams)}")
+    truth_cam = cams[camera_id]
+    apparatus = note_apparatus()
+    meas, truth = synthetic_measurements(truth_cam, apparatus, seed=seed,
+                                         spot_sigma_um=spot_sigma_um,
+                                         block_offset_sigma_mm=block_offset_sigma_mm)
+    os.makedirs(out_dir, exist_ok=True)
+    db = os.path.join(out_dir, "calibration.txt")
+    write_atomic(db, calibration_text(apparatus, meas, device_id=truth_cam.id,
+                                      calibration_time=f"seed {seed}"))
+    write_atomic(os.path.join(out_dir, "truth.json"), json.dumps(truth, indent=1))
+    apparatus, meas, _, _ = load_calibration(db)  # fit what was written, as a user would
+    summary = {"seed": seed, "source": "nine-constant model (no rendering yet)",
+               "truth": truth, "methods": {}}
+    true_vec = _vector(truth_cam)
+    for m in METHODS:
+        res = run_method(m, apparatus, meas, device_id=truth_cam.id)
+        js = result_json(res, truth_cam.id)
+        err = res.constants() - true_vec
+        js["error_vs_truth"] = err.tolist()
+        js["error_in_sigma"] = (err / np.where(res.sigma > 0, res.sigma, np.nan)).tolist()
+        write_atomic(os.path.join(out_dir, f"{m}.json"), json.dumps(js, indent=1))
+        summary["methods"][m] = js
+    write_atomic(os.path.join(out_dir, "summary.json"), json.dumps(summary, indent=1))
+    return summary
+
+
+def _vector(camera) -> np.ndarray:
+    return np.array([*camera.pivot_mm, *camera.axis_mrad, camera.ccd_to_pivot_mm,
+                     camera.ccd_rotation_mrad, *camera.distortion])
+
+
+def summary_text(summary: dict) -> str:
+    """Constants, sigma and error against the truth for each method, one block each."""
+    names = ["Px mm", "Py mm", "Pz mm", "tx mrad", "ty mrad", "F mm", "psi mrad", "Dx", "Dy"]
+    lines = [f"virtual calibration of {summary['truth']['camera_string'].split()[0]} "
+             f"(seed {summary['seed']}, {summary['source']}, spot noise "
+             f"{summary['truth']['spot_sigma_um']} um)"]
+    lines.append(f"{'':10}" + "".join(f"{n:>12}" for n in names))
+    t = summary["truth"]["camera"]
+    true = [*t["pivot_mm"], *t["axis_mrad"], t["ccd_to_pivot_mm"], t["ccd_rotation_mrad"],
+            *t["distortion"]]
+    lines.append(f"{'truth':10}" + "".join(f"{v:12.5f}" for v in true))
+    for m, js in summary["methods"].items():
+        s = js["sigma"]
+        sig = [*s["pivot_mm"], *s["axis_mrad"], s["ccd_to_pivot_mm"], s["ccd_rotation_mrad"],
+               *s["distortion"]]
+        lines.append(f"{m + ' err':10}" + "".join(f"{v:12.5f}" for v in js["error_vs_truth"]))
+        lines.append(f"{m + ' sig':10}" + "".join(f"{v:12.5f}" for v in sig))
+    return "\n".join(lines)
