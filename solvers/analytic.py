@@ -25,6 +25,7 @@ from virtual_bench.apparatus import Apparatus, Measurements, predict_spots
 from virtual_bench.camera import Camera, ccd_rotation_matrix, undistort
 from virtual_bench.sensors import sensor_for_code
 
+from .projection import constants_vector
 from .result import FitResult
 
 PAIRS = tuple(combinations(range(4), 2))  # the six source pairs
@@ -311,15 +312,41 @@ def transverse_from_flips(apparatus: Apparatus, spots_um: np.ndarray, D: np.ndar
 
 
 def fit_analytic(apparatus: Apparatus, measurements: Measurements, *, sensor_code: int = 1,
-                 d_method: str = "lsq", device_id: str = "BCAM") -> FitResult:
+                 d_method: str = "lsq", uncertainty: str = "propagate",
+                 appendix2: bool = False, device_id: str = "BCAM") -> FitResult:
     """The note's staged analytic calibration; see the module docstring for the stages.
 
-    Returns a FitResult whose sigma is the internal scatter of each stage (D from its
-    fit), and diagnostics with each stage's values, Appendix II's D per orientation,
-    the Pz ratio estimate and the block offset found by the flips.
+    uncertainty: "propagate" (default) carries the spot noise, estimated from the
+    residuals, through the whole staged solution by finite differences (64 more solutions,
+    ~0.2 s); "scatter" gives each stage's internal scatter as the note's error lines do
+    (fast, but from as few as two samples, so only indicative). appendix2: add Appendix
+    II's D for each orientation to the diagnostics. Diagnostics also hold each stage's
+    values, the Pz ratio estimate and the block offset found by the flips.
     """
-    front = sensor_code > 0
+    valid = ("propagate", "scatter")
+    if uncertainty not in valid:
+        raise ValueError(f"uncertainty must be one of {valid}, got {uncertainty!r}")
     spots = measurements.spots_um
+    camera, scatter, offset, diag = _stages(apparatus, spots, sensor_code, d_method)
+    camera = camera.with_(id=device_id)
+    residuals = spots - predict_spots(camera, apparatus, offset_xy_mm=offset)
+    sigma, diag["sigma_kind"] = scatter, "internal scatter of each stage"
+    if uncertainty == "propagate":
+        sigma_spot = float(np.sqrt(np.sum(residuals**2) / (residuals.size - 11)))
+        J = _input_jacobian(apparatus, spots, sensor_code, d_method, constants_vector(camera))
+        sigma = sigma_spot * np.sqrt(np.sum(J**2, axis=1))
+        diag["sigma_kind"] = f"spot noise {sigma_spot:.4g} um (from residuals) propagated"
+        diag["spot_sigma_um_per_axis"] = sigma_spot
+    if appendix2:
+        diag["appendix2_distortion"] = [
+            distortion_appendix2(apparatus, spots, k, start=camera.distortion).tolist()
+            for k in range(4)]
+    return FitResult("analytic", camera, sigma, residuals, diag)
+
+
+def _stages(apparatus, spots, sensor_code, d_method):
+    """All four stages, twice: (camera, scatter sigma (9,), block offset (2,), diagnostics)."""
+    front = sensor_code > 0
     D, d_info = distortion_from_rolls(apparatus, spots, front=front, d_method=d_method)
     pivot, axis_z = None, 1.0 if front else -1.0
     for npass in range(2):
@@ -336,18 +363,25 @@ def fit_analytic(apparatus: Apparatus, measurements: Measurements, *, sensor_cod
         pivot = np.array([*tr["pivot_xy_mm"], lon["Pz"]])
         axis_z = tr["axis_z"]
     camera = Camera(pivot_mm=pivot, axis_mrad=tr["axis_mrad"], ccd_to_pivot_mm=lon["F"],
-                    ccd_rotation_mrad=psi, distortion=D, sensor_code=sensor_code,
-                    id=device_id)
-    sigma = np.array([*tr["pivot_xy_se_mm"], lon["Pz_se"], *tr["axis_se_mrad"],
-                      lon["F_se"], psi_se, *d_info["sigma"]])
-    residuals = spots - predict_spots(camera, apparatus, offset_xy_mm=tr["offset_xy_mm"])
-    diag = {"distortion_stage": d_info,
-            "appendix2_distortion": [distortion_appendix2(apparatus, spots, k, start=D).tolist()
-                                     for k in range(4)],
-            "Pz_ratio_mm": lon["Pz_ratio"], "magnification": lon["magnification"].tolist(),
-            "block_offset_mm": tr["offset_xy_mm"].tolist(),
-            "sigma_kind": "internal scatter of each stage"}
-    return FitResult("analytic", camera, sigma, residuals, diag)
+                    ccd_rotation_mrad=psi, distortion=D, sensor_code=sensor_code)
+    scatter = np.array([*tr["pivot_xy_se_mm"], lon["Pz_se"], *tr["axis_se_mrad"],
+                        lon["F_se"], psi_se, *d_info["sigma"]])
+    diag = {"distortion_stage": d_info, "Pz_ratio_mm": lon["Pz_ratio"],
+            "magnification": lon["magnification"].tolist(),
+            "block_offset_mm": tr["offset_xy_mm"].tolist()}
+    return camera, scatter, tr["offset_xy_mm"], diag
+
+
+def _input_jacobian(apparatus, spots, sensor_code, d_method, c0, h_um: float = 0.01):
+    """(9, 64) d constants / d spot coordinates of the staged solution (forward steps)."""
+    J = np.empty((9, spots.size))
+    flat = spots.reshape(-1)
+    for i in range(flat.size):
+        p = flat.copy()
+        p[i] += h_um
+        cam = _stages(apparatus, p.reshape(spots.shape), sensor_code, d_method)[0]
+        J[:, i] = (constants_vector(cam) - c0) / h_um
+    return J
 
 
 __all__ = ["fit_analytic", "distortion_from_rolls", "distortion_appendix2",

@@ -101,7 +101,8 @@ def fit_global(apparatus: Apparatus, measurements: Measurements, *, sensor_code:
     if initial is None:
         from .analytic import fit_analytic
         try:
-            initial = fit_analytic(apparatus, measurements, sensor_code=sensor_code).camera
+            initial = fit_analytic(apparatus, measurements, sensor_code=sensor_code,
+                                   uncertainty="scatter").camera
         except (ValueError, np.linalg.LinAlgError):
             initial = Camera([10.0, 17.0, -16.0], [0, 0], 154.0, 0.0, sensor_code=sensor_code)
     x0 = to_internal(initial)

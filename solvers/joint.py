@@ -88,7 +88,8 @@ def fit_joint(apparatus: Apparatus, measurements: Measurements, *, sensor_code: 
     if initial is None:
         from .analytic import fit_analytic
         try:
-            initial = fit_analytic(apparatus, measurements, sensor_code=sensor_code).camera
+            initial = fit_analytic(apparatus, measurements, sensor_code=sensor_code,
+                                   uncertainty="scatter").camera
         except (ValueError, np.linalg.LinAlgError, FloatingPointError):
             initial = Camera([10.0, 17.0, -16.0], [0, 0], 154.0, 0.0, sensor_code=sensor_code)
     prob = _Problem(apparatus, measurements.spots_um, sensor_code)

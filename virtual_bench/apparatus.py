@@ -51,7 +51,13 @@ class Apparatus:
         object.__setattr__(self, "balls_global", b)
         object.__setattr__(self, "ranges_z_mm", z)
         object.__setattr__(self, "sources_xy_mm", s)
-        object.__setattr__(self, "frames", tuple(mount_frame(*b[k]) for k in range(4)))
+        frames = []
+        for k, deg in enumerate(ORIENTATIONS_DEG):
+            try:
+                frames.append(mount_frame(*b[k]))
+            except ValueError as e:
+                raise ValueError(f"mount {deg} deg: {e}") from None
+        object.__setattr__(self, "frames", tuple(frames))
 
     def T_global_mount(self, k: int) -> Transform:
         """Mount -> global transform of roll-cage orientation index k (0..3)."""

@@ -92,7 +92,8 @@ def _load(a):
 def cmd_fit(a) -> int:
     from .fitting import result_json, result_table, run_method
     app, meas, dev_id = _load(a)
-    res = run_method(a.method, app, meas, sensor_code=a.sensor_code, device_id=dev_id)
+    opts = {"appendix2": True} if a.method == "analytic" and not a.json else {}
+    res = run_method(a.method, app, meas, sensor_code=a.sensor_code, device_id=dev_id, **opts)
     if a.json:
         print(json.dumps(result_json(res, dev_id)))
     else:

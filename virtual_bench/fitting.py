@@ -15,8 +15,8 @@ METHODS = ("analytic", "global", "joint")
 
 
 def run_method(method: str, apparatus: Apparatus, measurements: Measurements, *,
-               sensor_code: int = 1, device_id: str = "BCAM"):
-    """Run one solver by name. Raises ValueError listing the valid names."""
+               sensor_code: int = 1, device_id: str = "BCAM", **options):
+    """Run one solver by name (options go to it). Raises ValueError listing the names."""
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}: expected one of {', '.join(METHODS)}")
     if method == "analytic":
@@ -25,7 +25,7 @@ def run_method(method: str, apparatus: Apparatus, measurements: Measurements, *,
         from solvers.global_fit import fit_global as f
     else:
         from solvers.joint import fit_joint as f
-    return f(apparatus, measurements, sensor_code=sensor_code, device_id=device_id)
+    return f(apparatus, measurements, sensor_code=sensor_code, device_id=device_id, **options)
 
 
 def result_json(result, device_id: str) -> dict:
@@ -57,6 +57,9 @@ def result_table(result) -> str:
     if "block_offset_mm" in result.diagnostics:
         off = result.diagnostics["block_offset_mm"]
         lines.append(f"block offset: {off[0]:.4f} {off[1]:.4f} mm")
+    if "appendix2_distortion" in result.diagnostics:
+        lines.append("Appendix II D x 1e3 per orientation: " + "; ".join(
+            f"{d[0] * 1e3:.4f} {d[1] * 1e3:.4f}" for d in result.diagnostics["appendix2_distortion"]))
     obs = result.diagnostics.get("observability")
     if obs:
         lines.append(f"observability: condition {obs['condition_number']:.3g}; weakest: "

@@ -63,6 +63,9 @@ def mount_frame(cone: np.ndarray, slot: np.ndarray, flat: np.ndarray) -> Transfo
     not collinear.
     """
     cone, slot, flat = (np.asarray(b, dtype=float).reshape(3) for b in (cone, slot, flat))
+    for name, b in (("slot", slot), ("flat", flat)):
+        if np.linalg.norm(b - cone) < 1e-9:
+            raise ValueError(f"the {name} ball coincides with the cone ball: no mount frame")
     cs = unit(slot - cone)
     cf = unit(flat - cone)
     normal = np.cross(cf, cs)

@@ -1,0 +1,122 @@
+"""bcam-lab's commands, in-process and once through the installed console script."""
+import json
+import os
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from solvers.projection import constants_vector
+from virtual_bench.calibration_db import calibration_text
+from virtual_bench.cli import main
+from virtual_bench.note_bench import note_apparatus
+from virtual_bench.synthetic import synthetic_measurements
+
+from solver_data import table5_like_camera
+
+KEYS = {"method", "device_id", "pivot_mm", "axis_mrad", "ccd_to_pivot_mm", "ccd_rotation_mrad",
+        "distortion", "sigma", "rms_residual_um", "camera_string"}
+
+
+@pytest.fixture
+def calfile(tmp_path, rng):
+    cam = table5_like_camera(rng)
+    app = note_apparatus()
+    meas, _ = synthetic_measurements(cam, app, seed=5, block_offset_mm=(0.2, -0.1))
+    p = tmp_path / "cal.txt"
+    p.write_text(calibration_text(app, meas, device_id="B77"))
+    return p, cam
+
+
+def run(capsys, *argv):
+    code = main([str(a) for a in argv])
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+@pytest.mark.parametrize("method", ["analytic", "global", "joint"])
+def test_fit_json(capsys, calfile, method):
+    p, cam = calfile
+    code, out, _ = run(capsys, "fit", p, "--method", method, "--json")
+    assert code == 0
+    js = json.loads(out)
+    assert KEYS <= set(js) and js["method"] == method and js["device_id"] == "B77"
+    got = np.array([*js["pivot_mm"], *js["axis_mrad"], js["ccd_to_pivot_mm"],
+                    js["ccd_rotation_mrad"], *js["distortion"]])
+    assert np.allclose(got, constants_vector(cam), atol=1e-4)  # the file holds 0.1 nm digits
+    assert set(js["sigma"]) == {"pivot_mm", "axis_mrad", "ccd_to_pivot_mm", "ccd_rotation_mrad",
+                                "distortion"}
+    assert js["camera_string"].split()[0] == "B77" and len(js["camera_string"].split()) == 9
+
+
+def test_fit_table_and_compare(capsys, calfile):
+    p, _ = calfile
+    code, out, _ = run(capsys, "fit", p, "--method", "global")
+    assert code == 0
+    for row in ("0 ", "90 ", "180 ", "270 ", "Vertical", "Horizontal", "Average", "Error"):
+        assert any(line.startswith(row) for line in out.splitlines()), row
+    code, out, _ = run(capsys, "compare", p)
+    assert code == 0 and "difference" in out
+
+
+def test_image_and_bearing_agree_with_the_library(capsys, tmp_path, calfile):
+    p, cam = calfile
+    s = cam.to_string(with_distortion=True)
+    code, out, _ = run(capsys, "image", s, 12.0, 20.0, 1500.0)
+    x, y = map(float, out.split())
+    assert code == 0 and np.allclose([x, y], cam.image_of(np.array([12.0, 20.0, 1500.0])), atol=1e-4)
+    code, out, _ = run(capsys, "bearing", s, x, y, "--json")
+    js = json.loads(out)
+    v = np.array([12.0, 20.0, 1500.0]) - np.array(js["pivot_mm"])
+    assert np.allclose(np.array(js["direction"]), v / np.linalg.norm(v), atol=1e-7)
+    # a constants JSON file from fit --json works as CAMERA too
+    code, out, _ = run(capsys, "fit", p, "--json")
+    cj = tmp_path / "c.json"
+    cj.write_text(out)
+    code, out, _ = run(capsys, "image", cj, 12.0, 20.0, 1500.0)
+    assert code == 0 and np.allclose(list(map(float, out.split())), [x, y], atol=1e-3)
+
+
+@pytest.mark.parametrize("argv,needle", [
+    (["fit", "missing.txt"], "cannot read"),
+    (["fit", "{cal}", "--method", "bogus"], "invalid choice"),
+    (["fit", "{cal}", "--sensor-code", "9"], "not a sensor code"),
+    (["fit", "{cal}", "--device-id", "nobody"], "no entry for device_id 'nobody'"),
+    (["image", "P1 1 2 3", "1", "2", "3"], "fields"),
+    (["image", "P1 0 0 0 0 0 1 100 0", "a", "2", "3"], "X is 'a'"),
+    (["bearing", "P1 0 0 0 0 0 1 100 0", "1", "nan"], "finite"),
+    (["calibrate", "--camera-id", "99", "--out", "{out}"], "unknown camera"),
+])
+def test_bad_input_exits_2_with_one_line(capsys, tmp_path, calfile, argv, needle):
+    argv = [a.replace("{cal}", str(calfile[0])).replace("{out}", str(tmp_path / "o")) for a in argv]
+    before = sorted(os.listdir(tmp_path))
+    code, out, err = run(capsys, *argv)
+    assert code == 2 and out == ""
+    assert needle in err and err.count("\n") == 1
+    assert sorted(os.listdir(tmp_path)) == before  # nothing written
+
+
+def test_calibrate_writes_a_session(capsys, tmp_path):
+    out_dir = tmp_path / "s"
+    code, out, _ = run(capsys, "calibrate", "--out", out_dir, "--seed", 3, "--json")
+    js = json.loads(out)
+    assert code == 0 and js["seed"] == 3
+    for f in ("calibration.txt", "truth.json", "analytic.json", "global.json", "joint.json",
+              "summary.json"):
+        assert (out_dir / f).is_file(), f
+    for m in ("analytic", "global", "joint"):
+        z = np.abs(js["methods"][m]["error_in_sigma"])
+        assert np.all(z[np.isfinite(z)] < 6), (m, z)
+    # the session's database file fits with the field-format reader again
+    code, out, _ = run(capsys, "fit", out_dir / "calibration.txt", "--json")
+    assert code == 0 and json.loads(out)["device_id"] == "BCAM41"
+
+
+def test_console_script(calfile):
+    exe = shutil.which("bcam-lab") or os.path.join(os.path.dirname(sys.executable), "bcam-lab")
+    r = subprocess.run([exe, "fit", str(calfile[0]), "--json"], capture_output=True, text=True)
+    assert r.returncode == 0 and json.loads(r.stdout)["method"] == "joint"
+    r = subprocess.run([exe, "fit", "/nonexistent/cal.txt"], capture_output=True, text=True)
+    assert r.returncode == 2 and r.stderr.count("\n") == 1

@@ -1,0 +1,161 @@
+"""Solver recovery on model data for cameras like those of the note's Table 5."""
+import numpy as np
+import pytest
+
+from solvers.analytic import distortion_appendix2, fit_analytic
+from solvers.global_fit import fit_global
+from solvers.joint import fit_joint
+from solvers.projection import constants_vector, from_internal, project, to_internal
+from virtual_bench.apparatus import Measurements, predict_spots
+from virtual_bench.note_bench import note_apparatus, note_cameras
+from virtual_bench.synthetic import synthetic_measurements
+
+from solver_data import table5_like_camera
+
+#: The analytic solver's floor on exact data (mm, mrad; D dimensionless), as documented in
+#: solvers/analytic.py and measured by benchmarks/solver_accuracy.py.
+ANALYTIC_FLOOR = np.array([2e-6, 2e-6, 2e-6, 2e-6, 2e-6, 2e-6, 2e-6, 2e-8, 2e-8])
+EXACT = np.array([1e-6] * 7 + [1e-9] * 2)  # 1e-6 of each unit; D to 1e-9
+#: Standard deviations of the note's Table 6 (analytic - global), same order; 0.000 read
+#: as 0.0005, the rounding of the printed figure.
+TABLE6_STD = np.array([0.0005, 0.001, 0.067, 0.0005, 0.0005, 0.024, 0.097, 0.420e-3, 0.131e-3])
+
+
+def _data(rng, *, noise=0.0, offset_sigma=0.5):
+    cam = table5_like_camera(rng)
+    app = note_apparatus(tilt_mrad=rng.normal(0, 3, 3))
+    meas, truth = synthetic_measurements(cam, app, seed=int(rng.integers(2**31)),
+                                         spot_sigma_um=noise, block_offset_sigma_mm=offset_sigma)
+    return cam, app, meas, truth
+
+
+def test_projection_jacobian_matches_finite_differences(rng):
+    cam, app, _, _ = _data(rng)
+    x = to_internal(cam)
+    s = app.sources_mount().reshape(-1, 3)
+    _, J, Js = project(x, s, front=True, centre_um=(1720, 1220))
+    for i in range(9):
+        h = 1e-6 * max(1.0, abs(x[i])) if i not in (3, 4, 8) else 1e-8
+        xp, xm = x.copy(), x.copy()
+        xp[i] += h
+        xm[i] -= h
+        num = (project(xp, s, front=True, centre_um=(1720, 1220), want_jacobian=False)[0]
+               - project(xm, s, front=True, centre_um=(1720, 1220), want_jacobian=False)[0]) / (2 * h)
+        assert np.allclose(J[:, :, i], num, rtol=1e-5, atol=1e-6 * np.abs(num).max()), i
+
+
+def test_projection_is_the_camera_model(rng):
+    for code in (1, -1, 2):
+        cam = table5_like_camera(rng).with_(sensor_code=code)
+        s = rng.normal(0, 50, (10, 3)) + [10, 17, 1500 * np.sign(code)]
+        pred = project(to_internal(cam), s, front=code > 0, centre_um=cam.sensor.centre_um,
+                       want_jacobian=False)[0]
+        assert np.allclose(pred, cam.image_of(s), atol=1e-9)
+        back = from_internal(to_internal(cam), sensor_code=code)
+        assert np.allclose(constants_vector(back), constants_vector(cam), atol=1e-12)
+
+
+@pytest.mark.parametrize("fit,tol", [(fit_joint, EXACT), (fit_global, EXACT),
+                                     (fit_analytic, ANALYTIC_FLOOR)])
+def test_noise_free_recovery(rng, fit, tol):
+    for _ in range(10):
+        cam, app, meas, _ = _data(rng)
+        res = fit(app, meas)
+        err = np.abs(res.constants() - constants_vector(cam))
+        assert np.all(err < tol), (fit.__name__, err)
+
+
+def test_note_cameras_recovered_exactly_by_all_three():
+    app = note_apparatus()
+    for cam in note_cameras():
+        meas = Measurements(predict_spots(cam, app, offset_xy_mm=(0.4, -0.3)))
+        for fit, tol in ((fit_joint, EXACT), (fit_global, EXACT), (fit_analytic, ANALYTIC_FLOOR)):
+            err = np.abs(fit(app, meas).constants() - constants_vector(cam))
+            assert np.all(err < tol), (cam.id, fit.__name__, err)
+
+
+def test_analytic_and_global_agree_ten_times_better_than_table6(rng):
+    for _ in range(10):
+        _, app, meas, _ = _data(rng)
+        diff = fit_analytic(app, meas).constants() - fit_global(app, meas).constants()
+        assert np.all(np.abs(diff) < TABLE6_STD / 10), diff
+
+
+def test_successive_approximation_has_the_notes_floor(rng):
+    cam, app, meas, _ = _data(rng)
+    res = fit_analytic(app, meas, d_method="successive")
+    errD = np.abs(res.camera.distortion - cam.distortion)
+    # the 0.02 % step bounds the precision: errors of the step's size, not far beyond
+    assert np.all(errD < 4e-4) and np.any(errD > 1e-7)
+
+
+def test_appendix2_distortion_from_one_orientation(rng):
+    cam, app, meas, _ = _data(rng)
+    for k in range(4):
+        D = distortion_appendix2(app, meas.spots_um, k)
+        assert np.allclose(D, cam.distortion, atol=2e-4), (k, D, cam.distortion)
+
+
+def test_global_averages_cancel_the_block_offset(rng):
+    cam, app, _, _ = _data(rng)
+    for offset in ([0.8, 0.0], [0.0, -0.6], [0.5, 0.5]):
+        meas = Measurements(predict_spots(cam, app, offset_xy_mm=offset))
+        res = fit_global(app, meas)
+        rows = res.diagnostics["rows"]
+        # each orientation's pivot is off by about the offset, the averages are not
+        assert max(abs(np.array(rows[k][0:2]) - cam.pivot_mm[:2]).max()
+                   for k in ("0", "90", "180", "270")) > 0.3
+        for k in ("Vertical", "Horizontal", "Average"):
+            assert np.allclose(rows[k][0:2], cam.pivot_mm[:2], atol=1e-6), k
+        assert np.allclose(res.diagnostics["block_offset_mm"], offset, atol=1e-6)
+
+
+def test_joint_sigma_matches_the_scatter_over_200_trials():
+    rng = np.random.default_rng(7)
+    z = []
+    for _ in range(200):
+        noise = rng.uniform(0.1, 1.0)
+        cam, app, meas, _ = _data(rng, noise=noise)
+        res = fit_joint(app, meas, reject_sigma=None)
+        z.append((res.constants() - constants_vector(cam)) / res.sigma)
+    z = np.array(z)  # (200, 9) errors in units of the predicted sigma
+    n = len(z)
+    assert np.all(np.abs(z.mean(axis=0)) < 3 / np.sqrt(n)), z.mean(axis=0)
+    assert np.all(np.abs(z.std(axis=0, ddof=1) - 1) < 0.15), z.std(axis=0, ddof=1)
+
+
+def test_joint_rejects_an_outlier(rng):
+    cam, app, meas, _ = _data(rng, noise=0.3)
+    spots = meas.spots_um.copy()
+    spots[1, 2, 3] += [40.0, -25.0]
+    res = fit_joint(app, Measurements(spots))
+    assert res.diagnostics["n_rejected"] == 1
+    assert res.diagnostics["rejected_spots"] == ["far 180 deg source index 3"]
+    assert np.all(np.isnan(res.residuals_um[1, 2, 3]))
+    assert np.all(np.abs(res.constants() - constants_vector(cam)) < 5 * res.sigma)
+
+
+def test_joint_block_rotation_needs_a_prior_and_is_named_weak(rng):
+    cam, app, meas, _ = _data(rng, noise=0.3)
+    with pytest.raises(ValueError, match="degenerate with psi"):
+        fit_joint(app, meas, fit_rotation=True)
+    res = fit_joint(app, meas, fit_rotation=True, rotation_prior_mrad=(0.0, 1e3))
+    weakest = res.diagnostics["observability"]["weakest"][0]["combination"]
+    assert "psi" in weakest and "block_rot_mrad" in weakest
+    tight = fit_joint(app, meas, fit_rotation=True, rotation_prior_mrad=(0.0, 0.01))
+    assert abs(tight.diagnostics["block_rotation_mrad"]) < 0.05
+
+
+def test_analytic_and_global_sigma_match_their_scatter_over_100_trials():
+    # 100 trials: the standard deviation of z is known to ~7 %, so 20 % is a 3-sigma bound
+    rng = np.random.default_rng(11)
+    z = {"analytic": [], "global": []}
+    for _ in range(100):
+        cam, app, meas, _ = _data(rng, noise=rng.uniform(0.1, 1.0))
+        for name, fit in (("analytic", fit_analytic), ("global", fit_global)):
+            res = fit(app, meas)
+            z[name].append((res.constants() - constants_vector(cam)) / res.sigma)
+    for name, v in z.items():
+        v = np.array(v)
+        assert np.all(np.abs(v.mean(axis=0)) < 3 / np.sqrt(len(v))), (name, v.mean(axis=0))
+        assert np.all(np.abs(v.std(axis=0, ddof=1) - 1) < 0.2), (name, v.std(axis=0, ddof=1))
