@@ -11,6 +11,10 @@ Order of the stages (each a function here, each usable alone):
   4. `transverse_from_flips`: Px, Py, tx, ty from the 0/180 and 90/270 flips, with the
      block's transverse offset as an unknown of the same linear system.
 Stages 2-4 run twice, the second time with the pivot of the first (perspective terms).
+Floor on exact data (benchmarks/solver_accuracy.py, 50 cameras like Table 5 in cages
+tilted by 3 mrad): below 1e-5 mm or mrad for every constant (the transverse stage
+neglects the block offset's small z component in each mount frame), below 1e-10 for D;
+documented as 2e-5 and 1e-9. With d_method="successive" D's floor is the note's step.
 Uncertainties are the internal scatter of each stage (as the note's error lines are), not a
 propagation of the spot noise: see `solvers.joint` for that.
 """

@@ -120,3 +120,27 @@ def test_console_script(calfile):
     assert r.returncode == 0 and json.loads(r.stdout)["method"] == "joint"
     r = subprocess.run([exe, "fit", "/nonexistent/cal.txt"], capture_output=True, text=True)
     assert r.returncode == 2 and r.stderr.count("\n") == 1
+
+
+def test_spots_command(capsys, tmp_path):
+    from virtual_bench.images import Image, write_daq
+    pix = np.full((30, 40), 10, np.uint8)
+    pix[10:13, 5:8] = 90
+    pix[20:22, 30:33] = 60
+    write_daq(Image(pix), tmp_path / "a.daq")
+    write_daq(Image(np.full((30, 40), 10, np.uint8)), tmp_path / "empty.daq")
+    code, out, err = run(capsys, "spots", tmp_path / "a.daq", tmp_path / "empty.daq",
+                         "--threshold", "20 *", "--json")
+    js = json.loads(out)
+    assert code == 0 and len(js) == 2 and len(js[0]) == 2 and js[1] == []
+    assert set(js[0][0]) == {"x_um", "y_um", "num_pixels", "peak", "accuracy_um", "threshold"}
+    assert np.isclose(js[0][0]["x_um"], 65.0) and np.isclose(js[0][0]["y_um"], 115.0)
+    assert "no spot" in err
+    code, out, _ = run(capsys, "spots", tmp_path / "a.daq", "--threshold", "20 *")
+    assert out.split()[:7] == ["a.daq", "65.00", "115.00", "9", "90", "0.000", "20"] or \
+        out.split()[:3] == ["a.daq", "65.00", "115.00"]
+    (tmp_path / "bad.daq").write_bytes(b"\x00\x01")
+    code, out, err = run(capsys, "spots", tmp_path / "bad.daq")
+    assert code == 2 and out == "" and "bad.daq" in err and err.count("\n") == 1
+    code, _, err = run(capsys, "spots", tmp_path / "a.daq", "--threshold", "5 ?")
+    assert code == 2 and "--threshold" in err

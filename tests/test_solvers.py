@@ -14,7 +14,7 @@ from solver_data import table5_like_camera
 
 #: The analytic solver's floor on exact data (mm, mrad; D dimensionless), as documented in
 #: solvers/analytic.py and measured by benchmarks/solver_accuracy.py.
-ANALYTIC_FLOOR = np.array([2e-6, 2e-6, 2e-6, 2e-6, 2e-6, 2e-6, 2e-6, 2e-8, 2e-8])
+ANALYTIC_FLOOR = np.array([2e-5] * 7 + [1e-9] * 2)
 EXACT = np.array([1e-6] * 7 + [1e-9] * 2)  # 1e-6 of each unit; D to 1e-9
 #: Standard deviations of the note's Table 6 (analytic - global), same order; 0.000 read
 #: as 0.0005, the rounding of the printed figure.

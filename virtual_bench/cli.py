@@ -1,6 +1,6 @@
 """`bcam-lab`: thin command-line wrappers over the library.
 
-Commands: fit, compare, image, bearing, calibrate. Bad input exits with code 2 and one
+Commands: fit, compare, image, bearing, spots, calibrate. Bad input exits with code 2 and one
 line on stderr, and writes nothing. Heavy imports (scipy, the solvers) happen inside the
 commands that need them, so `image` and `bearing` answer fast.
 """
@@ -121,6 +121,36 @@ def cmd_calibrate(a) -> int:
     return 0
 
 
+def cmd_spots(a) -> int:
+    from .images import ImageFileError, read_image
+    from .spots import find_spots, parse_threshold
+    try:
+        thr = parse_threshold(a.threshold)
+    except ValueError as e:
+        raise UsageError(f"--threshold: {e}") from None
+    if a.num_spots < 1:
+        raise UsageError(f"--num-spots must be >= 1, got {a.num_spots}")
+    results = []
+    for path in a.images:
+        try:
+            results.append(find_spots(read_image(path), thr, num_spots=a.num_spots))
+        except ImageFileError as e:
+            raise UsageError(str(e)) from None
+    if a.json:
+        keys = ("x_um", "y_um", "num_pixels", "peak", "accuracy_um", "threshold")
+        print(json.dumps([[dict(zip(keys, s.field_values())) for s in r.spots]
+                          for r in results]))
+    else:
+        for path, r in zip(a.images, results):
+            cells = " ".join("%.2f %.2f %d %d %.3f %d" % tuple(s.field_values())
+                             for s in r.spots)
+            print(f"{os.path.basename(path)} {cells}".rstrip())
+    for path, r in zip(a.images, results):
+        for w in r.warnings:
+            print(f"bcam-lab: warning: {path}: {w}", file=sys.stderr)
+    return 0
+
+
 def _sensor_code(text: str) -> int:
     try:
         code = int(text)
@@ -161,6 +191,12 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("y_um")
     b.add_argument("--json", action="store_true")
     b.set_defaults(run=cmd_bearing)
+    sp = sub.add_parser("spots", help="the spots of BCAM images, as the field measures them")
+    sp.add_argument("images", nargs="+")
+    sp.add_argument("--threshold", default="10 #")
+    sp.add_argument("--num-spots", type=int, default=2)
+    sp.add_argument("--json", action="store_true")
+    sp.set_defaults(run=cmd_spots)
     k = sub.add_parser("calibrate", help="virtual calibration on the default bench")
     k.add_argument("--out", default="runs/default")
     k.add_argument("--seed", type=int, default=1)
