@@ -65,7 +65,9 @@ def _vector(camera) -> np.ndarray:
 
 def summary_text(summary: dict) -> str:
     """Constants, sigma and error against the truth for each method, one block each."""
-    names = ["Px mm", "Py mm", "Pz mm", "tx mrad", "ty mrad", "F mm", "psi mrad", "Dx", "Dy"]
+    names = ["Px mm", "Py mm", "Pz mm", "tx mrad", "ty mrad", "F mm", "psi mrad", "Dx e-3",
+             "Dy e-3"]
+    scale = np.array([1.0] * 7 + [1e3, 1e3])  # D printed x 1e3, as the note does
     lines = [f"virtual calibration of {summary['truth']['camera_string'].split()[0]} "
              f"(seed {summary['seed']}, {summary['source']}, spot noise "
              f"{summary['truth']['spot_sigma_um']} um)"]
@@ -73,11 +75,12 @@ def summary_text(summary: dict) -> str:
     t = summary["truth"]["camera"]
     true = [*t["pivot_mm"], *t["axis_mrad"], t["ccd_to_pivot_mm"], t["ccd_rotation_mrad"],
             *t["distortion"]]
-    lines.append(f"{'truth':10}" + "".join(f"{v:12.5f}" for v in true))
+    lines.append(f"{'truth':10}" + "".join(f"{v:12.5f}" for v in np.array(true) * scale))
     for m, js in summary["methods"].items():
         s = js["sigma"]
         sig = [*s["pivot_mm"], *s["axis_mrad"], s["ccd_to_pivot_mm"], s["ccd_rotation_mrad"],
                *s["distortion"]]
-        lines.append(f"{m + ' err':10}" + "".join(f"{v:12.5f}" for v in js["error_vs_truth"]))
-        lines.append(f"{m + ' sig':10}" + "".join(f"{v:12.5f}" for v in sig))
+        err = np.array(js["error_vs_truth"]) * scale
+        lines.append(f"{m + ' err':10}" + "".join(f"{v:12.5f}" for v in err))
+        lines.append(f"{m + ' sig':10}" + "".join(f"{v:12.5f}" for v in np.array(sig) * scale))
     return "\n".join(lines)
