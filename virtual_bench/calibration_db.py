@@ -3,7 +3,7 @@
 Order of calls: `read_database(path)` -> list of `Entry`; `select_calibration(entries,
 device_id=...)` -> (apparatus entry, device entry); `apparatus_from_entry` and
 `measurements_from_entry` turn them into model objects; `load_calibration(path)` does all
-of it. `format_entry` / `write_database` write entries back (atomically).
+of it. `format_entry` and `calibration_text` format entries; `write_atomic` writes them.
 
 An entry: its title (`device_calibration:` or `apparatus_measurement:`), then fields
 `name: value` in a fixed order, `data:`, whitespace-separated numbers, `end.` on a line of
@@ -14,12 +14,12 @@ from __future__ import annotations
 
 import os
 import re
-import tempfile
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
 from .apparatus import Apparatus, Measurements
+from .atomic import write_text_atomic
 
 DEVICE = "device_calibration"
 APPARATUS = "apparatus_measurement"
@@ -240,20 +240,8 @@ def format_entry(title: str, fields: dict[str, str], data, *, per_line: int = 8,
 
 
 def write_atomic(path: str | os.PathLike, text: str) -> None:
-    """Write text to path atomically (temporary file in the same folder, then rename)."""
-    path = os.fspath(path)
-    folder = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp-", suffix=os.path.basename(path))
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    """Write text to path atomically (see virtual_bench.atomic)."""
+    write_text_atomic(path, text)
 
 
 def calibration_text(apparatus: Apparatus, measurements: Measurements, *, device_id: str,

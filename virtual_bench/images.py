@@ -11,10 +11,11 @@ from __future__ import annotations
 
 import os
 import struct
-import tempfile
 from dataclasses import dataclass, field
 
 import numpy as np
+
+from .atomic import write_bytes_atomic
 
 
 class ImageFileError(ValueError):
@@ -134,24 +135,9 @@ def daq_bytes(image: Image) -> bytes:
     return pix.tobytes()
 
 
-def _atomic_bytes(path: str, data: bytes) -> None:
-    folder = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp-", suffix=os.path.basename(path))
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
 def write_daq(image: Image, path: str | os.PathLike) -> None:
     """Write an 8-bit image as .daq, atomically."""
-    _atomic_bytes(os.fspath(path), daq_bytes(image))
+    write_bytes_atomic(os.fspath(path), daq_bytes(image))
 
 
 def write_png(image: Image, path: str | os.PathLike) -> None:
@@ -164,4 +150,4 @@ def write_png(image: Image, path: str | os.PathLike) -> None:
     im = PILImage.fromarray(p) if p.dtype == np.uint8 else \
         PILImage.fromarray(p.astype(np.uint16))
     im.save(buf, format="PNG")
-    _atomic_bytes(os.fspath(path), buf.getvalue())
+    write_bytes_atomic(os.fspath(path), buf.getvalue())
