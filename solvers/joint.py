@@ -19,8 +19,7 @@ from virtual_bench.apparatus import Apparatus, Measurements
 from virtual_bench.camera import Camera
 from virtual_bench.sensors import sensor_for_code
 
-from .projection import (CONSTANTS, INTERNAL, constants_jacobian, from_internal, project,
-                         to_internal)
+from .projection import INTERNAL, constants_jacobian, from_internal, project, to_internal
 from .result import FitResult
 
 NUISANCE = ("block_dx_mm", "block_dy_mm", "block_rot_mrad")
@@ -195,5 +194,3 @@ def observability_report(J: np.ndarray, names: list[str], *, n_weakest: int = 3)
     return {"condition_number": float(np.sqrt(w[-1] / max(w[0], 1e-300))),
             "weakest": weakest}
 
-
-assert len(CONSTANTS) == 9

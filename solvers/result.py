@@ -7,7 +7,7 @@ import numpy as np
 
 from virtual_bench.camera import Camera
 
-from .projection import CONSTANTS, constants_vector
+from .projection import constants_vector
 
 
 @dataclass
@@ -55,5 +55,3 @@ def constants_table_header() -> str:
              "Dx e-3", "Dy e-3"]
     return f"{'':<12}" + "".join(f"{n:>10}" for n in names)
 
-
-assert len(CONSTANTS) == 9

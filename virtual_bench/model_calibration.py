@@ -15,6 +15,7 @@ import json
 import os
 
 import numpy as np
+from solvers.projection import constants_vector
 
 from .calibration_db import calibration_text, load_calibration, write_atomic
 from .fitting import METHODS, result_json, run_method
@@ -45,7 +46,7 @@ def run_model_calibration(out_dir: str, *, seed: int = 1, camera_id: str = "41",
     apparatus, meas, _, _ = load_calibration(db)  # fit what was written, as a user would
     summary = {"seed": seed, "source": "nine-constant model (no rendering yet)",
                "truth": truth, "methods": {}}
-    true_vec = _vector(truth_cam)
+    true_vec = constants_vector(truth_cam)
     for m in METHODS:
         res = run_method(m, apparatus, meas, device_id=truth_cam.id)
         js = result_json(res, truth_cam.id)
@@ -56,11 +57,6 @@ def run_model_calibration(out_dir: str, *, seed: int = 1, camera_id: str = "41",
         summary["methods"][m] = js
     write_atomic(os.path.join(out_dir, "summary.json"), json.dumps(summary, indent=1))
     return summary
-
-
-def _vector(camera) -> np.ndarray:
-    return np.array([*camera.pivot_mm, *camera.axis_mrad, camera.ccd_to_pivot_mm,
-                     camera.ccd_rotation_mrad, *camera.distortion])
 
 
 def summary_text(summary: dict) -> str:
