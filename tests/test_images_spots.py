@@ -92,6 +92,31 @@ def test_eccentricity_filter():
     assert len(a.spots) == 1 and a.spots[0].num_pixels == 9
 
 
+def test_eccentricity_filter_in_threshold_string():
+    img = np.full((10, 14), 10)
+    img[3, 2:12] = 80
+    img[6:9, 3:6] = 60
+    assert parse_threshold("20 * 2 > 0.9 e").max_eccentricity == 0.9
+    a = find_spots(small(img), "20 * 0.9 e", num_spots=2)
+    assert len(a.spots) == 1 and a.spots[0].num_pixels == 9
+    assert len(find_spots(small(img), "20 *", num_spots=2).spots) == 2
+
+
+def test_saturation_aware_centroid_recovers_a_clipped_spot():
+    jj, ii = np.mgrid[0:30, 0:30]
+    x0, y0 = 14.3, 12.7  # pixel coordinates of the true centre, within the area
+    rng = np.random.default_rng(11)
+    clean = 20 + 900 * np.exp(-((ii + 0.5 - x0) ** 2 + (jj + 0.5 - y0) ** 2) / (2 * 2.2 ** 2))
+    img = np.clip(np.round(clean + rng.normal(0, 1.0, clean.shape)), 0, 255)
+    s = find_spots(small(img), "60 *").spots[0]
+    assert s.saturated_pixels > 10
+    # small() puts the area one row below the header row: y counts from the image top
+    assert abs(s.x_sat_um / 10 - x0) < 0.03 and abs(s.y_sat_um / 10 - (y0 + 1)) < 0.03
+    unclipped = np.clip(np.round(20 + (clean - 20) / 5), 0, 255)
+    u = find_spots(small(unclipped), "60 *").spots[0]
+    assert u.saturated_pixels == 0 and (u.x_sat_um, u.y_sat_um) == (u.x_bg_um, u.y_bg_um)
+
+
 def test_bounds_are_respected():
     img = np.full((6, 8), 10)
     img[2, 1] = 90  # outside the bounds below

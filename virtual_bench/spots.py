@@ -31,12 +31,14 @@ EIGHT = np.ones((3, 3), dtype=bool)
 
 @dataclass(frozen=True)
 class Threshold:
-    """A parsed threshold string: value t, symbol, optional pixel-count filter."""
+    """A parsed threshold string: value t, symbol, optional pixel-count and eccentricity
+    filters."""
 
     t: float
     symbol: str = "*"
     min_pixels: int | None = None  # keep spots with more pixels than this ("N >")
     max_pixels: int | None = None  # keep spots with fewer pixels than this ("N <")
+    max_eccentricity: float | None = None  # keep spots no more eccentric ("E e")
 
     def level(self, roi: np.ndarray) -> int:
         """The integer threshold over the analysis area roi."""
@@ -49,7 +51,10 @@ class Threshold:
 
 
 def parse_threshold(text: str) -> Threshold:
-    """Parse `t [symbol] [N >] [N <]`; no symbol means absolute (`*`).
+    """Parse `t [symbol] [N >] [N <] [E e]`; no symbol means absolute (`*`).
+
+    `N >` keeps spots of more than N pixels, `N <` spots of fewer than N, `E e` spots whose
+    moment ellipse has eccentricity sqrt(1 - (minor/major)^2) of at most E (0 <= E <= 1).
 
     Raises ValueError naming the token and listing the valid symbols."""
     tokens = str(text).split()
@@ -62,19 +67,26 @@ def parse_threshold(text: str) -> Threshold:
     rest = tokens[1:]
     if rest and rest[0] in SYMBOLS:
         sym, rest = rest[0], rest[1:]
-    mn = mx = None
+    mn = mx = ecc = None
     while rest:
-        if len(rest) < 2 or rest[1] not in "<>" or not re.fullmatch(r"\d+", rest[0]):
+        ok = len(rest) >= 2 and rest[1] in ("<", ">", "e")
+        if ok and rest[1] == "e":
+            ok = re.fullmatch(r"[0-9.]+", rest[0]) is not None and float(rest[0]) <= 1
+        elif ok:
+            ok = re.fullmatch(r"\d+", rest[0]) is not None
+        if not ok:
             valid = " ".join(SYMBOLS)
             raise ValueError(f"threshold string {text!r}: unexpected {' '.join(rest)!r}; "
                              f"expected a symbol ({valid}) then optional 'N >' or 'N <' "
-                             "pixel-count filters")
+                             "pixel-count filters and an 'E e' eccentricity filter, 0<=E<=1")
         if rest[1] == ">":
             mn = int(rest[0])
-        else:
+        elif rest[1] == "<":
             mx = int(rest[0])
+        else:
+            ecc = float(rest[0])
         rest = rest[2:]
-    return Threshold(t, sym, mn, mx)
+    return Threshold(t, sym, mn, mx, ecc)
 
 
 @dataclass
@@ -92,6 +104,8 @@ class Spot:
     x_bg_um: float = float("nan")  # background-subtracted centroid over the box
     y_bg_um: float = float("nan")
     saturated_pixels: int = 0
+    x_sat_um: float = float("nan")  # saturation-aware centroid (censored Gaussian fit);
+    y_sat_um: float = float("nan")  # equals the background-subtracted one when unclipped
     ellipse: dict = field(default_factory=dict)
     sigma_um: float = float("nan")  # estimated 1-sigma of x and y from pixel noise
     flags: list = field(default_factory=list)
@@ -126,7 +140,8 @@ def find_spots(image: Image, threshold: Threshold | str, *, num_spots: int = 1,
                read_noise_counts: float = 1.0, gain_e_per_count: float = 1.0) -> Analysis:
     """The num_spots brightest spots of image within its bounds (see the module docstring).
 
-    max_eccentricity drops spots whose moment ellipse is more eccentric. saturation is
+    max_eccentricity (default: the threshold's `E e` filter) drops spots whose moment
+    ellipse is more eccentric; a dropped spot does not count towards num_spots. saturation is
     the pixel value of saturation (default: the type's maximum). read_noise_counts and
     gain_e_per_count feed only the `sigma_um` estimate. It does not split touching spots:
     it warns about them.
@@ -135,6 +150,8 @@ def find_spots(image: Image, threshold: Threshold | str, *, num_spots: int = 1,
         threshold = parse_threshold(threshold)
     if num_spots < 1:
         raise ValueError(f"num_spots must be >= 1, got {num_spots}")
+    if max_eccentricity is None:
+        max_eccentricity = threshold.max_eccentricity
     top, left, bottom, right = image.bounds
     roi = image.roi.astype(float)
     T = threshold.level(roi)
@@ -202,6 +219,7 @@ def _measure(image, roi, lab, label, box, T, sat, read_noise, gain) -> Spot:
     bg = float(np.median(below)) if below.size else float(T)
     xy_bg, _ = _centroid(sub, bg, r0, c0, p)
     ell = _ellipse(sub, T, r0, c0, p)
+    xy_sat = _censored_fit(sub, bg, sat, r0, c0, p, xy_bg, ell) if nsat else xy_bg
     # centroid noise: var(x) = sum(w (x - xc)^2 var(v)) / s^2 per pixel, v in counts
     w = np.clip(sub - T, 0, None)
     jj, ii = np.mgrid[0:sub.shape[0], 0:sub.shape[1]]
@@ -214,7 +232,7 @@ def _measure(image, roi, lab, label, box, T, sat, read_noise, gain) -> Spot:
                 float(np.hypot(*(xy_lo - xy))), int(T),
                 bbox=(r0, c0, r0 + sub.shape[0] - 1, c0 + sub.shape[1] - 1),
                 x_bg_um=float(xy_bg[0]), y_bg_um=float(xy_bg[1]), saturated_pixels=nsat,
-                ellipse=ell, sigma_um=float(np.hypot(sx, sy) / np.sqrt(2)), flags=flags)
+                x_sat_um=float(xy_sat[0]), y_sat_um=float(xy_sat[1]), ellipse=ell, sigma_um=float(np.hypot(sx, sy) / np.sqrt(2)), flags=flags)
 
 
 def _ellipse(sub, T, r0, c0, p) -> dict:
@@ -236,3 +254,32 @@ def _ellipse(sub, T, r0, c0, p) -> dict:
     ecc = float(np.sqrt(1 - (minor / major) ** 2)) if major > 0 else 0.0
     return {"major_um": float(major), "minor_um": float(minor),
             "angle_rad": float(np.arctan2(vec[1, 1], vec[0, 1])), "eccentricity": ecc}
+
+
+def _censored_fit(sub, bg, sat, r0, c0, p, xy0, ell) -> np.ndarray:
+    """Centre (um) of an elliptical Gaussian plus flat background fitted to the box.
+
+    Saturated pixels are censored, not fitted: they only push the model up to at least
+    the saturation value. The Gaussian is a shape model, so the centre is unbiased for a
+    symmetric spot of any profile; it does not model blooming along CCD columns."""
+    from scipy.optimize import least_squares  # deferred: ~0.25 s to import
+    jj, ii = np.mgrid[0:sub.shape[0], 0:sub.shape[1]]
+    x, y = (ii + c0 + 0.5) * p, (jj + r0 + 0.5) * p  # (h, w) um
+    v = sub.astype(float).ravel()
+    clipped = v >= sat
+
+    def model(q):
+        a, x0, y0, l11, l21, l22, b = q
+        dx, dy = x.ravel() - x0, y.ravel() - y0
+        u1 = l11 * dx
+        u2 = l21 * dx + l22 * dy
+        return b + a * np.exp(-0.5 * (u1 ** 2 + u2 ** 2))
+
+    def resid(q):
+        m = model(q)
+        return np.where(clipped, np.minimum(m - sat, 0.0), m - v)
+
+    s0 = max(ell.get("major_um", p), p)
+    q0 = [2.0 * (sat - bg), xy0[0], xy0[1], 1 / s0, 0.0, 1 / s0, bg]
+    fit = least_squares(resid, q0, x_scale=[sat, p, p, 1 / s0, 1 / s0, 1 / s0, sat])
+    return fit.x[1:3] if fit.success else np.asarray(xy0, float)
