@@ -1,6 +1,6 @@
 """`bcam-lab`: thin command-line wrappers over the library.
 
-Commands: fit, compare, image, bearing, spots, calibrate. Bad input exits with code 2 and one
+Commands: fit, compare, image, bearing, spots, render, calibrate. Bad input exits with code 2 and one
 line on stderr, and writes nothing. Heavy imports (scipy, the solvers) happen inside the
 commands that need them, so `image` and `bearing` answer fast.
 """
@@ -151,6 +151,38 @@ def cmd_spots(a) -> int:
     return 0
 
 
+def cmd_render(a) -> int:
+    from .bench import BenchError, default_bench, load_bench
+    from .render_files import render_to_folder
+    try:
+        bench = load_bench(a.bench) if a.bench else default_bench()
+    except BenchError as e:
+        raise UsageError(str(e)) from None
+    try:
+        ids = [int(x) for x in a.sources.split(",") if x.strip()]
+    except ValueError:
+        raise UsageError(f"--sources {a.sources!r}: expected source ids like 5,6,7,8") from None
+    valid = bench["source_block"]["source_ids"]
+    bad = [i for i in ids if i not in valid]
+    if bad or not ids:
+        raise UsageError(f"--sources {a.sources!r}: expected ids among "
+                         f"{','.join(map(str, valid))}")
+    if a.spp < 1:
+        raise UsageError(f"--spp must be >= 1, got {a.spp}")
+    truth = render_to_folder(bench, orientation_deg=a.orientation, range_name=a.range,
+                             source_ids=ids, spp=a.spp, seed=a.seed, out_dir=a.out,
+                             tracer=a.tracer, source=a.source,
+                             progress=lambda stem: print(f"wrote {os.path.join(a.out, stem)}"
+                                                         ".{daq,png,json}", file=sys.stderr))
+    if a.json:
+        print(json.dumps(truth["sources"]))
+    else:
+        for sid, t in truth["sources"].items():
+            x, y = t["centroid_reference_um"]
+            print(f"source {sid}: {t['image']}  true centroid {x:.3f} {y:.3f} um")
+    return 0
+
+
 def _sensor_code(text: str) -> int:
     try:
         code = int(text)
@@ -197,6 +229,20 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--num-spots", type=int, default=2)
     sp.add_argument("--json", action="store_true")
     sp.set_defaults(run=cmd_spots)
+    r = sub.add_parser("render", help="render spot images of the virtual bench (Mitsuba)")
+    r.add_argument("--bench", help="bench description (TOML); default: the note's bench")
+    r.add_argument("--orientation", type=int, choices=(0, 90, 180, 270), required=True)
+    r.add_argument("--range", choices=("near", "far"), required=True)
+    r.add_argument("--sources", default="5,6,7,8")
+    r.add_argument("--spp", type=int, default=64,
+                   help="rays per pixel of each spot's region of interest (default 64)")
+    r.add_argument("--seed", type=int, default=1)
+    r.add_argument("--tracer", choices=("mitsuba", "reference"), default="mitsuba")
+    r.add_argument("--source", choices=("model", "uniform"), default="model",
+                   help="the LED/opal/hole render (model) or a uniformly lit hole")
+    r.add_argument("--out", required=True)
+    r.add_argument("--json", action="store_true")
+    r.set_defaults(run=cmd_render)
     k = sub.add_parser("calibrate", help="virtual calibration on the default bench")
     k.add_argument("--out", default="runs/default")
     k.add_argument("--seed", type=int, default=1)

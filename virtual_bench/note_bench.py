@@ -45,17 +45,22 @@ def note_cameras() -> list[Camera]:
 
 def note_apparatus(*, tilt_mrad=(3.0, -2.0, 1.5), ball_distance_mm: float = 40.0,
                    rng: np.random.Generator | None = None,
-                   placement_sigma_mm: float = 0.0) -> Apparatus:
+                   placement_sigma_mm: float = 0.0, pivot_mount_mm=NOTE_PIVOT_MM,
+                   pivot_z_global_mm: float = PIVOT_Z_MM,
+                   sources_xy_mm=NOTE_SOURCES_XY_MM) -> Apparatus:
     """The default roll cage, ranges and source block.
 
     tilt_mrad: fixed rotation (about x, y, z) of the 0-degree mount relative to the table.
     With rng, each of the four mounts is displaced by placement_sigma_mm (1 sigma, per
     coordinate) and turned by placement_sigma_mm / ball_distance_mm rad: a remounted cage.
+    The point pivot_mount_mm of the 0-degree camera sits at global z pivot_z_global_mm on
+    the roll axis, which runs parallel to global z through the sources' centroid.
     """
-    roll_axis_xy = NOTE_SOURCES_XY_MM.mean(axis=0)
+    sources_xy_mm = np.asarray(sources_xy_mm, dtype=float)
+    roll_axis_xy = sources_xy_mm.mean(axis=0)
     R0 = small_rotation(*(np.asarray(tilt_mrad) * 1e-3))
-    pivot_global = np.array([roll_axis_xy[0], roll_axis_xy[1], PIVOT_Z_MM])
-    t0 = pivot_global - R0 @ NOTE_PIVOT_MM
+    pivot_global = np.array([roll_axis_xy[0], roll_axis_xy[1], pivot_z_global_mm])
+    t0 = pivot_global - R0 @ np.asarray(pivot_mount_mm, dtype=float)
     axis_point = np.array([roll_axis_xy[0], roll_axis_xy[1], 0.0])
     balls = np.empty((4, 3, 3))
     for k, deg in enumerate(ORIENTATIONS_DEG):
@@ -67,4 +72,4 @@ def note_apparatus(*, tilt_mrad=(3.0, -2.0, 1.5), ball_distance_mm: float = 40.0
             t = t + rng.normal(0, placement_sigma_mm, 3)
         balls[k] = balls_for_frame(Transform(R, t), ball_distance_mm=ball_distance_mm)
     return Apparatus(balls_global=balls, ranges_z_mm=NOTE_RANGES_Z_MM.copy(),
-                     sources_xy_mm=NOTE_SOURCES_XY_MM.copy())
+                     sources_xy_mm=sources_xy_mm.copy())

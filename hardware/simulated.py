@@ -1,0 +1,60 @@
+"""The simulated BCAM: the camera adapter backed by the Mitsuba renders of `scenes`.
+
+Order of calls: `SimulatedCamera(bench, seed=..., spp=...)` loads the scene once;
+`take_image(...)` renders the lit sources and applies the sensor model. Every image's
+seed is derived from the camera's seed, the pose, the sources and how many images of
+that pose were taken before, and is recorded in its metadata with the truth.
+"""
+from __future__ import annotations
+
+from collections import Counter
+from collections.abc import Sequence
+
+import numpy as np
+
+from scenes.render import BenchRenderer
+from virtual_bench.apparatus import RANGE_NAMES
+from virtual_bench.bench import Bench
+from virtual_bench.images import Image
+
+from .adapter import CameraAdapter
+
+
+class SimulatedCamera(CameraAdapter):
+    """A virtual BCAM on the virtual bench (see the module docstring).
+
+    spp: rays per pixel of each spot's region of interest (n_rays, when given, fixes the
+    rays per source instead). tracer, source: as for scenes.render.BenchRenderer."""
+
+    def __init__(self, bench: Bench, *, seed: int, spp: int = 64, n_rays: int | None = None,
+                 tracer: str = "mitsuba", source: str = "model", variant: str | None = None):
+        self.bench, self.seed, self.spp, self.n_rays = bench, int(seed), int(spp), n_rays
+        self.renderer = BenchRenderer(bench, tracer=tracer, variant=variant, source=source)
+        self._taken: Counter = Counter()
+
+    def describe(self) -> dict:
+        s = self.renderer.optics.sensor
+        return {"kind": "simulated", "id": self.bench["camera"]["id"], "sensor": s.name,
+                "pitch_um": s.pitch_um, "tracer": self.renderer.tracer,
+                "variant": self.renderer.variant, "seed": self.seed, "spp": self.spp,
+                "bench": self.bench["name"] if "name" in self.bench.data else None}
+
+    def image_seed(self, orientation_deg: int, range_name: str, source_ids, repeat: int) -> int:
+        """The seed of one image: a function of the camera's seed and the image's pose."""
+        ss = np.random.SeedSequence([self.seed, int(orientation_deg),
+                                     RANGE_NAMES.index(range_name), *map(int, source_ids),
+                                     int(repeat)])
+        return int(ss.generate_state(1)[0] & 0x7FFFFFFF)
+
+    def take_image(self, *, orientation_deg: int, range_name: str,
+                   source_ids: Sequence[int]) -> Image:
+        ids = tuple(int(i) for i in source_ids)
+        key = (orientation_deg, range_name, ids)
+        repeat = self._taken[key]
+        seed = self.image_seed(orientation_deg, range_name, ids, repeat)
+        n = self.n_rays or max(self.renderer.rays_for_spp(orientation_deg, range_name, i,
+                                                          self.spp) for i in ids)
+        img, _ = self.renderer.image(orientation_deg, range_name, ids, n_rays=n, seed=seed)
+        self._taken[key] += 1
+        img.metadata.update({"camera": self.describe(), "repeat": repeat, "spp": self.spp})
+        return img

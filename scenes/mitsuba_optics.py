@@ -1,0 +1,164 @@
+"""The camera's optics as a Mitsuba 3 scene, and forward tracing of ray bundles through it.
+
+Order of calls: `use_variant()` once per process (LLVM, with the reason when it cannot);
+`OpticsScene(optics)` loads the scene once (meshes from `scenes.meshes`, Mitsuba
+`dielectric` glass, `conductor` mirrors, an absorbing stop, the CCD); then
+`scene.trace(rays)` for each bundle from `scenes.rays.source_rays` -> the same dict as
+`scenes.reference.trace_reference`. Each source is a new bundle: the scene is never
+rebuilt to move a source.
+
+Mitsuba does every intersection and every BSDF sample. Glass is sampled with a
+transmission-only context (weight = Fresnel transmittance, no random reflect/transmit
+choice, so no ghosts), mirrors with a reflection-only one; Russian roulette is absent.
+Each continuation ray starts at p + 1e-4 mm * d, along the new direction, not along the
+normal (Mitsuba's own spawn offsets by ~1e-4 (1 + |p|) along the normal: micrometres
+here). The ideal thin lens, which no physical BSDF is, deflects rays by its definition.
+"""
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+
+import numpy as np
+
+from .meshes import optics_meshes, write_ply
+from .optics import Optics
+
+SPAWN_EPS_MM = 1e-4
+MAX_DEPTH = 12
+_VARIANT: str | None = None
+
+
+class RenderBackendError(RuntimeError):
+    """No Mitsuba variant that this tracer can use."""
+
+
+def use_variant(variant: str | None = None) -> str:
+    """Set (once) the Mitsuba variant: `variant`, else $BCAM_LAB_VARIANT, else the first
+    LLVM mono variant that the probe of `virtual_bench.render_backend` finds working."""
+    global _VARIANT
+    import mitsuba as mi
+    from virtual_bench.render_backend import choose_variant, find_libllvm
+    want = variant or os.environ.get("BCAM_LAB_VARIANT")
+    if want is None and _VARIANT is not None:
+        return _VARIANT
+    if want is None:
+        want, msgs = choose_variant(("llvm_ad_mono",))
+        if want is None:
+            raise RenderBackendError(
+                "the Mitsuba tracer needs a vectorised LLVM variant (llvm_ad_mono), which "
+                "does not run here: " + "; ".join(msgs) + ". Install Debian's libllvm19 "
+                "(scripts/setup.sh does as root) or use the reference tracer "
+                "(--tracer reference)")
+    if want.startswith("scalar"):
+        raise RenderBackendError(f"variant {want}: this tracer traces whole ray bundles and "
+                                 "needs an llvm_* or cuda_* variant")
+    lib = find_libllvm()
+    if lib and want.startswith("llvm"):
+        os.environ.setdefault("DRJIT_LIBLLVM_PATH", lib)
+    mi.set_variant(want)
+    _VARIANT = want
+    return want
+
+
+class OpticsScene:
+    """One camera's optics loaded into Mitsuba (see the module docstring)."""
+
+    def __init__(self, optics: Optics, *, variant: str | None = None):
+        import mitsuba as mi
+        self.variant = use_variant(variant)
+        self.optics = optics
+        self._dir = tempfile.mkdtemp(prefix="bcam-optics-")
+        try:
+            self.scene, self._ids = self._load(mi)
+        finally:
+            shutil.rmtree(self._dir, ignore_errors=True)
+
+    def _load(self, mi):
+        op = self.optics
+        glass_index = {"filter_front": op.filter and op.filter["index"],
+                       "filter_back": op.filter and op.filter["index"],
+                       "lens_front": op.lens["index"], "lens_back": op.lens["index"]}
+        d = {"type": "scene"}
+        for name, mesh in optics_meshes(op).items():
+            path = os.path.join(self._dir, name + ".ply")
+            write_ply(mesh, path)
+            if name.startswith("mirror"):
+                bsdf = {"type": "conductor", "material": "none"}
+            elif name.startswith("stop"):
+                bsdf = {"type": "diffuse", "reflectance": {"type": "spectrum", "value": 0.0}}
+            else:
+                bsdf = {"type": "dielectric", "int_ior": float(glass_index[name]),
+                        "ext_ior": 1.0}
+            d[name] = {"type": "ply", "filename": path, "bsdf": bsdf, "id": name}
+        T = mi.ScalarTransform4f
+        if op.lens["kind"] == "thin":
+            r = op.lens["clear_radius_mm"]
+            d["thin_lens"] = {"type": "disk", "id": "thin_lens",
+                              "to_world": T().scale([r, r, 1.0])}
+        w, h = (s / 1000.0 + 2.0 for s in op.sensor.size_um)
+        ex = np.cross(op.ccd_normal, [1.0, 0.0, 0.0])
+        d["ccd"] = {"type": "rectangle", "id": "ccd",
+                    "to_world": T().look_at(origin=op.ccd_centre_mm.tolist(),
+                                            target=(op.ccd_centre_mm + op.ccd_normal).tolist(),
+                                            up=(ex if np.linalg.norm(ex) > 0.1
+                                                else [0.0, 1.0, 0.0]).tolist())
+                    @ T().scale([w / 2 + 1, h / 2 + 1, 1.0])}
+        scene = mi.load_dict(d)
+        import drjit as dr
+        ids = {s.id(): int(np.asarray(dr.reinterpret_array(mi.UInt32, mi.ShapePtr(s)))[0])
+               for s in scene.shapes()}
+        return scene, ids
+
+    def trace(self, rays: dict) -> dict:
+        """Trace rays (dict of `source_rays`); returns p_ccd, w, image_um, ok as the
+        reference tracer does. Positions come back from float32."""
+        import drjit as dr
+        import mitsuba as mi
+        o, dd = rays["o"], rays["d"]
+        ray = mi.Ray3f(mi.Point3f(*(o[:, i].astype(np.float32) for i in range(3))),
+                       mi.Vector3f(*(dd[:, i].astype(np.float32) for i in range(3))))
+        n = len(rays["w"])
+        weight = dr.full(mi.Float, 1.0, n)
+        active = dr.full(mi.Bool, True, n)
+        landed = dr.full(mi.Bool, False, n)
+        p_ccd = dr.zeros(mi.Point3f, n)
+        ctx_t = mi.BSDFContext(mi.TransportMode.Importance)
+        ctx_t.type_mask = mi.BSDFFlags.DeltaTransmission
+        ctx_r = mi.BSDFContext(mi.TransportMode.Importance)
+        ctx_r.type_mask = mi.BSDFFlags.DeltaReflection
+        ccd_id, lens_id = self._ids["ccd"], self._ids.get("thin_lens", 2**32 - 1)
+        f = float(self.optics.lens["focal_length_mm"])
+        for _ in range(MAX_DEPTH):
+            si = self.scene.ray_intersect(ray, active)
+            active &= si.is_valid()
+            sid = dr.reinterpret_array(mi.UInt32, si.shape)
+            hit_ccd = active & (sid == ccd_id)
+            p_ccd = dr.select(hit_ccd, si.p, p_ccd)
+            landed |= hit_ccd
+            active &= ~hit_ccd
+            bsdf = si.bsdf()
+            s2 = mi.Point2f(0.5, 0.5)
+            bs_t, w_t = bsdf.sample(ctx_t, si, 0.5, s2, active)
+            bs_r, w_r = bsdf.sample(ctx_r, si, 0.5, s2, active)
+            glass = mi.has_flag(bsdf.flags(), mi.BSDFFlags.Transmission)
+            wo = si.to_world(dr.select(glass, bs_t.wo, bs_r.wo))
+            w = dr.select(glass, w_t[0], w_r[0])  # Spectrum -> its one (grey) channel
+            # the ideal thin lens: slope' = slope - h / f, towards -z
+            is_lens = active & (sid == lens_id)
+            slope = mi.Vector2f(ray.d.x, ray.d.y) / -ray.d.z - mi.Vector2f(si.p.x, si.p.y) / f
+            wo = dr.select(is_lens, dr.normalize(mi.Vector3f(slope.x, slope.y, -1.0)), wo)
+            w = dr.select(is_lens, 1.0, w)
+            weight = dr.select(active, weight * w, weight)
+            active &= weight > 0
+            ray = mi.Ray3f(si.p + wo * SPAWN_EPS_MM, wo)
+            dr.eval(ray, weight, active, landed, p_ccd)
+            if not bool(np.asarray(dr.any(active)).ravel()[0]):
+                break
+        p = np.stack([np.asarray(c, dtype=np.float64) for c in (p_ccd.x, p_ccd.y, p_ccd.z)], 1)
+        ok = np.asarray(landed, dtype=bool) & (np.asarray(weight) > 0)
+        img = self.optics.image_um(p)
+        ok &= self.optics.sensor.contains_um(img)
+        w = np.where(ok, rays["w"] * np.asarray(weight, dtype=np.float64), 0.0)
+        return {"p_ccd": p, "w": w, "image_um": img, "ok": ok}

@@ -1,0 +1,210 @@
+"""Spot images of the bench: trace each lit source, bin the light into pixels, expose.
+
+Order of calls: `BenchRenderer(bench, tracer="mitsuba")` loads the optics once; then
+`renderer.spot(orientation_deg, range_name, source_id, n_rays=..., seed=...)` -> SpotRender
+(the fast centroid of where the light lands, and its irradiance over a region of
+interest), and `renderer.image(orientation_deg, range_name, source_ids, ...)` -> an
+`Image` (counts after the sensor model) with its sidecar metadata and truth.
+
+Light from several lit sources is traced separately and added (light adds linearly; no
+source shadows another, since each bundle starts at its own hole). Pixels outside every
+region of interest hold the dark level and read noise only: the analysis bounds of the
+image are the union of the regions, which hold all the light that was traced.
+"""
+from __future__ import annotations
+
+import platform
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from virtual_bench.apparatus import ORIENTATIONS_DEG, RANGE_NAMES
+from virtual_bench.bench import Bench
+from virtual_bench.frames import rotation_about
+from virtual_bench.images import Image
+
+from .optics import Optics
+from .rays import Hole, RadianceMap, source_rays, uniform_radiance
+from .reference import centroid_um, trace_reference
+from .sensor_model import expose
+
+TRACERS = ("mitsuba", "reference")
+SOURCES = ("model", "uniform")  # the LED + opal + hole render, or a uniformly lit hole
+ROI_MARGIN_PX = 3
+
+
+@dataclass
+class SpotRender:
+    """One source's light on the CCD. roi: (top, left, bottom, right) inclusive pixels;
+    electrons: (bottom - top + 1, right - left + 1) flux per pixel (relative units)."""
+
+    source_id: int
+    orientation_deg: int
+    range_name: str
+    centroid_um: np.ndarray  # (2,) flux-weighted centroid of the rays' landing points
+    flux: float
+    n_rays: int
+    seed: int
+    roi: tuple[int, int, int, int]
+    electrons: np.ndarray
+    truth: dict = field(default_factory=dict)
+
+
+class BenchRenderer:
+    """The bench's camera, roll cage and block, ready to trace (module docstring)."""
+
+    def __init__(self, bench: Bench, *, tracer: str = "mitsuba", variant: str | None = None,
+                 source: str = "model", source_spp: int = 256, source_seed: int = 0):
+        if tracer not in TRACERS:
+            raise ValueError(f"tracer {tracer!r}: expected one of {', '.join(TRACERS)}")
+        if source not in SOURCES:
+            raise ValueError(f"source {source!r}: expected one of {', '.join(SOURCES)}")
+        self.bench, self.tracer = bench, tracer
+        self.optics = Optics.from_bench(bench)
+        self.apparatus = bench.apparatus()
+        sb = bench["source_block"]
+        self.source_ids = tuple(sb["source_ids"])
+        self.p_sources_global = self.apparatus.sources_global(offset_xy_mm=sb["offset_xy_mm"])
+        self.hole_radius_mm = sb["hole_small_diameter_mm"] / 2
+        self._scene = None
+        self.variant = "numpy-float64"
+        if tracer == "mitsuba":
+            from .mitsuba_optics import OpticsScene
+            self._scene = OpticsScene(self.optics, variant=variant)
+            self.variant = self._scene.variant
+        self.source = {"kind": source, "spp": source_spp, "seed": source_seed}
+        self.radiance: RadianceMap = uniform_radiance
+        if source == "model":
+            from .source import SourceModel
+            self.radiance = SourceModel(bench, variant=variant).radiance_map(
+                spp=source_spp, seed=source_seed)
+
+    def hole(self, orientation_deg: int, range_name: str, source_id: int, *,
+             shift_global_mm=(0.0, 0.0, 0.0)) -> Hole:
+        """The exit disk of source_id at range_name, in the optics frame of the camera in
+        orientation_deg; shift_global_mm moves the source (e.g. on a micrometer stage)."""
+        k, r, s = self._index(orientation_deg, range_name, source_id)
+        T = self.apparatus.T_global_mount(k)
+        th = self.bench["source_block"]["rotation_mrad"] * 1e-3
+        R_global_block = rotation_about([0.0, 0.0, 1.0], th) @ np.diag([1.0, 1.0, -1.0])
+        p_global = self.p_sources_global[r, s] + np.asarray(shift_global_mm, float)
+        return Hole.for_source(self.optics, T.inverse().apply(p_global), T.R.T @ R_global_block,
+                               self.hole_radius_mm)
+
+    def _index(self, orientation_deg, range_name, source_id):
+        if orientation_deg not in ORIENTATIONS_DEG:
+            raise ValueError(f"orientation {orientation_deg!r}: expected one of "
+                             f"{', '.join(map(str, ORIENTATIONS_DEG))}")
+        if range_name not in RANGE_NAMES:
+            raise ValueError(f"range {range_name!r}: expected one of {', '.join(RANGE_NAMES)}")
+        if source_id not in self.source_ids:
+            raise ValueError(f"source {source_id!r}: expected one of "
+                             f"{', '.join(map(str, self.source_ids))}")
+        return (ORIENTATIONS_DEG.index(orientation_deg), RANGE_NAMES.index(range_name),
+                self.source_ids.index(source_id))
+
+    def trace(self, hole: Hole, *, n_rays: int, seed: int,
+              radiance: RadianceMap | None = None) -> dict:
+        """Landing points and flux of one bundle (see scenes.reference for the dict);
+        radiance defaults to the renderer's (the source model's map, or uniform)."""
+        rays = source_rays(self.optics, hole, radiance or self.radiance, n_rays=n_rays,
+                           seed=seed)
+        out = self._scene.trace(rays) if self._scene else trace_reference(self.optics, rays)
+        rim = rays["r_entrance"][out["ok"]]
+        if rim.size and np.sum(rim > 0.97) > 1e-4 * rim.size:
+            raise RuntimeError("rays from the rim of the entrance disk reach the CCD: "
+                               "scenes.rays.entrance_radius_mm is too small for this bench")
+        return out
+
+    def spot(self, orientation_deg: int, range_name: str, source_id: int, *, n_rays: int,
+             seed: int, radiance: RadianceMap | None = None, pixels: bool = True,
+             shift_global_mm=(0.0, 0.0, 0.0)) -> SpotRender:
+        """Trace one source; with pixels, bin its light over a region of interest."""
+        hole = self.hole(orientation_deg, range_name, source_id, shift_global_mm=shift_global_mm)
+        out = self.trace(hole, n_rays=n_rays, seed=seed, radiance=radiance)
+        c = centroid_um(out)
+        roi, e = ((0, 0, 0, 0), np.zeros((0, 0)))
+        if pixels:
+            roi, e = self._bin(out)
+        p_mount = self.optics.lens_mount_mm + hole.centre
+        truth = {"p_source_global_mm": (self.apparatus.T_global_mount(
+                     ORIENTATIONS_DEG.index(orientation_deg)).apply(p_mount)).tolist(),
+                 "p_source_mount_mm": p_mount.tolist(),
+                 "bearing_from_lens_centre_mount": (hole.centre / np.linalg.norm(hole.centre)
+                                                    ).tolist()}
+        return SpotRender(source_id, orientation_deg, range_name, c, float(out["w"].sum()),
+                          n_rays, seed, roi, e, truth)
+
+    def rays_for_spp(self, orientation_deg: int, range_name: str, source_id: int,
+                     spp: int) -> int:
+        """The power of two of rays that gives about spp rays per pixel of the source's
+        region of interest (measured with a 4096-ray bundle)."""
+        if spp < 1:
+            raise ValueError(f"spp must be >= 1, got {spp}")
+        probe = self.spot(orientation_deg, range_name, source_id, n_rays=4096, seed=12345)
+        n = max(probe.electrons.size * spp, 4096)
+        return 1 << int(np.ceil(np.log2(n)))
+
+    def _bin(self, out) -> tuple[tuple[int, int, int, int], np.ndarray]:
+        sensor = self.optics.sensor
+        ok = out["ok"]
+        ij = np.floor(out["image_um"][ok] / sensor.pitch_um).astype(int)  # (n, 2) column, row
+        lo, hi = ij.min(axis=0) - ROI_MARGIN_PX, ij.max(axis=0) + ROI_MARGIN_PX
+        left, top = max(lo[0], 0), max(lo[1], 1)
+        right, bottom = min(hi[0], sensor.columns - 1), min(hi[1], sensor.rows - 1)
+        e = np.zeros((bottom - top + 1, right - left + 1))
+        inside = (ij[:, 0] >= left) & (ij[:, 0] <= right) & (ij[:, 1] >= top) & (ij[:, 1] <= bottom)
+        np.add.at(e, (ij[inside, 1] - top, ij[inside, 0] - left), out["w"][ok][inside])
+        return (int(top), int(left), int(bottom), int(right)), e
+
+    def image(self, orientation_deg: int, range_name: str, source_ids, *, n_rays: int,
+              seed: int, radiance: RadianceMap | None = None) -> tuple[Image, list]:
+        """The counts image with source_ids lit, and the SpotRender of each source.
+
+        The seed draws every source's rays (seed + its index) and the sensor noise."""
+        ids = list(source_ids)
+        if not ids:
+            raise ValueError("no source is lit: expected one or more source ids")
+        spots = [self.spot(orientation_deg, range_name, sid, n_rays=n_rays, seed=seed + 7919 * i,
+                           radiance=radiance) for i, sid in enumerate(ids)]
+        sensor = self.optics.sensor
+        full = np.zeros((sensor.rows, sensor.columns))
+        for s in spots:
+            t, l, b, r = s.roi
+            full[t:b + 1, l:r + 1] += s.electrons
+        rng = np.random.default_rng([seed, 1])
+        counts, info = expose(full, self.bench["exposure"], rng=rng)
+        bounds = (min(s.roi[0] for s in spots), min(s.roi[1] for s in spots),
+                  max(s.roi[2] for s in spots), max(s.roi[3] for s in spots))
+        meta = self.sidecar(orientation_deg, range_name, spots, n_rays=n_rays, seed=seed)
+        meta["exposure"] = info
+        img = Image(counts, pitch_um=sensor.pitch_um, bounds=bounds, metadata=meta,
+                    name=f"o{orientation_deg:03d}_{range_name}_s{'-'.join(map(str, ids))}")
+        return img, spots
+
+    def sidecar(self, orientation_deg, range_name, spots, *, n_rays, seed) -> dict:
+        """Everything needed to reproduce an image: bench, pose, sources, seed, rays,
+        variant, software versions, and the truth of each source."""
+        return {"bench": self.bench.to_dict(), "orientation_deg": orientation_deg,
+                "range": range_name, "sources": [s.source_id for s in spots], "seed": seed,
+                "n_rays": n_rays, "tracer": self.tracer, "variant": self.variant,
+                "source_model": self.source,
+                "versions": software_versions(),
+                "spots": [{"source_id": s.source_id, "centroid_um": s.centroid_um.tolist(),
+                           "roi": list(s.roi), "flux": s.flux, **s.truth} for s in spots]}
+
+
+def software_versions() -> dict:
+    """Versions of the software that made a render."""
+    out = {"python": platform.python_version(), "numpy": np.__version__}
+    for mod in ("mitsuba", "drjit", "scipy", "trimesh"):
+        try:
+            out[mod] = __import__(mod).__version__
+        except Exception:  # not installed: recorded as such
+            out[mod] = None
+    try:
+        from importlib.metadata import version
+        out["bcam-lab"] = version("bcam-lab")
+    except Exception:
+        out["bcam-lab"] = None
+    return out

@@ -1,0 +1,234 @@
+"""The bench description: a BCAM's optics, the roll cage, the source block, the exposure.
+
+Order of calls: `load_bench(path)` (or `default_bench()`, the note's apparatus, read from
+the packaged `default_bench.toml`) -> `Bench`; `bench.apparatus()` gives the true
+`Apparatus` of the roll cage and block; `bench.to_dict()` is what sidecars record.
+Every dimension has its unit in its name (mm, mrad, deg, nm, waves at `wavelength_nm`).
+This module validates and holds numbers; it builds no geometry (see `scenes.optics`).
+"""
+from __future__ import annotations
+
+import copy
+import tomllib
+from dataclasses import dataclass
+from importlib import resources
+
+import numpy as np
+
+from .apparatus import Apparatus
+from .note_bench import note_apparatus
+
+LENS_KINDS = ("thick", "thin")
+
+#: The schema: table -> key -> (kind, shape or None). kind is float, int, str or bool.
+SCHEMA: dict[str, dict[str, tuple]] = {
+    "": {"name": (str, None), "wavelength_nm": (float, None)},
+    "camera": {"sensor": (str, None), "id": (str, None)},
+    "camera.lens": {"kind": (str, None), "centre_mount_mm": (float, (3,)),
+                    "focal_length_mm": (float, None), "radius_front_mm": (float, None),
+                    "radius_back_mm": (float, None), "centre_thickness_mm": (float, None),
+                    "index": (float, None), "clear_radius_mm": (float, None)},
+    "camera.filter": {"present": (bool, None), "thickness_mm": (float, None),
+                      "index": (float, None), "gap_mm": (float, None),
+                      "radius_mm": (float, None), "wedge_mrad": (float, None)},
+    "camera.stop": {"diameter_mm": (float, None), "distance_behind_lens_mm": (float, None),
+                    "offset_mm": (float, (2,))},
+    "camera.fold": {"mirror1_distance_mm": (float, None),
+                    "mirror_separation_mm": (float, None), "ccd_path_mm": (float, None),
+                    "ccd_shift_mm": (float, (2,)), "ccd_rotation_mrad": (float, None)},
+    "camera.mirror1": {"half_size_mm": (float, None), "sag_spherical_waves": (float, None),
+                       "sag_cylindrical_waves": (float, None),
+                       "cylinder_axis_deg": (float, None), "grid": (int, None)},
+    "roll_cage": {"tilt_mrad": (float, (3,)), "ball_distance_mm": (float, None),
+                  "pivot_z_global_mm": (float, None)},
+    "source_block": {"sources_xy_global_mm": (float, (4, 2)), "source_ids": (int, (4,)),
+                     "rotation_mrad": (float, None), "offset_xy_mm": (float, (2,)),
+                     "ranges_z_global_mm": (float, (2,)),
+                     "hole_small_diameter_mm": (float, None),
+                     "hole_large_diameter_mm": (float, None), "hole_depth_mm": (float, None),
+                     "outer_sources_xy_offset_mm": (float, (2,))},
+    "source_block.led": {"wavelength_nm": (float, None), "die_size_mm": (float, None),
+                         "distance_behind_opal_mm": (float, None), "offset_mm": (float, (2,)),
+                         "tilt_mrad": (float, (2,)), "radiance_gradient": (float, (2,)),
+                         "opal_transmittance": (float, None)},
+    "exposure": {"peak_electrons": (float, None), "full_well_electrons": (float, None),
+                 "gain_electrons_per_count": (float, None), "dark_counts": (float, None),
+                 "read_noise_electrons": (float, None), "bits": (int, None)},
+}
+SCHEMA["camera.mirror2"] = SCHEMA["camera.mirror1"]
+POSITIVE = {"wavelength_nm", "focal_length_mm", "radius_front_mm", "radius_back_mm",
+            "centre_thickness_mm", "index", "clear_radius_mm", "thickness_mm", "radius_mm",
+            "diameter_mm", "mirror1_distance_mm", "mirror_separation_mm", "ccd_path_mm",
+            "half_size_mm", "grid", "ball_distance_mm", "hole_small_diameter_mm",
+            "hole_large_diameter_mm", "hole_depth_mm", "die_size_mm",
+            "distance_behind_opal_mm", "opal_transmittance", "peak_electrons",
+            "full_well_electrons", "gain_electrons_per_count"}
+
+
+class BenchError(ValueError):
+    """A bench description that cannot be used; the message names file, field, expectation."""
+
+
+@dataclass(frozen=True)
+class Bench:
+    """A validated bench description. `data` is the nested dict of the TOML tables."""
+
+    data: dict
+    source: str = "<default>"
+
+    def __getitem__(self, table: str) -> dict:
+        """The table 'camera.lens' etc. as a dict (a copy: a Bench is immutable)."""
+        node = self.data
+        for part in [p for p in table.split(".") if p]:
+            node = node[part]
+        return copy.deepcopy(node)
+
+    @property
+    def wavelength_nm(self) -> float:
+        return float(self.data["wavelength_nm"])
+
+    def to_dict(self) -> dict:
+        """The whole description as plain JSON-ready data."""
+        return copy.deepcopy(self.data)
+
+    def with_values(self, **changes) -> "Bench":
+        """A new validated bench with `table__key=value` changes, e.g.
+        `camera__lens__kind="thin"`."""
+        data = copy.deepcopy(self.data)
+        for name, value in changes.items():
+            *tables, key = name.split("__")
+            node = data
+            for t in tables:
+                node = node[t]
+            if key not in node:
+                raise BenchError(f"{self.source}: no field {'.'.join(tables + [key])}")
+            node[key] = value
+        return bench_from_dict(data, source=f"{self.source} (modified)")
+
+    def apparatus(self) -> Apparatus:
+        """The true apparatus: balls of the four mounts, ranges, block (SPEC 3)."""
+        rc, sb = self.data["roll_cage"], self.data["source_block"]
+        base = note_apparatus(tilt_mrad=rc["tilt_mrad"], ball_distance_mm=rc["ball_distance_mm"],
+                              pivot_mount_mm=self.data["camera"]["lens"]["centre_mount_mm"],
+                              pivot_z_global_mm=rc["pivot_z_global_mm"],
+                              sources_xy_mm=np.array(sb["sources_xy_global_mm"]))
+        return Apparatus(balls_global=base.balls_global,
+                         ranges_z_mm=np.array(sb["ranges_z_global_mm"], float),
+                         sources_xy_mm=np.array(sb["sources_xy_global_mm"], float),
+                         source_rotation_mrad=float(sb["rotation_mrad"]),
+                         source_ids=tuple(int(i) for i in sb["source_ids"]))
+
+
+def default_bench() -> Bench:
+    """The note's bench (`virtual_bench/default_bench.toml`)."""
+    text = resources.files("virtual_bench").joinpath("default_bench.toml").read_text()
+    return bench_from_toml(text, source="default_bench.toml")
+
+
+def load_bench(path: str) -> Bench:
+    """Read and validate a bench TOML file. Raises BenchError naming file and field."""
+    try:
+        with open(path, "rb") as f:
+            text = f.read().decode("utf-8")
+    except OSError as e:
+        raise BenchError(f"{path}: cannot read: {e.strerror}") from None
+    except UnicodeDecodeError:
+        raise BenchError(f"{path}: not UTF-8 text: expected a TOML bench description") from None
+    return bench_from_toml(text, source=str(path))
+
+
+def bench_from_toml(text: str, *, source: str) -> Bench:
+    """Parse and validate TOML text; fields left out take the default bench's values."""
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise BenchError(f"{source}: not valid TOML: {e}") from None
+    return bench_from_dict(data, source=source)
+
+
+def bench_from_dict(data: dict, *, source: str) -> Bench:
+    """Validate a nested dict against SCHEMA (missing fields: the default's)."""
+    defaults = None if source == "default_bench.toml" else default_bench().data
+    out: dict = {}
+    for table, fields in SCHEMA.items():
+        given = _table(data, table, source)
+        fallback = _table(defaults, table, source) if defaults else {}
+        unknown = sorted(set(given) - set(fields) - _subtables(table))
+        if unknown:
+            raise BenchError(f"{source}: [{table or 'top level'}] has unknown field "
+                             f"{unknown[0]!r}; expected one of {', '.join(sorted(fields))}")
+        node = out
+        for part in [p for p in table.split(".") if p]:
+            node = node.setdefault(part, {})
+        for key, (kind, shape) in fields.items():
+            where = f"{table}.{key}" if table else key
+            if key in given:
+                node[key] = _check(given[key], kind, shape, where, source)
+            elif key in fallback:
+                node[key] = copy.deepcopy(fallback[key])
+            else:
+                raise BenchError(f"{source}: missing field {where}")
+    _check_relations(out, source)
+    return Bench(out, source)
+
+
+def _subtables(table: str) -> set:
+    n = len(table.split(".")) if table else 0
+    return {t.split(".")[n] for t in SCHEMA if t.startswith(table) and t != table
+            and len(t.split(".")) == n + 1 and (not table or t.startswith(table + "."))}
+
+
+def _table(data, table, source) -> dict:
+    node = data or {}
+    for part in [p for p in table.split(".") if p]:
+        node = node.get(part, {})
+        if not isinstance(node, dict):
+            raise BenchError(f"{source}: {table} must be a table, got {type(node).__name__}")
+    return node
+
+
+def _check(value, kind, shape, where, source):
+    """value as kind with the given array shape, or BenchError."""
+    names = {float: "a number", int: "an integer", str: "a string", bool: "true or false"}
+    if shape is None:
+        ok = (isinstance(value, kind) and not (kind is not bool and isinstance(value, bool))) \
+            or (kind is float and isinstance(value, int) and not isinstance(value, bool))
+        if not ok:
+            raise BenchError(f"{source}: {where} = {value!r}: expected {names[kind]}")
+        value = kind(value)
+        if where.split(".")[-1] in POSITIVE and value <= 0:
+            raise BenchError(f"{source}: {where} = {value!r}: expected a positive number")
+        return value
+    arr = np.asarray(value, dtype=object)
+    if arr.shape != shape or not all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                                     for v in arr.ravel()):
+        raise BenchError(f"{source}: {where} = {value!r}: expected an array of shape "
+                         f"{list(shape)} of {'integers' if kind is int else 'numbers'}")
+    return np.asarray(value, dtype=kind).tolist()
+
+
+def _check_relations(d, source):
+    lens, stop, fold = d["camera"]["lens"], d["camera"]["stop"], d["camera"]["fold"]
+    if lens["kind"] not in LENS_KINDS:
+        raise BenchError(f"{source}: camera.lens.kind = {lens['kind']!r}: expected one of "
+                         + ", ".join(LENS_KINDS))
+    from .sensors import sensor_by_name
+    try:
+        sensor_by_name(d["camera"]["sensor"])
+    except ValueError as e:
+        raise BenchError(f"{source}: camera.sensor: {e}") from None
+    if stop["diameter_mm"] / 2 + np.hypot(*stop["offset_mm"]) > lens["clear_radius_mm"]:
+        raise BenchError(f"{source}: camera.stop: the stop (diameter_mm, offset_mm) must lie "
+                         "within camera.lens.clear_radius_mm")
+    if not 0 <= stop["distance_behind_lens_mm"] < fold["mirror1_distance_mm"]:
+        raise BenchError(f"{source}: camera.stop.distance_behind_lens_mm: expected 0 <= it "
+                         "< camera.fold.mirror1_distance_mm")
+    if fold["ccd_path_mm"] <= fold["mirror1_distance_mm"] + fold["mirror_separation_mm"]:
+        raise BenchError(f"{source}: camera.fold.ccd_path_mm: expected more than "
+                         "mirror1_distance_mm + mirror_separation_mm")
+    sb = d["source_block"]
+    if sb["hole_large_diameter_mm"] < sb["hole_small_diameter_mm"]:
+        raise BenchError(f"{source}: source_block.hole_large_diameter_mm: expected at least "
+                         "hole_small_diameter_mm")
+    if d["exposure"]["bits"] not in (8, 16):
+        raise BenchError(f"{source}: exposure.bits = {d['exposure']['bits']}: expected 8 or 16")

@@ -1,0 +1,86 @@
+"""Rendered images as files: `.daq` and 16-bit PNG, a sidecar JSON each, and `truth.json`.
+
+Order of calls: `render_to_folder(bench, orientation_deg=..., range_name=..., source_ids=...,
+spp=..., seed=..., out_dir=...)` -> the truth dict it wrote. One lit source per image.
+Each file is written atomically as soon as its image exists, so an interrupted run keeps
+every image it finished. The truth of each source holds its true position, its bearing
+from the lens centre, the light's centroid on the CCD from the independent float64 tracer
+(`scenes.reference`) and, for an ideal camera, the exact constants and their image point.
+"""
+from __future__ import annotations
+
+import json
+import os
+
+import numpy as np
+
+from .atomic import write_text_atomic
+from .bench import Bench
+from .images import Image, write_daq, write_png
+
+TRUTH_RAYS = 2 ** 18
+
+
+def image_stem(orientation_deg: int, range_name: str, source_id: int) -> str:
+    """File name stem of one spot image, e.g. o090_near_s5."""
+    return f"o{int(orientation_deg):03d}_{range_name}_s{int(source_id)}"
+
+
+def write_image_files(image: Image, folder: str, stem: str) -> list[str]:
+    """stem.daq (8-bit images only), stem.png and stem.json (the sidecar)."""
+    paths = []
+    if image.pixels.dtype == np.uint8:
+        paths.append(os.path.join(folder, stem + ".daq"))
+        write_daq(image, paths[-1])
+    paths.append(os.path.join(folder, stem + ".png"))
+    write_png(image, paths[-1])
+    side = dict(image.metadata, bounds=list(image.bounds), pitch_um=image.pitch_um,
+                files=[os.path.basename(p) for p in paths])
+    paths.append(os.path.join(folder, stem + ".json"))
+    write_text_atomic(paths[-1], json.dumps(side, indent=1) + "\n")
+    return paths
+
+
+def render_to_folder(bench: Bench, *, orientation_deg: int, range_name: str,
+                     source_ids, spp: int, seed: int, out_dir: str, tracer: str = "mitsuba",
+                     source: str = "model", progress=None) -> dict:
+    """Render one image per source into out_dir; returns (and writes) the truth."""
+    from hardware.simulated import SimulatedCamera
+    from scenes.reference import centroid_um, trace_reference
+    os.makedirs(out_dir, exist_ok=True)
+    camera = SimulatedCamera(bench, seed=seed, spp=spp, tracer=tracer, source=source)
+    renderer = camera.renderer
+    try:
+        ideal = renderer.optics.ideal_camera()
+    except ValueError as e:
+        ideal, why = None, str(e)
+    truth = {"bench": bench.to_dict(), "orientation_deg": orientation_deg,
+             "range": range_name, "seed": seed, "spp": spp, "tracer": tracer,
+             "camera": camera.describe(),
+             "ideal_camera": ideal.constants() if ideal else None,
+             "ideal_camera_string": ideal.to_string(with_distortion=True) if ideal else None,
+             "ideal_camera_note": None if ideal else why, "sources": {}}
+    for sid in source_ids:
+        img = camera.take_image(orientation_deg=orientation_deg, range_name=range_name,
+                                source_ids=[sid])
+        stem = image_stem(orientation_deg, range_name, sid)
+        write_image_files(img, out_dir, stem)
+        spot = img.metadata["spots"][0]
+        hole = renderer.hole(orientation_deg, range_name, sid)
+        from scenes.rays import source_rays
+        ref = trace_reference(renderer.optics, source_rays(
+            renderer.optics, hole, renderer.radiance, n_rays=TRUTH_RAYS, seed=seed))
+        entry = {"image": stem, "p_source_global_mm": spot["p_source_global_mm"],
+                 "p_source_mount_mm": spot["p_source_mount_mm"],
+                 "bearing_from_lens_centre_mount": spot["bearing_from_lens_centre_mount"],
+                 "centroid_reference_um": centroid_um(ref).tolist(),
+                 "centroid_rendered_um": spot["centroid_um"],
+                 "reference_rays": TRUTH_RAYS}
+        if ideal is not None:
+            entry["image_of_ideal_um"] = ideal.image_of(
+                np.array(spot["p_source_mount_mm"])).tolist()
+        truth["sources"][str(sid)] = entry
+        write_text_atomic(os.path.join(out_dir, "truth.json"), json.dumps(truth, indent=1) + "\n")
+        if progress:
+            progress(stem)
+    return truth
