@@ -55,13 +55,15 @@ class Hole:
                    radius_mm)
 
 
-def entrance_radius_mm(optics: Optics) -> float:
-    """Radius of the lens-plane disk that holds every ray that can pass the stop, with
-    a margin (the tracers check that no ray near its rim reaches the CCD)."""
+def entrance_disk_mm(optics: Optics) -> tuple[np.ndarray, float]:
+    """Centre (2,) and radius of the lens-plane disk that holds every ray that can pass
+    the stop: the paraxial entrance pupil (the stop seen through a lens of focal length
+    f), enlarged by 10 % and 0.3 mm (the tracers check that no ray near its rim reaches
+    the CCD)."""
     f = optics.lens["focal_length_mm"]
     g = -optics.stop_z_mm
     scale = f / (f - g) if g < f else 2.0
-    return (optics.stop_radius_mm + np.hypot(*optics.stop_centre_mm)) * scale * 1.1 + 0.4
+    return optics.stop_centre_mm * scale, optics.stop_radius_mm * scale * 1.1 + 0.3
 
 
 def start_z_mm(optics: Optics) -> float:
@@ -82,22 +84,37 @@ def _disk(u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return r * np.cos(phi), r * np.sin(phi)
 
 
+SAMPLERS = ("sobol", "random")
+
+
 def source_rays(optics: Optics, hole: Hole, radiance: RadianceMap = uniform_radiance, *,
-                n_rays: int, seed: int) -> dict:
+                n_rays: int, seed: int, sampler: str = "sobol") -> dict:
     """n_rays rays (a power of two) from hole towards the entrance disk.
+
+    sampler: "sobol" (scrambled Sobol, Owen-scrambled by scipy: unbiased, error ~1/N) or
+    "random" (independent uniform points: error ~1/sqrt(N)); both seeded.
 
     Returns {"o": (N, 3), "d": (N, 3) unit, "w": (N,) W-like flux, "r_entrance": (N,)
     radius of each ray's entrance point over the disk's radius}, optics frame, float64.
     """
     if n_rays < 2 or n_rays & (n_rays - 1):
         raise ValueError(f"n_rays must be a power of two >= 2, got {n_rays}")
-    q = qmc.Sobol(d=4, scramble=True, seed=seed).random(n_rays)  # (N, 4)
+    if sampler not in SAMPLERS:
+        raise ValueError(f"sampler {sampler!r}: expected one of {', '.join(SAMPLERS)}")
+    if sampler == "sobol":
+        # scipy's scrambles of consecutive integer seeds are not independent (measured:
+        # seeds 1-6 gave centroids within 0.005 um of each other, spread 0.015 um): the
+        # seed goes through a SeedSequence with a salt first
+        q = qmc.Sobol(d=4, scramble=True, seed=np.random.default_rng([seed, 0x5B0B])
+                      ).random(n_rays)  # (N, 4)
+    else:
+        q = np.random.default_rng(seed).random((n_rays, 4))
     hx, hy = _disk(q[:, 0], q[:, 1])
     ex_, ey_ = _disk(q[:, 2], q[:, 3])
-    re = entrance_radius_mm(optics)
+    ce, re = entrance_disk_mm(optics)
     xb, yb = hx * hole.radius_mm, hy * hole.radius_mm  # block-frame hole coordinates
     p_h = hole.centre + xb[:, None] * hole.ex + yb[:, None] * hole.ey  # (N, 3)
-    p_e = np.stack([ex_ * re, ey_ * re, np.zeros_like(ex_)], axis=1)  # (N, 3)
+    p_e = np.stack([ce[0] + ex_ * re, ce[1] + ey_ * re, np.zeros_like(ex_)], axis=1)  # (N, 3)
     d = p_e - p_h
     r2 = np.einsum("ij,ij->i", d, d)
     d /= np.sqrt(r2)[:, None]

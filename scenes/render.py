@@ -54,12 +54,13 @@ class BenchRenderer:
     """The bench's camera, roll cage and block, ready to trace (module docstring)."""
 
     def __init__(self, bench: Bench, *, tracer: str = "mitsuba", variant: str | None = None,
-                 source: str = "model", source_spp: int = 256, source_seed: int = 0):
+                 source: str = "model", source_spp: int = 256, source_seed: int = 0,
+                 sampler: str = "sobol"):
         if tracer not in TRACERS:
             raise ValueError(f"tracer {tracer!r}: expected one of {', '.join(TRACERS)}")
         if source not in SOURCES:
             raise ValueError(f"source {source!r}: expected one of {', '.join(SOURCES)}")
-        self.bench, self.tracer = bench, tracer
+        self.bench, self.tracer, self.sampler = bench, tracer, sampler
         self.optics = Optics.from_bench(bench)
         self.apparatus = bench.apparatus()
         sb = bench["source_block"]
@@ -108,12 +109,12 @@ class BenchRenderer:
         """Landing points and flux of one bundle (see scenes.reference for the dict);
         radiance defaults to the renderer's (the source model's map, or uniform)."""
         rays = source_rays(self.optics, hole, radiance or self.radiance, n_rays=n_rays,
-                           seed=seed)
+                           seed=seed, sampler=self.sampler)
         out = self._scene.trace(rays) if self._scene else trace_reference(self.optics, rays)
         rim = rays["r_entrance"][out["ok"]]
         if rim.size and np.sum(rim > 0.97) > 1e-4 * rim.size:
             raise RuntimeError("rays from the rim of the entrance disk reach the CCD: "
-                               "scenes.rays.entrance_radius_mm is too small for this bench")
+                               "scenes.rays.entrance_disk_mm is too small for this bench")
         return out
 
     def spot(self, orientation_deg: int, range_name: str, source_id: int, *, n_rays: int,
@@ -188,6 +189,7 @@ class BenchRenderer:
         return {"bench": self.bench.to_dict(), "orientation_deg": orientation_deg,
                 "range": range_name, "sources": [s.source_id for s in spots], "seed": seed,
                 "n_rays": n_rays, "tracer": self.tracer, "variant": self.variant,
+                "sampler": self.sampler,
                 "source_model": self.source,
                 "versions": software_versions(),
                 "spots": [{"source_id": s.source_id, "centroid_um": s.centroid_um.tolist(),

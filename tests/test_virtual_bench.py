@@ -1,0 +1,157 @@
+"""Mitsuba renders of the virtual bench against the truth (skipped where Mitsuba's LLVM
+variant cannot run, with the reason)."""
+import numpy as np
+import pytest
+
+from conftest import ideal_bench
+from scenes.rays import gradient_radiance, source_rays
+from scenes.reference import centroid_um, trace_reference
+from virtual_bench.apparatus import ORIENTATIONS_DEG
+from virtual_bench.bench import default_bench
+from virtual_bench.spots import find_spots
+
+SEEDS = range(1, 7)
+
+
+def renderer(bench, **kw):
+    from scenes.render import BenchRenderer
+    return BenchRenderer(bench, **kw)
+
+
+def mount_point(R, o, r, sid, shift=(0.0, 0.0, 0.0)):
+    return R.optics.lens_mount_mm + R.hole(o, r, sid, shift_global_mm=shift).centre
+
+
+def binned(spot, pitch):
+    t, l, b, r = spot.roi
+    jj, ii = np.mgrid[t:b + 1, l:r + 1]
+    return np.array([((ii + 0.5) * spot.electrons).sum(),
+                     ((jj + 0.5) * spot.electrons).sum()]) / spot.electrons.sum() * pitch
+
+
+def within_noise(samples, exact, k=3.0):
+    """|mean - exact| <= k sigma per coordinate, sigma the samples' spread over seeds."""
+    s = np.asarray(samples)
+    err, sig = np.abs(s.mean(axis=0) - exact), s.std(axis=0, ddof=1)
+    return bool(np.all(err <= k * sig)), err, sig
+
+
+def test_ideal_optics_spot_matches_the_exact_constants(mitsuba_variant):
+    R = renderer(ideal_bench(), source="uniform")
+    cam = R.optics.ideal_camera()
+    for o, r in ((0, "near"), (270, "far")):
+        exact = cam.image_of(mount_point(R, o, r, 6))
+        fast, pix, field = [], [], []
+        for s in SEEDS:
+            img, (sp,) = R.image(o, r, [6], n_rays=2 ** 16, seed=s)
+            fast.append(sp.centroid_um)
+            pix.append(binned(sp, R.optics.sensor.pitch_um))
+            a = find_spots(img, "10 #")
+            field.append([a.spots[0].x_um, a.spots[0].y_um])
+        for name, samples in (("fast", fast), ("pixels", pix), ("field", field)):
+            ok, err, sig = within_noise(samples, exact)
+            assert ok, f"{name} centroid at {o} deg {r}: error {err} um, noise {sig} um"
+        assert np.all(np.std(fast, axis=0) < 0.05)  # the render is precise enough to test
+
+
+def test_mitsuba_agrees_with_the_reference_tracer_on_real_optics(mitsuba_variant):
+    R = renderer(default_bench(), source="uniform")
+    for o in (0, 90):
+        for r in ("near", "far"):
+            for sid in (5, 7):
+                rays = source_rays(R.optics, R.hole(o, r, sid), n_rays=2 ** 15, seed=o + sid)
+                m, ref = R._scene.trace(rays), trace_reference(R.optics, rays)
+                assert np.abs(centroid_um(m) - centroid_um(ref)).max() < 0.02
+                assert abs(m["w"].sum() / ref["w"].sum() - 1) < 2e-3  # flux, Fresnel included
+
+
+def test_signs_and_parity_in_every_orientation(mitsuba_variant):
+    R = renderer(ideal_bench(), source="uniform")
+    cam = R.optics.ideal_camera()
+    for o in ORIENTATIONS_DEG:
+        c0 = R.spot(o, "near", 5, n_rays=2 ** 15, seed=3, pixels=False).centroid_um
+        for shift in ((0.5, 0.0, 0.0), (0.0, 0.5, 0.0)):
+            c1 = R.spot(o, "near", 5, n_rays=2 ** 15, seed=3, pixels=False,
+                        shift_global_mm=shift).centroid_um
+            model = cam.image_of(mount_point(R, o, "near", 5, shift)) - \
+                cam.image_of(mount_point(R, o, "near", 5))
+            assert np.linalg.norm(model) > 50  # um: 0.5 mm at 1.2 m
+            assert np.linalg.norm((c1 - c0) - model) < 0.002 * np.linalg.norm(model)
+
+
+def test_offset_aperture_gives_appendix_one_constants(mitsuba_variant):
+    bench = ideal_bench(camera__stop__distance_behind_lens_mm=4.0,
+                        camera__stop__offset_mm=[0.4, -0.3])
+    R = renderer(bench, source="uniform")
+    primed = R.optics.ideal_camera()
+    naive = ideal_bench().with_values(camera__stop__distance_behind_lens_mm=0.0)
+    from scenes.optics import Optics
+    unprimed = Optics.from_bench(naive).ideal_camera()
+    for o, r, sid in ((90, "near", 8), (180, "far", 5)):
+        exact = primed.image_of(mount_point(R, o, r, sid))
+        fast = [R.spot(o, r, sid, n_rays=2 ** 16, seed=s, pixels=False).centroid_um
+                for s in SEEDS]
+        ok, err, sig = within_noise(fast, exact)
+        assert ok, f"{o} deg {r}: error {err} um, noise {sig} um"
+        # and the offset matters: the unprimed constants miss by far more than the noise
+        miss = np.abs(np.mean(fast, axis=0) - unprimed.image_of(mount_point(R, o, r, sid)))
+        assert miss.max() > 30 * sig.max()
+
+
+def test_cylindrical_mirror_gives_the_distortion_its_sag_predicts(mitsuba_variant):
+    """A convex cylinder (sag -1 wave at the edge, axis along u = mount x) on mirror 1
+    expands the image in the fold plane (image y) by d1 L2 phi / F: phi = 2 / (R cos 45) is the
+    mirror's power in the plane of incidence, R = h^2 / (2 |s|) its radius of curvature."""
+    flat = renderer(ideal_bench(), source="uniform")
+    warped = renderer(ideal_bench(camera__mirror1__sag_cylindrical_waves=-1.0), source="uniform")
+
+    def spots(R):
+        return np.array([R.spot(0, "near", sid, n_rays=2 ** 15, seed=2, pixels=False).centroid_um
+                         for sid in R.source_ids])  # (4, 2) um
+    a, b = spots(flat), spots(warped)
+    # sources 5-6 and 7-8 are separated along global x, 5-8 and 6-7 along global y
+    sep = lambda s: (np.linalg.norm(s[0] - s[1]), np.linalg.norm(s[0] - s[3]))  # noqa: E731
+    (ax, ay), (bx, by) = sep(a), sep(b)
+    m = warped.optics.mirrors[0]
+    fold = warped.bench["camera.fold"]
+    phi = 2 / (m.half_mm ** 2 / (2 * abs(m.cyl_mm)) * np.sqrt(0.5))
+    d1, F = fold["mirror1_distance_mm"], fold["ccd_path_mm"]
+    expected = d1 * (F - d1) * phi / F  # the fractional expansion across the fold
+    # image y lies along mount y, in the fold plane; image x along the cylinder's axis
+    assert by / ay - 1 > 0 and abs((by / ay - 1) / expected - 1) < 0.15
+    assert abs(bx / ax - 1) < 0.1 * expected
+
+
+def test_source_model_led_offset_moves_the_spot(mitsuba_variant):
+    base = default_bench()
+    centred = renderer(base)
+    offset = renderer(base.with_values(source_block__led__offset_mm=[0.3, 0.0]))
+    uniform = renderer(base, source="uniform")
+    c = {k: np.mean([R.spot(0, "near", 5, n_rays=2 ** 15, seed=s, pixels=False).centroid_um
+                     for s in (1, 2, 3)], axis=0)
+         for k, R in (("centred", centred), ("offset", offset), ("uniform", uniform))}
+    # the full model of a centred LED sees a symmetric hole: the uniform map stands for it
+    assert np.abs(c["centred"] - c["uniform"]).max() < 0.05
+    # an LED 0.3 mm off the hole's axis along block x moves the light, and so the spot, the
+    # way a source moved along global x would (the magnification is ~0.13)
+    cam_dir = R_dir = (renderer(ideal_bench(), source="uniform"))
+    ideal = cam_dir.optics.ideal_camera()
+    dx = ideal.image_of(mount_point(R_dir, 0, "near", 5, (0.05, 0.0, 0.0))) - \
+        ideal.image_of(mount_point(R_dir, 0, "near", 5))
+    shift = c["offset"] - c["centred"]
+    assert np.linalg.norm(shift) > 1.0  # um
+    cos = shift @ dx / (np.linalg.norm(shift) * np.linalg.norm(dx))
+    assert cos > 0.99
+
+
+def test_gradient_radiance_map_moves_the_spot_as_predicted(mitsuba_variant):
+    R = renderer(ideal_bench(), source="uniform")
+    g = 0.2  # per mm: over the 1 mm radius hole, the light centroid moves by g r^2 / 4
+    base = R.spot(90, "near", 6, n_rays=2 ** 16, seed=4, pixels=False).centroid_um
+    grad = R.spot(90, "near", 6, n_rays=2 ** 16, seed=4, pixels=False,
+                  radiance=gradient_radiance(0.0, g)).centroid_um
+    cam = R.optics.ideal_camera()
+    dy = g * 1.0 ** 2 / 4
+    expected = cam.image_of(mount_point(R, 90, "near", 6, (0.0, dy, 0.0))) - \
+        cam.image_of(mount_point(R, 90, "near", 6))
+    assert np.linalg.norm((grad - base) - expected) < 0.03 * np.linalg.norm(expected)
