@@ -9,7 +9,9 @@ filter, figured mirror) with Mitsuba, over --seeds seeds, and reports:
   - image: the same bundle binned into a region of interest and exposed, time per spot
     image including the sensor model, and the noiseless binned centroid's deviation;
   - Mitsuba minus the float64 reference tracer on the same rays (mean over seeds, um).
-Then the time for a whole calibration set (4 orientations x 2 ranges x 4 sources).
+Then the backward renderer (the CCD as a Mitsuba sensor) with the multijitter and
+independent samplers against samples per pixel, and the time for a whole calibration set
+(4 orientations x 2 ranges x 4 sources) with the forward renderer.
 """
 import argparse
 import time
@@ -57,6 +59,24 @@ def one_sampler(bench, sampler, sizes, seeds):
     return R
 
 
+def backward(bench, sampler, spps, seeds):
+    R = BenchRenderer(bench, tracer="mitsuba-ccd", sampler=sampler)
+    n_px = R._ccd.roi_px ** 2
+    name = "multijitter" if sampler == "sobol" else "independent"
+    R.spot(0, "near", 5, n_rays=16 * n_px, seed=0)  # compile once
+    print(f"\nbackward CCD sensor, {name} sampler, {R._ccd.roi_px} px square region; near "
+          f"source 5, orientation 0; {len(seeds)} seeds")
+    print(f"{'spp':>6} {'sx,sy (um)':>20} {'s/spot image':>13}")
+    for spp in spps:
+        c, t = [], []
+        for s in seeds:
+            t0 = time.perf_counter()
+            c.append(R.spot(0, "near", 5, n_rays=spp * n_px, seed=s).centroid_um)
+            t.append(time.perf_counter() - t0)
+        sd = np.std(c, 0, ddof=1)
+        print(f"{spp:>6} {sd[0]:>9.4f},{sd[1]:>9.4f} {np.median(t):>13.3f}")
+
+
 def calibration_set(R, n_rays):
     t0 = time.perf_counter()
     for o in ORIENTATIONS_DEG:
@@ -80,6 +100,9 @@ def main():
     print(f"scene load (optics meshes + source model render): {time.perf_counter() - t0:.2f} s")
     one_sampler(bench, "random", sizes[:3], seeds)
     R = one_sampler(bench, "sobol", sizes, seeds)
+    spps = [16, 64] if a.quick else [16, 64, 256, 1024]
+    backward(bench, "sobol", spps, seeds)
+    backward(bench, "random", spps[:3], seeds)
     for n in (2 ** 16, 2 ** 18):
         print(f"whole calibration set (32 images, {n} rays each): {calibration_set(R, n):.1f} s")
 

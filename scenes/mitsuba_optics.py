@@ -62,6 +62,74 @@ def use_variant(variant: str | None = None) -> str:
     return want
 
 
+def optics_scene_dict(optics: Optics, folder: str) -> dict:
+    """The Mitsuba scene dict of optics' surfaces (PLY meshes written to folder), the
+    thin lens (when ideal) and the CCD, without sensor or emitter."""
+    import mitsuba as mi
+    op = optics
+    glass_index = {"filter_front": op.filter and op.filter["index"],
+                   "filter_back": op.filter and op.filter["index"],
+                   "lens_front": op.lens["index"], "lens_back": op.lens["index"]}
+    d = {"type": "scene"}
+    for name, mesh in optics_meshes(op).items():
+        path = os.path.join(folder, name + ".ply")
+        write_ply(mesh, path)
+        if name.startswith("mirror"):
+            bsdf = {"type": "conductor", "material": "none"}
+        elif name.startswith("stop"):
+            bsdf = {"type": "diffuse", "reflectance": {"type": "spectrum", "value": 0.0}}
+        else:
+            bsdf = {"type": "dielectric", "int_ior": float(glass_index[name]), "ext_ior": 1.0}
+        d[name] = {"type": "ply", "filename": path, "bsdf": bsdf, "id": name}
+    T = mi.ScalarTransform4f
+    if op.lens["kind"] == "thin":
+        r = op.lens["clear_radius_mm"]
+        d["thin_lens"] = {"type": "disk", "id": "thin_lens", "to_world": T().scale([r, r, 1.0])}
+    w, h = (s / 1000.0 + 2.0 for s in op.sensor.size_um)
+    ex = np.cross(op.ccd_normal, [1.0, 0.0, 0.0])
+    d["ccd"] = {"type": "rectangle", "id": "ccd",
+                "bsdf": {"type": "diffuse", "reflectance": {"type": "spectrum", "value": 0.0}},
+                "to_world": T().look_at(origin=op.ccd_centre_mm.tolist(),
+                                        target=(op.ccd_centre_mm + op.ccd_normal).tolist(),
+                                        up=(ex if np.linalg.norm(ex) > 0.1
+                                            else [0.0, 1.0, 0.0]).tolist())
+                @ T().scale([w / 2 + 1, h / 2 + 1, 1.0])}
+    return d
+
+
+def shape_ids(scene) -> dict:
+    """{shape id: the integer Mitsuba gives its pointer} for the scene's shapes."""
+    import drjit as dr
+    import mitsuba as mi
+    return {s.id(): int(np.asarray(dr.reinterpret_array(mi.UInt32, mi.ShapePtr(s)))[0])
+            for s in scene.shapes()}
+
+
+def interact(si, ray_d, active, *, mode, thin_lens_id: int, focal_length_mm: float):
+    """One specular interaction at si: (new direction, weight) for glass (transmission
+    only, weight the Fresnel transmittance), mirrors (reflection) and the ideal thin lens
+    (slope' = slope - h / f along the direction of travel). Weight 0 ends a ray."""
+    import drjit as dr
+    import mitsuba as mi
+    ctx_t, ctx_r = mi.BSDFContext(mode), mi.BSDFContext(mode)
+    ctx_t.type_mask = mi.BSDFFlags.DeltaTransmission
+    ctx_r.type_mask = mi.BSDFFlags.DeltaReflection
+    bsdf = si.bsdf()
+    s2 = mi.Point2f(0.5, 0.5)
+    bs_t, w_t = bsdf.sample(ctx_t, si, 0.5, s2, active)
+    bs_r, w_r = bsdf.sample(ctx_r, si, 0.5, s2, active)
+    glass = mi.has_flag(bsdf.flags(), mi.BSDFFlags.Transmission)
+    wo = si.to_world(dr.select(glass, bs_t.wo, bs_r.wo))
+    w = dr.select(glass, w_t[0], w_r[0])  # Spectrum -> its one (grey) channel
+    sid = dr.reinterpret_array(mi.UInt32, si.shape)
+    is_lens = active & (sid == thin_lens_id)
+    dz = dr.abs(ray_d.z)
+    slope = mi.Vector2f(ray_d.x, ray_d.y) / dz - mi.Vector2f(si.p.x, si.p.y) / focal_length_mm
+    wo = dr.select(is_lens, dr.normalize(mi.Vector3f(slope.x, slope.y, dr.sign(ray_d.z))), wo)
+    w = dr.select(is_lens, 1.0, w)
+    return wo, w
+
+
 class OpticsScene:
     """One camera's optics loaded into Mitsuba (see the module docstring)."""
 
@@ -69,47 +137,12 @@ class OpticsScene:
         import mitsuba as mi
         self.variant = use_variant(variant)
         self.optics = optics
-        self._dir = tempfile.mkdtemp(prefix="bcam-optics-")
+        folder = tempfile.mkdtemp(prefix="bcam-optics-")
         try:
-            self.scene, self._ids = self._load(mi)
+            self.scene = mi.load_dict(optics_scene_dict(optics, folder))
         finally:
-            shutil.rmtree(self._dir, ignore_errors=True)
-
-    def _load(self, mi):
-        op = self.optics
-        glass_index = {"filter_front": op.filter and op.filter["index"],
-                       "filter_back": op.filter and op.filter["index"],
-                       "lens_front": op.lens["index"], "lens_back": op.lens["index"]}
-        d = {"type": "scene"}
-        for name, mesh in optics_meshes(op).items():
-            path = os.path.join(self._dir, name + ".ply")
-            write_ply(mesh, path)
-            if name.startswith("mirror"):
-                bsdf = {"type": "conductor", "material": "none"}
-            elif name.startswith("stop"):
-                bsdf = {"type": "diffuse", "reflectance": {"type": "spectrum", "value": 0.0}}
-            else:
-                bsdf = {"type": "dielectric", "int_ior": float(glass_index[name]),
-                        "ext_ior": 1.0}
-            d[name] = {"type": "ply", "filename": path, "bsdf": bsdf, "id": name}
-        T = mi.ScalarTransform4f
-        if op.lens["kind"] == "thin":
-            r = op.lens["clear_radius_mm"]
-            d["thin_lens"] = {"type": "disk", "id": "thin_lens",
-                              "to_world": T().scale([r, r, 1.0])}
-        w, h = (s / 1000.0 + 2.0 for s in op.sensor.size_um)
-        ex = np.cross(op.ccd_normal, [1.0, 0.0, 0.0])
-        d["ccd"] = {"type": "rectangle", "id": "ccd",
-                    "to_world": T().look_at(origin=op.ccd_centre_mm.tolist(),
-                                            target=(op.ccd_centre_mm + op.ccd_normal).tolist(),
-                                            up=(ex if np.linalg.norm(ex) > 0.1
-                                                else [0.0, 1.0, 0.0]).tolist())
-                    @ T().scale([w / 2 + 1, h / 2 + 1, 1.0])}
-        scene = mi.load_dict(d)
-        import drjit as dr
-        ids = {s.id(): int(np.asarray(dr.reinterpret_array(mi.UInt32, mi.ShapePtr(s)))[0])
-               for s in scene.shapes()}
-        return scene, ids
+            shutil.rmtree(folder, ignore_errors=True)
+        self._ids = shape_ids(self.scene)
 
     def trace(self, rays: dict) -> dict:
         """Trace rays (dict of `source_rays`); returns p_ccd, w, image_um, ok as the
@@ -124,32 +157,18 @@ class OpticsScene:
         active = dr.full(mi.Bool, True, n)
         landed = dr.full(mi.Bool, False, n)
         p_ccd = dr.zeros(mi.Point3f, n)
-        ctx_t = mi.BSDFContext(mi.TransportMode.Importance)
-        ctx_t.type_mask = mi.BSDFFlags.DeltaTransmission
-        ctx_r = mi.BSDFContext(mi.TransportMode.Importance)
-        ctx_r.type_mask = mi.BSDFFlags.DeltaReflection
-        ccd_id, lens_id = self._ids["ccd"], self._ids.get("thin_lens", 2**32 - 1)
+        ccd_id = self._ids["ccd"]
+        lens_id = self._ids.get("thin_lens", 2**32 - 1)
         f = float(self.optics.lens["focal_length_mm"])
         for _ in range(MAX_DEPTH):
             si = self.scene.ray_intersect(ray, active)
             active &= si.is_valid()
-            sid = dr.reinterpret_array(mi.UInt32, si.shape)
-            hit_ccd = active & (sid == ccd_id)
+            hit_ccd = active & (dr.reinterpret_array(mi.UInt32, si.shape) == ccd_id)
             p_ccd = dr.select(hit_ccd, si.p, p_ccd)
             landed |= hit_ccd
             active &= ~hit_ccd
-            bsdf = si.bsdf()
-            s2 = mi.Point2f(0.5, 0.5)
-            bs_t, w_t = bsdf.sample(ctx_t, si, 0.5, s2, active)
-            bs_r, w_r = bsdf.sample(ctx_r, si, 0.5, s2, active)
-            glass = mi.has_flag(bsdf.flags(), mi.BSDFFlags.Transmission)
-            wo = si.to_world(dr.select(glass, bs_t.wo, bs_r.wo))
-            w = dr.select(glass, w_t[0], w_r[0])  # Spectrum -> its one (grey) channel
-            # the ideal thin lens: slope' = slope - h / f, towards -z
-            is_lens = active & (sid == lens_id)
-            slope = mi.Vector2f(ray.d.x, ray.d.y) / -ray.d.z - mi.Vector2f(si.p.x, si.p.y) / f
-            wo = dr.select(is_lens, dr.normalize(mi.Vector3f(slope.x, slope.y, -1.0)), wo)
-            w = dr.select(is_lens, 1.0, w)
+            wo, w = interact(si, ray.d, active, mode=mi.TransportMode.Importance,
+                             thin_lens_id=lens_id, focal_length_mm=f)
             weight = dr.select(active, weight * w, weight)
             active &= weight > 0
             ray = mi.Ray3f(si.p + wo * SPAWN_EPS_MM, wo)

@@ -92,8 +92,8 @@ def trace_reference(optics: Optics, rays: dict) -> dict:
     if lens["kind"] == "thin":
         o, _ = _plane(o, d, np.zeros(3), np.array([0.0, 0.0, 1.0]))
         ok &= np.hypot(o[:, 0], o[:, 1]) <= lens["clear_radius_mm"]
-        slope = d[:, :2] / -d[:, 2:3] - o[:, :2] / lens["focal_length_mm"]
-        d = np.concatenate([slope, -np.ones((len(w), 1))], axis=1)
+        slope = d[:, :2] / np.abs(d[:, 2:3]) - o[:, :2] / lens["focal_length_mm"]
+        d = np.concatenate([slope, np.sign(d[:, 2:3])], axis=1)
         d /= np.linalg.norm(d, axis=1, keepdims=True)
     else:
         h, n = lens["centre_thickness_mm"] / 2, lens["index"]

@@ -28,7 +28,7 @@ from .rays import Hole, RadianceMap, source_rays, uniform_radiance
 from .reference import centroid_um, trace_reference
 from .sensor_model import expose
 
-TRACERS = ("mitsuba", "reference")
+TRACERS = ("mitsuba", "mitsuba-ccd", "reference")  # forward, backward (CCD sensor), numpy
 SOURCES = ("model", "uniform")  # the LED + opal + hole render, or a uniformly lit hole
 ROI_MARGIN_PX = 3
 
@@ -67,9 +67,9 @@ class BenchRenderer:
         self.source_ids = tuple(sb["source_ids"])
         self.p_sources_global = self.apparatus.sources_global(offset_xy_mm=sb["offset_xy_mm"])
         self.hole_radius_mm = sb["hole_small_diameter_mm"] / 2
-        self._scene = None
+        self._scene = self._ccd = None
         self.variant = "numpy-float64"
-        if tracer == "mitsuba":
+        if tracer.startswith("mitsuba"):
             from .mitsuba_optics import OpticsScene
             self._scene = OpticsScene(self.optics, variant=variant)
             self.variant = self._scene.variant
@@ -79,6 +79,21 @@ class BenchRenderer:
             from .source import SourceModel
             self.radiance = SourceModel(bench, variant=variant).radiance_map(
                 spp=source_spp, seed=source_seed)
+        if tracer == "mitsuba-ccd":
+            from .mitsuba_ccd import CCDRenderer
+            probe = self._probe_roi_px()
+            self._ccd = CCDRenderer(self.optics, roi_px=probe, variant=variant,
+                                    sampler="multijitter" if sampler == "sobol" else "independent")
+
+    def _probe_roi_px(self) -> int:
+        """Side (px) of the backward renderer's square region: the largest near spot's
+        extent plus margins, a multiple of 8."""
+        size = 0
+        for sid in self.source_ids:
+            out = self.trace(self.hole(0, "near", sid), n_rays=4096, seed=1)
+            ij = out["image_um"][out["ok"]] / self.optics.sensor.pitch_um
+            size = max(size, float(np.ptp(ij, axis=0).max()))
+        return int(8 * np.ceil((size + 2 * ROI_MARGIN_PX + 4) / 8))
 
     def hole(self, orientation_deg: int, range_name: str, source_id: int, *,
              shift_global_mm=(0.0, 0.0, 0.0)) -> Hole:
@@ -122,19 +137,43 @@ class BenchRenderer:
              shift_global_mm=(0.0, 0.0, 0.0)) -> SpotRender:
         """Trace one source; with pixels, bin its light over a region of interest."""
         hole = self.hole(orientation_deg, range_name, source_id, shift_global_mm=shift_global_mm)
-        out = self.trace(hole, n_rays=n_rays, seed=seed, radiance=radiance)
-        c = centroid_um(out)
-        roi, e = ((0, 0, 0, 0), np.zeros((0, 0)))
-        if pixels:
-            roi, e = self._bin(out)
+        if self._ccd is not None:
+            c, roi, e = self._backward(hole, n_rays, seed, radiance)
+            flux = float(e.sum()) * (self.optics.sensor.pitch_um * 1e-3) ** 2
+        else:
+            out = self.trace(hole, n_rays=n_rays, seed=seed, radiance=radiance)
+            c, flux = centroid_um(out), float(out["w"].sum())
+            roi, e = ((0, 0, 0, 0), np.zeros((0, 0)))
+            if pixels:
+                roi, e = self._bin(out)
         p_mount = self.optics.lens_mount_mm + hole.centre
         truth = {"p_source_global_mm": (self.apparatus.T_global_mount(
                      ORIENTATIONS_DEG.index(orientation_deg)).apply(p_mount)).tolist(),
                  "p_source_mount_mm": p_mount.tolist(),
                  "bearing_from_lens_centre_mount": (hole.centre / np.linalg.norm(hole.centre)
                                                     ).tolist()}
-        return SpotRender(source_id, orientation_deg, range_name, c, float(out["w"].sum()),
-                          n_rays, seed, roi, e, truth)
+        return SpotRender(source_id, orientation_deg, range_name, c, flux, n_rays, seed, roi, e,
+                          truth)
+
+    def _backward(self, hole, n_rays, seed, radiance):
+        """The CCD sensor's render: roi placed on a 4096-ray forward probe, spp =
+        n_rays / roi pixels, rounded to a power of 4 (multijitter's
+        counts are squares); the centroid is the irradiance-weighted pixel centroid."""
+        probe = centroid_um(self.trace(hole, n_rays=4096, seed=seed, radiance=radiance))
+        roi = self._ccd.roi_at(probe)
+        spp = 4 ** max(0, int(round(np.log(max(n_rays / self._ccd.roi_px ** 2, 1)) / np.log(4))))
+        e = self._ccd.render(hole, radiance or self.radiance, roi=roi, spp=spp, seed=seed)
+        if e.sum() <= 0:
+            raise RuntimeError("the backward render holds no light: is the source in view?")
+        edge = max(e[0].max(), e[-1].max(), e[:, 0].max(), e[:, -1].max())
+        if edge > 1e-3 * e.max():
+            raise RuntimeError(f"light reaches the edge of the {self._ccd.roi_px} px region "
+                               "of interest: the spot is larger than the probe found")
+        t, l, b, r = roi
+        jj, ii = np.mgrid[t:b + 1, l:r + 1]
+        c = np.array([((ii + 0.5) * e).sum(), ((jj + 0.5) * e).sum()]) / e.sum() \
+            * self.optics.sensor.pitch_um
+        return c, roi, e
 
     def rays_for_spp(self, orientation_deg: int, range_name: str, source_id: int,
                      spp: int) -> int:

@@ -155,3 +155,14 @@ def test_gradient_radiance_map_moves_the_spot_as_predicted(mitsuba_variant):
     expected = cam.image_of(mount_point(R, 90, "near", 6, (0.0, dy, 0.0))) - \
         cam.image_of(mount_point(R, 90, "near", 6))
     assert np.linalg.norm((grad - base) - expected) < 0.03 * np.linalg.norm(expected)
+
+
+def test_backward_ccd_sensor_matches_the_exact_constants_and_the_forward_flux(mitsuba_variant):
+    R = renderer(ideal_bench(), source="uniform", tracer="mitsuba-ccd")
+    cam = R.optics.ideal_camera()
+    exact = cam.image_of(mount_point(R, 90, "far", 8))
+    spots = [R.spot(90, "far", 8, n_rays=2 ** 16 * 4, seed=s) for s in range(1, 5)]
+    ok, err, sig = within_noise([s.centroid_um for s in spots], exact)
+    assert ok and np.all(sig < 0.3), (err, sig)
+    fwd = R.trace(R.hole(90, "far", 8), n_rays=2 ** 15, seed=1)
+    assert abs(np.mean([s.flux for s in spots]) / fwd["w"].sum() - 1) < 5e-3

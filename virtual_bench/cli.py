@@ -237,7 +237,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--spp", type=int, default=64,
                    help="rays per pixel of each spot's region of interest (default 64)")
     r.add_argument("--seed", type=int, default=1)
-    r.add_argument("--tracer", choices=("mitsuba", "reference"), default="mitsuba")
+    r.add_argument("--tracer", choices=("mitsuba", "mitsuba-ccd", "reference"), default="mitsuba",
+                   help="forward light tracing (default), the backward CCD sensor, or numpy")
     r.add_argument("--source", choices=("model", "uniform"), default="model",
                    help="the LED/opal/hole render (model) or a uniformly lit hole")
     r.add_argument("--out", required=True)
