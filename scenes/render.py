@@ -212,13 +212,21 @@ class BenchRenderer:
         for s in spots:
             t, l, b, r = s.roi
             full[t:b + 1, l:r + 1] += s.electrons
-        rng = np.random.default_rng([seed, 1])
-        counts, info = expose(full, self.bench["exposure"], rng=rng)
+        exp = self.bench["exposure"]
+        counts, info = expose(full, exp, rng=np.random.default_rng([seed, 1]))
+        # the same exposure (same noise draws) through a 16-bit ADC of the same range
+        top = 2 ** exp["bits"] - 1
+        twin = dict(exp, bits=16, gain_electrons_per_count=exp["gain_electrons_per_count"]
+                    * top / 65535, dark_counts=exp["dark_counts"] * 65535 / top)
+        counts16, _ = expose(full, twin, rng=np.random.default_rng([seed, 1]))
         bounds = (min(s.roi[0] for s in spots), min(s.roi[1] for s in spots),
                   max(s.roi[2] for s in spots), max(s.roi[3] for s in spots))
         meta = self.sidecar(orientation_deg, range_name, spots, n_rays=n_rays, seed=seed)
         meta["exposure"] = info
+        meta["png16"] = {"gain_electrons_per_count": twin["gain_electrons_per_count"],
+                         "dark_counts": twin["dark_counts"]}
         img = Image(counts, pitch_um=sensor.pitch_um, bounds=bounds, metadata=meta,
+                    pixels16=counts16,
                     name=f"o{orientation_deg:03d}_{range_name}_s{'-'.join(map(str, ids))}")
         return img, spots
 

@@ -75,7 +75,12 @@ def test_render_command_writes_images_sidecars_and_truth(tmp_path, capsys, mitsu
     (spot,), = json.loads(capsys.readouterr().out)
     assert np.hypot(spot["x_um"] - t6["centroid_reference_um"][0],
                     spot["y_um"] - t6["centroid_reference_um"][1]) < 2.0
-    assert read_image(out / "o090_near_s6.png").pixels.shape == (244, 344)
+    png, daq = read_image(out / "o090_near_s6.png"), read_image(out / "o090_near_s6.daq")
+    assert png.pixels.shape == (244, 344) and png.pixels.dtype == np.uint16
+    # the PNG is the same exposure through a 16-bit ADC of the same range: 257 x the counts
+    t, l, b, r = daq.bounds
+    ratio = png.pixels[t:b + 1, l:r + 1].astype(float) / 257 - daq.pixels[t:b + 1, l:r + 1]
+    assert np.abs(ratio).max() <= 0.5 + 1e-9
 
 
 def test_render_command_rejects_bad_input(tmp_path, capsys):

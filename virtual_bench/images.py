@@ -33,6 +33,9 @@ class Image:
     results: str = ""
     metadata: dict = field(default_factory=dict)
     name: str = "image"
+    #: (rows, columns) uint16: the same exposure digitised at 16 bits, when a camera (the
+    #: simulated one) has it; `write_png` writes it instead of the pixels.
+    pixels16: np.ndarray | None = None
 
     def __post_init__(self):
         p = np.asarray(self.pixels)
@@ -141,12 +144,13 @@ def write_daq(image: Image, path: str | os.PathLike) -> None:
 
 
 def write_png(image: Image, path: str | os.PathLike) -> None:
-    """Write an image as 8- or 16-bit greyscale PNG, atomically."""
+    """Write an image as 8- or 16-bit greyscale PNG, atomically (its 16-bit twin
+    `pixels16` when it has one)."""
     import io
 
     from PIL import Image as PILImage
     buf = io.BytesIO()
-    p = image.pixels
+    p = image.pixels if image.pixels16 is None else image.pixels16
     im = PILImage.fromarray(p) if p.dtype == np.uint8 else \
         PILImage.fromarray(p.astype(np.uint16))
     im.save(buf, format="PNG")
