@@ -25,7 +25,9 @@ class CameraAdapter(abc.ABC):
 
     @abc.abstractmethod
     def take_image(self, *, orientation_deg: int, range_name: str,
-                   source_ids: Sequence[int]) -> Image:
+                   source_ids: Sequence[int], stage_mm=(0.0, 0.0)) -> Image:
         """One image with source_ids lit, the camera in roll-cage orientation
-        orientation_deg and the block at range_name ("near" or "far"). The Image's
-        metadata holds whatever the camera knows about how it was taken."""
+        orientation_deg and the block at range_name ("near" or "far"); stage_mm is where
+        the operator has moved the source's micrometer stage (global x, y mm; the source
+        block calibration). The Image's metadata holds whatever the camera knows about
+        how it was taken."""

@@ -39,22 +39,27 @@ class SimulatedCamera(CameraAdapter):
                 "variant": self.renderer.variant, "seed": self.seed, "spp": self.spp,
                 "bench": self.bench["name"] if "name" in self.bench.data else None}
 
-    def image_seed(self, orientation_deg: int, range_name: str, source_ids, repeat: int) -> int:
+    def image_seed(self, orientation_deg: int, range_name: str, source_ids, repeat: int,
+                   stage_mm=(0.0, 0.0)) -> int:
         """The seed of one image: a function of the camera's seed and the image's pose."""
         ss = np.random.SeedSequence([self.seed, int(orientation_deg),
                                      RANGE_NAMES.index(range_name), *map(int, source_ids),
-                                     int(repeat)])
+                                     int(repeat), *(int(round(v * 1e4)) & 0xFFFFFFFF
+                                                    for v in stage_mm)])
         return int(ss.generate_state(1)[0] & 0x7FFFFFFF)
 
     def take_image(self, *, orientation_deg: int, range_name: str,
-                   source_ids: Sequence[int]) -> Image:
+                   source_ids: Sequence[int], stage_mm=(0.0, 0.0)) -> Image:
         ids = tuple(int(i) for i in source_ids)
-        key = (orientation_deg, range_name, ids)
+        stage = tuple(float(v) for v in stage_mm)
+        key = (orientation_deg, range_name, ids, stage)
         repeat = self._taken[key]
-        seed = self.image_seed(orientation_deg, range_name, ids, repeat)
+        seed = self.image_seed(orientation_deg, range_name, ids, repeat, stage)
         n = self.n_rays or max(self.renderer.rays_for_spp(orientation_deg, range_name, i,
                                                           self.spp) for i in ids)
-        img, _ = self.renderer.image(orientation_deg, range_name, ids, n_rays=n, seed=seed)
+        img, _ = self.renderer.image(orientation_deg, range_name, ids, n_rays=n, seed=seed,
+                                     shift_global_mm=(*stage, 0.0))
         self._taken[key] += 1
-        img.metadata.update({"camera": self.describe(), "repeat": repeat, "spp": self.spp})
+        img.metadata.update({"camera": self.describe(), "repeat": repeat, "spp": self.spp,
+                             "stage_mm": list(stage)})
         return img

@@ -55,14 +55,14 @@ class BenchRenderer:
 
     def __init__(self, bench: Bench, *, tracer: str = "mitsuba", variant: str | None = None,
                  source: str = "model", source_spp: int = 256, source_seed: int = 0,
-                 sampler: str = "sobol"):
+                 sampler: str = "sobol", apparatus=None):
         if tracer not in TRACERS:
             raise ValueError(f"tracer {tracer!r}: expected one of {', '.join(TRACERS)}")
         if source not in SOURCES:
             raise ValueError(f"source {source!r}: expected one of {', '.join(SOURCES)}")
         self.bench, self.tracer, self.sampler = bench, tracer, sampler
         self.optics = Optics.from_bench(bench)
-        self.apparatus = bench.apparatus()
+        self.apparatus = apparatus if apparatus is not None else bench.apparatus()
         sb = bench["source_block"]
         self.source_ids = tuple(sb["source_ids"])
         self.p_sources_global = self.apparatus.sources_global(offset_xy_mm=sb["offset_xy_mm"])
@@ -137,6 +137,15 @@ class BenchRenderer:
              shift_global_mm=(0.0, 0.0, 0.0)) -> SpotRender:
         """Trace one source; with pixels, bin its light over a region of interest."""
         hole = self.hole(orientation_deg, range_name, source_id, shift_global_mm=shift_global_mm)
+        sp = self.spot_of_hole(hole, n_rays=n_rays, seed=seed, radiance=radiance, pixels=pixels)
+        sp.source_id, sp.orientation_deg, sp.range_name = source_id, orientation_deg, range_name
+        T = self.apparatus.T_global_mount(ORIENTATIONS_DEG.index(orientation_deg))
+        sp.truth["p_source_global_mm"] = T.apply(np.array(sp.truth["p_source_mount_mm"])).tolist()
+        return sp
+
+    def spot_of_hole(self, hole: Hole, *, n_rays: int, seed: int,
+                     radiance: RadianceMap | None = None, pixels: bool = True) -> SpotRender:
+        """Trace a source at any hole (optics frame), e.g. on a Freiburg station."""
         if self._ccd is not None:
             c, roi, e = self._backward(hole, n_rays, seed, radiance)
             flux = float(e.sum()) * (self.optics.sensor.pitch_um * 1e-3) ** 2
@@ -147,13 +156,10 @@ class BenchRenderer:
             if pixels:
                 roi, e = self._bin(out)
         p_mount = self.optics.lens_mount_mm + hole.centre
-        truth = {"p_source_global_mm": (self.apparatus.T_global_mount(
-                     ORIENTATIONS_DEG.index(orientation_deg)).apply(p_mount)).tolist(),
-                 "p_source_mount_mm": p_mount.tolist(),
+        truth = {"p_source_mount_mm": p_mount.tolist(),
                  "bearing_from_lens_centre_mount": (hole.centre / np.linalg.norm(hole.centre)
                                                     ).tolist()}
-        return SpotRender(source_id, orientation_deg, range_name, c, flux, n_rays, seed, roi, e,
-                          truth)
+        return SpotRender(0, 0, "", c, flux, n_rays, seed, roi, e, truth)
 
     def _backward(self, hole, n_rays, seed, radiance):
         """The CCD sensor's render: roi placed on a 4096-ray forward probe, spp =
@@ -198,7 +204,8 @@ class BenchRenderer:
         return (int(top), int(left), int(bottom), int(right)), e
 
     def image(self, orientation_deg: int, range_name: str, source_ids, *, n_rays: int,
-              seed: int, radiance: RadianceMap | None = None) -> tuple[Image, list]:
+              seed: int, radiance: RadianceMap | None = None,
+              shift_global_mm=(0.0, 0.0, 0.0)) -> tuple[Image, list]:
         """The counts image with source_ids lit, and the SpotRender of each source.
 
         The seed draws every source's rays (seed + its index) and the sensor noise."""
@@ -206,7 +213,8 @@ class BenchRenderer:
         if not ids:
             raise ValueError("no source is lit: expected one or more source ids")
         spots = [self.spot(orientation_deg, range_name, sid, n_rays=n_rays, seed=seed + 7919 * i,
-                           radiance=radiance) for i, sid in enumerate(ids)]
+                           radiance=radiance, shift_global_mm=shift_global_mm)
+                 for i, sid in enumerate(ids)]
         sensor = self.optics.sensor
         full = np.zeros((sensor.rows, sensor.columns))
         for s in spots:
