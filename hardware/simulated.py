@@ -24,12 +24,17 @@ class SimulatedCamera(CameraAdapter):
     """A virtual BCAM on the virtual bench (see the module docstring).
 
     spp: rays per pixel of each spot's region of interest (n_rays, when given, fixes the
-    rays per source instead). tracer, source: as for scenes.render.BenchRenderer."""
+    rays per source instead). tracer, source: as for scenes.render.BenchRenderer.
+    apparatus: where the camera truly sits in each mount (default: the bench's);
+    stage_scale: the micrometer stage's true travel per nominal mm (its scale error)."""
 
     def __init__(self, bench: Bench, *, seed: int, spp: int = 64, n_rays: int | None = None,
-                 tracer: str = "mitsuba", source: str = "model", variant: str | None = None):
+                 tracer: str = "mitsuba", source: str = "model", variant: str | None = None,
+                 apparatus=None, stage_scale: float = 1.0):
         self.bench, self.seed, self.spp, self.n_rays = bench, int(seed), int(spp), n_rays
-        self.renderer = BenchRenderer(bench, tracer=tracer, variant=variant, source=source)
+        self.stage_scale = float(stage_scale)  # true stage travel per nominal mm
+        self.renderer = BenchRenderer(bench, tracer=tracer, variant=variant, source=source,
+                                      apparatus=apparatus)
         self._taken: Counter = Counter()
 
     def describe(self) -> dict:
@@ -58,7 +63,7 @@ class SimulatedCamera(CameraAdapter):
         n = self.n_rays or max(self.renderer.rays_for_spp(orientation_deg, range_name, i,
                                                           self.spp) for i in ids)
         img, _ = self.renderer.image(orientation_deg, range_name, ids, n_rays=n, seed=seed,
-                                     shift_global_mm=(*stage, 0.0))
+                                     shift_global_mm=(*(np.array(stage) * self.stage_scale), 0.0))
         self._taken[key] += 1
         img.metadata.update({"camera": self.describe(), "repeat": repeat, "spp": self.spp,
                              "stage_mm": list(stage)})

@@ -77,7 +77,8 @@ def _mirror(o, d, m):
 
 def trace_reference(optics: Optics, rays: dict) -> dict:
     """Trace rays (see module docstring). Returns p_ccd (N, 3) optics mm, w (N,) flux that
-    arrives, image_um (N, 2), ok (N,) bool; rays that miss have ok False and w 0."""
+    arrives, image_um (N, 2), ok (N,) bool (rays that miss have ok False and w 0), and
+    p_stop (N, 3), where each ray crosses the stop's plane (clipped or not)."""
     o, d, w = rays["o"].copy(), rays["d"].copy(), rays["w"].copy()
     ok = np.ones(len(w), bool)
     f = optics.filter
@@ -106,6 +107,7 @@ def trace_reference(optics: Optics, rays: dict) -> dict:
             d, T, good = _refract(d, nrm, e1, e2)
             w, ok = w * T, ok & good
     o, _ = _plane(o, d, np.array([0.0, 0.0, optics.stop_z_mm]), np.array([0.0, 0.0, 1.0]))
+    p_stop = o.copy()
     ok &= np.hypot(o[:, 0] - optics.stop_centre_mm[0],
                    o[:, 1] - optics.stop_centre_mm[1]) <= optics.stop_radius_mm
     for m in optics.mirrors:
@@ -115,7 +117,7 @@ def trace_reference(optics: Optics, rays: dict) -> dict:
     o, _ = _plane(o, d, optics.ccd_centre_mm, optics.ccd_normal)
     img = optics.image_um(o)
     ok &= optics.sensor.contains_um(img)
-    return {"p_ccd": o, "w": np.where(ok, w, 0.0), "image_um": img, "ok": ok}
+    return {"p_ccd": o, "w": np.where(ok, w, 0.0), "image_um": img, "ok": ok, "p_stop": p_stop}
 
 
 def centroid_um(result: dict) -> np.ndarray:

@@ -87,7 +87,7 @@ def test_image_and_bearing_agree_with_the_library(capsys, tmp_path, calfile):
     (["image", "P1 1 2 3", "1", "2", "3"], "fields"),
     (["image", "P1 0 0 0 0 0 1 100 0", "a", "2", "3"], "X is 'a'"),
     (["bearing", "P1 0 0 0 0 0 1 100 0", "1", "nan"], "finite"),
-    (["calibrate", "--camera-id", "99", "--out", "{out}"], "unknown camera"),
+    (["calibrate-model", "--camera-id", "99", "--out", "{out}"], "unknown camera"),
 ])
 def test_bad_input_exits_2_with_one_line(capsys, tmp_path, calfile, argv, needle):
     argv = [a.replace("{cal}", str(calfile[0])).replace("{out}", str(tmp_path / "o")) for a in argv]
@@ -98,9 +98,9 @@ def test_bad_input_exits_2_with_one_line(capsys, tmp_path, calfile, argv, needle
     assert sorted(os.listdir(tmp_path)) == before  # nothing written
 
 
-def test_calibrate_writes_a_session(capsys, tmp_path):
+def test_calibrate_model_writes_a_session(capsys, tmp_path):
     out_dir = tmp_path / "s"
-    code, out, _ = run(capsys, "calibrate", "--out", out_dir, "--seed", 3, "--json")
+    code, out, _ = run(capsys, "calibrate-model", "--out", out_dir, "--seed", 3, "--json")
     js = json.loads(out)
     assert code == 0 and js["seed"] == 3
     for f in ("calibration.txt", "truth.json", "analytic.json", "global.json", "joint.json",

@@ -1,6 +1,6 @@
 """`bcam-lab`: thin command-line wrappers over the library.
 
-Commands: fit, compare, image, bearing, spots, render, calibrate. Bad input exits with code 2 and one
+Commands: fit, compare, image, bearing, spots, render, calibrate, calibrate-model. Bad input exits with code 2 and one
 line on stderr, and writes nothing. Heavy imports (scipy, the solvers) happen inside the
 commands that need them, so `image` and `bearing` answer fast.
 """
@@ -114,6 +114,33 @@ def cmd_compare(a) -> int:
 
 
 def cmd_calibrate(a) -> int:
+    from .bench import BenchError, default_bench, load_bench
+    from .calibration_job import job_json, run_job
+    from .session import SessionError
+    try:
+        bench = load_bench(a.bench) if a.bench else default_bench()
+    except BenchError as e:
+        raise UsageError(str(e)) from None
+    if a.spp < 1:
+        raise UsageError(f"--spp must be >= 1, got {a.spp}")
+    from tqdm import tqdm
+    bar = tqdm(desc="images", unit="img", disable=a.json or not sys.stderr.isatty())
+    try:
+        job = run_job(bench, out_dir=a.out, seed=a.seed, resume=a.resume, budget=not a.quick,
+                      repeat=not a.quick, spp=a.spp, progress=lambda shot: bar.update(1))
+    except SessionError as e:
+        raise UsageError(str(e)) from None
+    finally:
+        bar.close()
+    if a.json:
+        print(json.dumps(job_json(job)))
+    else:
+        print(open(os.path.join(a.out, "report.md")).read())
+        print(f"written to {a.out} (report.md, constants.json, calibration.txt, images/)")
+    return 0
+
+
+def cmd_calibrate_model(a) -> int:
     from .model_calibration import run_model_calibration, summary_text
     summary = run_model_calibration(a.out, seed=a.seed, camera_id=a.camera_id,
                                     spot_sigma_um=a.spot_sigma_um)
@@ -244,13 +271,24 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", required=True)
     r.add_argument("--json", action="store_true")
     r.set_defaults(run=cmd_render)
-    k = sub.add_parser("calibrate", help="virtual calibration on the default bench")
-    k.add_argument("--out", default="runs/default")
+    v = sub.add_parser("calibrate", help="the virtual calibration: the note's procedure on "
+                       "rendered images, Freiburg tests, report")
+    v.add_argument("--bench", help="bench description (TOML); default: the note's bench")
+    v.add_argument("--out", default="runs/default")
+    v.add_argument("--seed", type=int, default=1)
+    v.add_argument("--resume", action="store_true", help="go on with the session in --out")
+    v.add_argument("--spp", type=int, default=16, help="rays per pixel of each spot region")
+    v.add_argument("--quick", action="store_true",
+                   help="the calibration and its Freiburg tests only (no repeat, no budget)")
+    v.add_argument("--json", action="store_true")
+    v.set_defaults(run=cmd_calibrate)
+    k = sub.add_parser("calibrate-model", help="a calibration from model spots (no rendering)")
+    k.add_argument("--out", default="runs/model")
     k.add_argument("--seed", type=int, default=1)
     k.add_argument("--camera-id", default="41", help="a camera of the note's Table 5")
     k.add_argument("--spot-sigma-um", type=float, default=0.3)
     k.add_argument("--json", action="store_true")
-    k.set_defaults(run=cmd_calibrate)
+    k.set_defaults(run=cmd_calibrate_model)
     return p
 
 

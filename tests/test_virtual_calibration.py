@@ -1,0 +1,109 @@
+"""The virtual calibration end to end (small: low rays per pixel), resume, bad sessions."""
+import json
+import os
+
+import numpy as np
+import pytest
+
+from conftest import ideal_bench
+from virtual_bench import procedure
+from virtual_bench.session import Session, SessionError
+from virtual_bench.virtual_calibration import ErrorSources, run_calibration
+
+SPP = 4
+
+
+def constants(js):
+    return np.array([*js["pivot_mm"], *js["axis_mrad"], js["ccd_to_pivot_mm"],
+                     js["ccd_rotation_mrad"], *js["distortion"]])
+
+
+def test_spot_noise_only_recovers_the_exact_constants_within_their_sigma(tmp_path,
+                                                                         mitsuba_variant):
+    r = run_calibration(ideal_bench(), out_dir=str(tmp_path / "s"), seed=5, spp=SPP,
+                        errors=ErrorSources.only("spot_noise"))
+    truth = constants(r["truth"]["camera"])
+    for m in ("analytic", "global", "joint"):
+        js = r["methods"][m]
+        z = (constants(js) - truth) / constants(js["sigma"])
+        assert np.all(np.abs(z) < 4), (m, z)
+    for name, d in r["freiburg"].items():
+        p = d["predicted_joint"]
+        assert d["joint"]["sagitta_rms_urad"] < 3 * p["sagitta_rms_urad"], (name, d["joint"], p)
+        assert d["joint"]["absolute_rms_urad"] < 3 * p["absolute_rms_urad"], (name, d["joint"], p)
+        assert d["joint"]["n_sagittas"] >= 8
+    assert 0 < r["rotation_bias_sigma_mrad"] < 0.5  # the granite bar measured something
+
+
+class Interrupt(Exception):
+    pass
+
+
+def test_resume_loses_nothing_and_repeats_nothing(tmp_path, mitsuba_variant):
+    out = str(tmp_path / "s")
+    bench = ideal_bench()
+    seen = []
+
+    def stop_after_ten(shot):
+        seen.append(shot.name)
+        if len(seen) == 10:
+            raise Interrupt
+    with pytest.raises(Interrupt):
+        run_calibration(bench, out_dir=out, seed=2, spp=SPP, freiburg=False,
+                        errors=ErrorSources.only(None), progress=stop_after_ten)
+    first = {n: os.stat(os.path.join(out, "images", n + ".json")).st_mtime_ns for n in seen}
+    with pytest.raises(SessionError, match="--resume"):
+        run_calibration(bench, out_dir=out, seed=2, spp=SPP, freiburg=False,
+                        errors=ErrorSources.only(None))
+    r = run_calibration(bench, out_dir=out, seed=2, spp=SPP, freiburg=False, resume=True,
+                        errors=ErrorSources.only(None))
+    plan = procedure.acquisition_plan()
+    assert r["images_taken"] == len(plan) - 10  # the ten taken before are not taken again
+    assert all(os.stat(os.path.join(out, "images", n + ".json")).st_mtime_ns == t
+               for n, t in first.items())
+    with pytest.raises(SessionError, match="another seed"):
+        run_calibration(bench, out_dir=out, seed=3, spp=SPP, resume=True,
+                        errors=ErrorSources.only(None))
+
+
+def test_corrupt_or_missing_image_is_named(tmp_path, mitsuba_variant):
+    from hardware.simulated import SimulatedCamera
+    s = Session.open(str(tmp_path / "s"), {"seed": 1}, resume=False)
+    plan = procedure.acquisition_plan()[:3]
+    procedure.acquire(SimulatedCamera(ideal_bench(), seed=1, spp=1, source="uniform"), s, plan)
+    daq = os.path.join(s.images, plan[1].name + ".daq")
+    with open(daq, "r+b") as f:
+        f.truncate(500)
+    with pytest.raises(SessionError, match=plan[1].name + ".daq"):
+        procedure.measure(s, plan)
+    os.remove(daq)
+    with pytest.raises(SessionError, match=plan[1].name):
+        procedure.measure(s, plan)
+    with open(os.path.join(s.images, plan[2].name + ".json"), "w") as f:
+        f.write("{not json")
+    with pytest.raises(SessionError, match="corrupt sidecar"):
+        s.load(plan[2].name)
+
+
+def test_calibrate_command_json(tmp_path, capsys, mitsuba_variant):
+    from virtual_bench.cli import main
+    bench = tmp_path / "ideal.toml"
+    bench.write_text('[camera.lens]\nkind = "thin"\n[camera.filter]\npresent = false\n'
+                     '[camera.mirror1]\nsag_cylindrical_waves = 0.0\n')
+    out = tmp_path / "run"
+    assert main(["calibrate", "--bench", str(bench), "--out", str(out), "--seed", "4",
+                 "--spp", str(SPP), "--quick", "--json"]) == 0
+    js = json.loads(capsys.readouterr().out)
+    for m in ("analytic", "global", "joint"):
+        e = js["methods"][m]
+        for key in ("freiburg_4m", "freiburg_16m"):
+            assert set(e[key]) == {"sagitta_rms_urad", "absolute_rms_urad"}
+            assert 0 < e[key]["sagitta_rms_urad"] < 100
+        assert e["truth"]["camera"] is not None and "F" not in e["constants"]
+    for f in ("report.md", "constants.json", "calibration.txt", "cameras.txt", "bench.json",
+              "session.json", "figures/residuals.png", "figures/constants.png"):
+        assert (out / f).is_file(), f
+    # the session's database file is the field's format: bcam-lab fit reads it
+    assert main(["fit", str(out / "calibration.txt"), "--json"]) == 0
+    fit = json.loads(capsys.readouterr().out)
+    assert np.isclose(fit["ccd_to_pivot_mm"], js["methods"]["joint"]["constants"]["ccd_to_pivot_mm"])

@@ -1,0 +1,132 @@
+"""Accuracy tests like Freiburg's (note 5.2), on a calibrated virtual camera.
+
+Order of calls: `freiburg_setups()` -> the two setups (sources placed in the camera's
+mount frame, relative to its true pivot); `observe(renderer, setup, ...)` renders every
+source of a setup and measures its spot; `evaluate(camera, obs, truth_pivot)` -> the
+sagitta angles (between a nearer and a farther source) and absolute bearings of the
+calibrated camera against the truth: the directions from the true pivot (the entrance
+pupil, from the geometry) to the true light centroids. `predicted(camera, covariance,
+obs, spot_sigma_um)` propagates the constants' covariance and the spot noise into the
+RMS figures these tests should show.
+
+4.4 m setup: middle station at 2.2 m in 3 positions, its source turned on a 6 mm circle
+in 12 steps (36 sagittas, the note had 34), far station at 4.4 m. 16 m setup: stations at
+4.15, 6.55 and 16.34 m, each source at 4 transverse positions; sagittas between the two
+nearer stations and the far one.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .camera import Camera
+
+SETUP_NAMES = ("freiburg_4m", "freiburg_16m")
+
+
+def freiburg_setups() -> dict:
+    """{name: list of (near (3,), far (3,)) source pairs, mount mm relative to the pivot}."""
+    pairs4 = []
+    for cx, cy in ((0.0, 0.0), (3.0, -2.0), (-4.0, 3.0)):
+        for k in range(12):
+            a = np.radians(30 * k)
+            near = np.array([cx + 6 * np.cos(a), cy + 6 * np.sin(a), 2200.0])
+            pairs4.append((near, np.array([1.0, -1.0, 4400.0])))
+    pairs16 = []
+    for k in range(4):
+        off = np.array([8 * np.cos(np.pi * k / 2), 8 * np.sin(np.pi * k / 2)])
+        far = np.array([*(0.5 * off + [2.0, 1.0]), 16340.0])
+        for z in (4150.0, 6550.0):
+            pairs16.append((np.array([*off, z]), far))
+    return {"freiburg_4m": pairs4, "freiburg_16m": pairs16}
+
+
+def observe(renderer, pairs, *, pivot_mount_mm, n_rays: int, seed: int, noisy: bool,
+            light_offset_mm=(0.0, 0.0)) -> dict:
+    """Render each distinct source of pairs; {"points": (n, 3) mount mm of the true light
+    centroids, "spots": (n, 2) um, "pairs": (m, 2) indices}. noisy: the field's analysis
+    of the exposed image; otherwise the noise-free fast centroid."""
+    from scenes.rays import Hole
+    from .spots import find_spots
+    from .images import Image
+    pts, index = [], {}
+    pair_idx = []
+    for near, far in pairs:
+        row = []
+        for p in (near, far):
+            key = tuple(np.round(p, 6))
+            if key not in index:
+                index[key] = len(pts)
+                pts.append(np.asarray(p, float))
+            row.append(index[key])
+        pair_idx.append(row)
+    spots = np.zeros((len(pts), 2))
+    R_mount_block = np.diag([1.0, 1.0, -1.0])  # face towards the camera, block x, y = mount's
+    for i, p in enumerate(pts):
+        hole_mount = np.asarray(pivot_mount_mm) + p
+        hole = Hole.for_source(renderer.optics, hole_mount, R_mount_block,
+                               renderer.hole_radius_mm)
+        sp = renderer.spot_of_hole(hole, n_rays=n_rays, seed=seed + i, pixels=noisy)
+        if noisy:
+            full = np.zeros((renderer.optics.sensor.rows, renderer.optics.sensor.columns))
+            t, l, b, r = sp.roi
+            full[t:b + 1, l:r + 1] = sp.electrons
+            from scenes.sensor_model import expose
+            counts, _ = expose(full, renderer.bench["exposure"],
+                               rng=np.random.default_rng([seed, i, 2]))
+            a = find_spots(Image(counts, pitch_um=renderer.optics.sensor.pitch_um,
+                                 bounds=sp.roi), "10 #")
+            spots[i] = [a.spots[0].x_um, a.spots[0].y_um]
+        else:
+            spots[i] = sp.centroid_um
+    light = np.array([*light_offset_mm, 0.0])
+    return {"points": np.asarray(pivot_mount_mm) + np.array(pts) + light, "spots": spots,
+            "pairs": np.array(pair_idx)}
+
+
+def _angles(camera: Camera, spots_um: np.ndarray) -> np.ndarray:
+    """Bearing directions as (n, 2) angles (rad): x/z and y/z of the unit direction."""
+    _, d = camera.bearing(spots_um)
+    return d[:, :2] / d[:, 2:3]
+
+
+def evaluate(camera: Camera, obs: dict, truth_pivot_mm) -> dict:
+    """Sagitta and absolute bearing errors (urad) of camera against the truth."""
+    meas = _angles(camera, obs["spots"])
+    v = obs["points"] - np.asarray(truth_pivot_mm)
+    true = v[:, :2] / v[:, 2:3]
+    i, j = obs["pairs"][:, 0], obs["pairs"][:, 1]
+    sag_err = (meas[i] - meas[j]) - (true[i] - true[j])  # (m, 2) rad
+    abs_err = meas - true
+    return {"sagitta_rms_urad": float(np.sqrt(np.mean(sag_err ** 2)) * 1e6),
+            "absolute_rms_urad": float(np.sqrt(np.mean(abs_err ** 2)) * 1e6),
+            "n_sagittas": int(len(i)), "n_bearings": int(len(meas)),
+            "sagitta_errors_urad": (sag_err * 1e6).tolist()}
+
+
+def _with_constants(camera: Camera, v: np.ndarray) -> Camera:
+    return Camera(pivot_mm=v[0:3], axis_mrad=v[3:5], ccd_to_pivot_mm=v[5],
+                  ccd_rotation_mrad=v[6], distortion=v[7:9], sensor_code=camera.sensor_code,
+                  id=camera.id)
+
+
+def predicted(camera: Camera, covariance, obs: dict, *, spot_sigma_um: float) -> dict:
+    """RMS sagitta and absolute errors (urad) that the constants' covariance (9, 9) and
+    a spot noise of spot_sigma_um per axis predict (first order)."""
+    from solvers.projection import constants_vector
+    v0 = constants_vector(camera)
+    steps = np.array([1e-3, 1e-3, 1e-2, 1e-2, 1e-2, 1e-3, 1e-2, 1e-5, 1e-5])
+    base = _angles(camera, obs["spots"])
+    i, j = obs["pairs"][:, 0], obs["pairs"][:, 1]
+    J = []
+    for k in range(9):
+        v = v0.copy()
+        v[k] += steps[k]
+        J.append((_angles(_with_constants(camera, v), obs["spots"]) - base) / steps[k])
+    J = np.stack(J, axis=-1)  # (n, 2, 9)
+    C = np.asarray(covariance, float)
+    js = J[i] - J[j]
+    var_abs = np.einsum("nak,kl,nal->na", J, C, J)
+    var_sag = np.einsum("nak,kl,nal->na", js, C, js)
+    spot = (spot_sigma_um * 1e-3 / camera.ccd_to_pivot_mm) ** 2  # rad^2 per axis
+    return {"sagitta_rms_urad": float(np.sqrt(np.mean(var_sag) + 2 * spot) * 1e6),
+            "absolute_rms_urad": float(np.sqrt(np.mean(var_abs) + spot) * 1e6)}

@@ -1,0 +1,143 @@
+"""The session's report: Markdown tables like the note's, and PNG figures (matplotlib).
+
+Order of calls: `write_report(session_dir, job)` with the dict of
+`calibration_job.run_job` -> report.md and figures/*.png. Figures: a spot image, the
+residual vectors per orientation, the Freiburg bearing errors against range, and each
+method's constants against the truth with their error bars. It computes nothing new.
+"""
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+from .atomic import write_text_atomic
+
+NAMES = ["Px mm", "Py mm", "Pz mm", "tx mrad", "ty mrad", "F mm", "psi mrad", "Dx e-3", "Dy e-3"]
+SCALE = np.array([1.0] * 7 + [1e3, 1e3])
+
+
+def _vec(js: dict) -> np.ndarray:
+    return np.array([*js["pivot_mm"], *js["axis_mrad"], js["ccd_to_pivot_mm"],
+                     js["ccd_rotation_mrad"], *js["distortion"]]) * SCALE
+
+
+def constants_table(main: dict) -> str:
+    """Each method's constants and sigma (the note's Table 5 layout) beside the truth."""
+    rows = ["| | " + " | ".join(NAMES) + " |", "|---" * (len(NAMES) + 1) + "|"]
+    if main["truth"].get("camera"):
+        rows.append("| truth (exact) | " + " | ".join(f"{v:.4f}" for v in _vec(
+            main["truth"]["camera"])) + " |")
+    p = main["truth"]["entrance_pupil_mount_mm"]
+    rows.append("| entrance pupil | " + " | ".join(f"{v:.4f}" for v in p) + " |" + " |" * 6)
+    for m, js in main["methods"].items():
+        rows.append(f"| {m} | " + " | ".join(f"{v:.4f}" for v in _vec(js)) + " |")
+        rows.append(f"| {m} sigma | " + " | ".join(f"{v:.4f}" for v in _vec(js["sigma"])) + " |")
+    return "\n".join(rows)
+
+
+def _figures(folder: str, job: dict) -> list[str]:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    os.makedirs(folder, exist_ok=True)
+    out = []
+    main = job["main"]
+    if job.get("spot_image") is not None:
+        fig, ax = plt.subplots(figsize=(4, 3.5))
+        ax.imshow(job["spot_image"], cmap="gray")
+        ax.set_title("data_near_o000, first source (region of interest)")
+        out.append(_save(fig, folder, "spot_image.png"))
+    res = job.get("residuals_um")  # (2, 4, 4, 2)
+    if res is not None:
+        fig, axes = plt.subplots(1, 4, figsize=(12, 3.2), sharey=True)
+        xy = np.asarray(job["spots_um"])
+        for k, ax in enumerate(axes):
+            for r, c in ((0, "C0"), (1, "C3")):
+                ax.quiver(xy[r, k, :, 0], xy[r, k, :, 1], res[r, k, :, 0], res[r, k, :, 1],
+                          color=c, angles="xy", scale_units="xy", scale=1e-3)
+            ax.set_title(f"{90 * k} deg (residual x 1000)")
+            ax.invert_yaxis()
+            ax.set_xlabel("x um")
+        axes[0].set_ylabel("y um")
+        out.append(_save(fig, folder, "residuals.png"))
+    fr = main.get("freiburg")
+    if fr:
+        fig, ax = plt.subplots(figsize=(5, 3.5))
+        for name in fr:
+            e = np.asarray(fr[name]["joint"]["sagitta_errors_urad"])
+            ax.plot(np.full(len(e), {"freiburg_4m": 4.4, "freiburg_16m": 16.3}[name]),
+                    np.hypot(e[:, 0], e[:, 1]), "o", alpha=0.5, label=name)
+        ax.set_xlabel("far station range (m)")
+        ax.set_ylabel("|sagitta error| (urad), joint")
+        ax.legend()
+        out.append(_save(fig, folder, "bearing_errors.png"))
+    truth = main["truth"].get("camera")
+    fig, axes = plt.subplots(1, 9, figsize=(14, 3))
+    for i, ax in enumerate(axes):
+        for j, (m, js) in enumerate(main["methods"].items()):
+            ax.errorbar([j], [_vec(js)[i]], yerr=[_vec(js["sigma"])[i]], fmt="o")
+        if truth:
+            ax.axhline(_vec(truth)[i], color="k", lw=0.8)
+        ax.set_xticks(range(len(main["methods"])), list(main["methods"]), rotation=60)
+        ax.set_title(NAMES[i], fontsize=8)
+    out.append(_save(fig, folder, "constants.png"))
+    return out
+
+
+def _save(fig, folder, name) -> str:
+    import matplotlib.pyplot as plt
+    path = os.path.join(folder, name)
+    fig.tight_layout()
+    fig.savefig(path + ".tmp.png", dpi=100)
+    plt.close(fig)
+    os.replace(path + ".tmp.png", path)
+    return name
+
+
+def write_report(session_dir: str, job: dict) -> str:
+    """report.md (and figures/) in session_dir; returns the report's path."""
+    figs = _figures(os.path.join(session_dir, "figures"), job)
+    main = job["main"]
+    lines = [f"# Virtual calibration of {job['camera_id']} (seed {job['seed']})", "",
+             f"Bench: {job['bench_name']}. Images: {main['images_taken']} taken in this run "
+             f"(the rest resumed). Rotation bias from the granite bar: "
+             f"{main['rotation_bias_mrad']:.3f} mrad. Magnifications: "
+             f"{main['magnifications']['m_x_um_per_mm']:.4f} and "
+             f"{main['magnifications']['m_y_um_per_mm']:.4f} um/mm.", "",
+             "## Constants (the note's Table 5), truth beside them", "",
+             constants_table(main), ""]
+    if main.get("freiburg"):
+        lines += ["## Freiburg tests (note 5.2): RMS errors, urad", "",
+                  "| setup | method | sagitta | absolute | predicted sagitta | predicted absolute |",
+                  "|---|---|---|---|---|---|"]
+        note = {"freiburg_4m": "note: 7.2, 42", "freiburg_16m": "note: 2-6"}
+        for name, d in main["freiburg"].items():
+            p = d["predicted_joint"]
+            for m in job["methods"]:
+                lines.append(f"| {name} ({note[name]}) | {m} | {d[m]['sagitta_rms_urad']:.2f} | "
+                             f"{d[m]['absolute_rms_urad']:.2f} | "
+                             f"{p['sagitta_rms_urad']:.2f} | {p['absolute_rms_urad']:.2f} |")
+        lines.append("")
+    if job.get("budget"):
+        lines += ["## Error budget: each error source alone (joint fit), urad", "",
+                  "| error source | 4 m sagitta | 4 m absolute | 16 m sagitta | 16 m absolute |",
+                  "|---|---|---|---|---|"]
+        for name, b in job["budget"].items():
+            lines.append(f"| {name} | {b['freiburg_4m']['sagitta_rms_urad']:.2f} | "
+                         f"{b['freiburg_4m']['absolute_rms_urad']:.2f} | "
+                         f"{b['freiburg_16m']['sagitta_rms_urad']:.2f} | "
+                         f"{b['freiburg_16m']['absolute_rms_urad']:.2f} |")
+        lines.append("")
+    if job.get("repeatability"):
+        lines += ["## Repeatability (the note's Table 7): second calibration minus first", "",
+                  "| method | " + " | ".join(NAMES) + " |", "|---" * (len(NAMES) + 1) + "|"]
+        for m, d in job["repeatability"].items():
+            lines.append(f"| {m} | " + " | ".join(f"{v:.4f}" for v in d) + " |")
+        lines.append("")
+    lines += ["## Time per stage (s)", "", "| stage | s |", "|---|---|"]
+    lines += [f"| {k} | {v:.1f} |" for k, v in job["timings_s"].items()]
+    lines += ["", "## Figures", ""] + [f"![{f}](figures/{f})" for f in figs]
+    path = os.path.join(session_dir, "report.md")
+    write_text_atomic(path, "\n".join(lines) + "\n")
+    return path

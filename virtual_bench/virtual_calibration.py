@@ -1,0 +1,201 @@
+"""One virtual calibration of the bench's camera, as the note calibrated real ones.
+
+Order of calls: `run_calibration(bench, out_dir=..., seed=..., errors=ErrorSources())`:
+1. the truth: where the camera sits in each mount (the roll cage's balls, moved by the
+   camera's seating error), the light centroids of the sources, the entrance pupil;
+2. the acquisition (`procedure`): source block calibration, granite bar, data, each image
+   written to the session as it is taken (resumable);
+3. the measured apparatus: the CMM's balls (with its errors), the block's sources from the
+   stage (`block_calibration`, the stage's scale error included), no rotation;
+4. a joint fit, the granite bar's rotation bias, then all three solvers with it;
+5. Freiburg's accuracy tests (`freiburg`) of each method's camera, and their prediction.
+Returns a result dict (JSON-ready) and writes it to the session. The camera here is the
+simulated one; `calibrate_with_camera` runs steps 2-4 with any camera adapter.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from . import block_calibration as bc
+from . import procedure
+from .apparatus import Apparatus, Measurements
+from .bench import Bench
+from .fitting import METHODS, result_json, run_method
+from .frames import Transform, mount_frame, small_rotation
+from .session import Session
+
+# the note's CMM figures, read as 3-D RMS: per coordinate they are / sqrt(3)
+CMM_ACCURACY_MM = 7.6e-3 / np.sqrt(3)
+CMM_REPEATABILITY_MM = 2.2e-3 / np.sqrt(3)
+STAGE_SCALE_SIGMA = 2e-4
+SEATING_MM, SEATING_MRAD = 2e-3, 0.02  # the camera on its balls, per coordinate, 1 sigma
+
+
+@dataclass(frozen=True)
+class ErrorSources:
+    """Which errors a virtual calibration has (all on: the note's situation)."""
+
+    spot_noise: bool = True         # sensor noise and the field's analysis; off: true centroids
+    cmm: bool = True                # the CMM's ball measurements
+    block_calibration: bool = True  # the stage's scale and the measured block positions
+    placement: bool = True          # the camera's seating on the balls of each mount
+    mirror_figure: bool = True      # the bench's mirror sags; off: flat mirrors
+
+    @classmethod
+    def only(cls, name: str | None) -> "ErrorSources":
+        """All off but `name` (None: all off)."""
+        names = [f for f in cls.__dataclass_fields__]
+        if name is not None and name not in names:
+            raise ValueError(f"error source {name!r}: expected one of {', '.join(names)}")
+        return cls(**{f: f == name for f in names})
+
+
+def true_apparatus(bench: Bench, rng, errors: ErrorSources) -> tuple[Apparatus, Apparatus]:
+    """(the frames the camera truly has, as an Apparatus; the CMM's measured balls)."""
+    app = bench.apparatus()
+    balls_true = app.balls_global.copy()
+    if errors.placement:
+        for k in range(4):
+            T = mount_frame(*balls_true[k])
+            seat = Transform(small_rotation(*rng.normal(0, SEATING_MRAD * 1e-3, 3)),
+                             rng.normal(0, SEATING_MM, 3))
+            # the camera's frame is the balls' frame moved by the seating error
+            moved = T.compose(seat)
+            balls_true[k] = moved.apply(T.inverse().apply(balls_true[k]))
+    cmm = app.balls_global.copy()
+    if errors.cmm:
+        # accuracy: one offset of the whole measurement (it moves every ball alike);
+        # repeatability: each ball coordinate on its own
+        cmm = cmm + rng.normal(0, CMM_ACCURACY_MM, 3) \
+            + rng.normal(0, CMM_REPEATABILITY_MM, cmm.shape)
+    kw = dict(ranges_z_mm=app.ranges_z_mm, sources_xy_mm=app.sources_xy_mm,
+              source_rotation_mrad=app.source_rotation_mrad, source_ids=app.source_ids)
+    return Apparatus(balls_global=balls_true, **kw), Apparatus(balls_global=cmm, **kw)
+
+
+def _with_sources(app: Apparatus, xy, rotation_mrad: float) -> Apparatus:
+    return Apparatus(balls_global=app.balls_global, ranges_z_mm=app.ranges_z_mm,
+                     sources_xy_mm=np.asarray(xy, float), source_rotation_mrad=rotation_mrad,
+                     source_ids=app.source_ids)
+
+
+def calibrate_with_camera(camera, session: Session, apparatus_cmm: Apparatus, *,
+                          nominal_xy_mm, true_xy_mm=None, spot_source: str = "field",
+                          rotation_bias_mrad: float | None = None, progress=None,
+                          timings: dict | None = None) -> dict:
+    """Steps 2-4 with any camera adapter: acquire, calibrate the block, fit, find the
+    rotation bias, fit with all methods. true_xy_mm replaces the block calibration; a
+    given rotation_bias_mrad (from an earlier calibration, as the note applied its
+    granite-bar result to all later ones) replaces the granite bar, which is not taken."""
+    timings = {} if timings is None else timings
+    plan = procedure.acquisition_plan(apparatus_cmm.source_ids)
+    if rotation_bias_mrad is not None:
+        plan = [s for s in plan if s.step != "granite"]
+    t0 = time.perf_counter()
+    taken = procedure.acquire(camera, session, plan, progress=progress)
+    timings["acquisition_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    spots = procedure.measure(session, plan, source=spot_source)
+    timings["spot_analysis_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    mags = bc.magnifications(spots, plan)
+    xy = bc.block_positions(spots, plan, mags, apparatus_cmm, nominal_centre_xy_mm=np.mean(
+        nominal_xy_mm, axis=0)) if true_xy_mm is None else np.asarray(true_xy_mm, float)
+    meas = Measurements(procedure.data_spots(spots, plan, apparatus_cmm.source_ids))
+    measured_track, rho_sigma = None, 0.0
+    if rotation_bias_mrad is None:
+        _, track = bc.granite_track(spots, plan)
+        measured_track, track_sigma = bc.track_fit(track)
+        pred = []
+        for rho in (0.0, 1.0):
+            cam = run_method("joint", _with_sources(apparatus_cmm, xy, rho), meas).camera
+            pred.append(bc.predicted_track_mrad(cam, _with_sources(apparatus_cmm, xy, rho), plan))
+        rho = (measured_track - pred[0]) / (pred[1] - pred[0])
+        rho_sigma = track_sigma / abs(pred[1] - pred[0])
+    else:
+        rho = float(rotation_bias_mrad)
+    apparatus = _with_sources(apparatus_cmm, xy, rho)
+    timings["block_calibration_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    fits = {m: run_method(m, apparatus, meas) for m in METHODS}
+    for f in fits.values():  # psi inherits the rotation bias's uncertainty
+        f.sigma[6] = float(np.hypot(f.sigma[6], rho_sigma))
+        f.diagnostics["rotation_bias_sigma_mrad"] = rho_sigma
+        if "covariance" in f.diagnostics:
+            f.diagnostics["covariance"][6][6] += rho_sigma ** 2
+    timings["fits_s"] = time.perf_counter() - t0
+    return {"plan": plan, "spots": spots, "taken": taken, "magnifications": mags,
+            "block_xy_mm": xy, "rotation_bias_mrad": float(rho),
+            "rotation_bias_sigma_mrad": float(rho_sigma), "apparatus": apparatus,
+            "measurements": meas, "fits": fits, "granite_track_mrad": measured_track}
+
+
+def run_calibration(bench: Bench, *, out_dir: str, seed: int, errors: ErrorSources =
+                    ErrorSources(), spp: int = 16, resume: bool = False, freiburg: bool = True,
+                    rotation_bias_mrad: float | None = None, progress=None) -> dict:
+    """The whole virtual calibration (module docstring); returns the result dict."""
+    from hardware.simulated import SimulatedCamera
+    from scenes.pupil import entrance_pupil_mount, radiance_centroid_mm
+
+    from .freiburg import evaluate, freiburg_setups, observe, predicted
+    timings = {}
+    t0 = time.perf_counter()
+    rng = np.random.default_rng([seed, 2000])
+    if not errors.mirror_figure:
+        bench = bench.with_values(camera__mirror1__sag_spherical_waves=0.0,
+                                  camera__mirror1__sag_cylindrical_waves=0.0,
+                                  camera__mirror2__sag_spherical_waves=0.0,
+                                  camera__mirror2__sag_cylindrical_waves=0.0)
+    app_true, app_cmm = true_apparatus(bench, rng, errors)
+    eps = rng.normal(0, STAGE_SCALE_SIGMA) if errors.block_calibration else 0.0
+    camera = SimulatedCamera(bench, seed=seed, spp=spp, apparatus=app_true,
+                             stage_scale=1 + eps)
+    R = camera.renderer
+    light = radiance_centroid_mm(R.radiance, R.hole_radius_mm)
+    true_xy = R.p_sources_global[0, :, :2] + light  # the light's centroids, global x, y
+    pupil = entrance_pupil_mount(R.optics)
+    timings["setup_s"] = time.perf_counter() - t0
+    header = {"bench": bench.to_dict(), "seed": seed, "camera_kind": "simulated",
+              "errors": asdict(errors), "spp": spp}
+    session = Session.open(out_dir, header, resume=resume)
+    cal = calibrate_with_camera(
+        camera, session, app_cmm, nominal_xy_mm=bench["source_block"]["sources_xy_global_mm"],
+        true_xy_mm=None if errors.block_calibration else true_xy,
+        spot_source="field" if errors.spot_noise else "render",
+        rotation_bias_mrad=rotation_bias_mrad, progress=progress, timings=timings)
+    truth = {"entrance_pupil_mount_mm": pupil.tolist(), "stage_scale_error": float(eps),
+             "light_centroid_offset_mm": light.tolist(), "sources_xy_true_mm": true_xy.tolist(),
+             "block_rotation_mrad": bench["source_block"]["rotation_mrad"]}
+    try:
+        truth["camera"] = R.optics.ideal_camera().constants()
+    except ValueError as e:
+        truth["camera"], truth["camera_note"] = None, str(e)
+    result = {"seed": seed, "errors": asdict(errors), "spp": spp, "truth": truth,
+              "magnifications": cal["magnifications"], "block_xy_mm": cal["block_xy_mm"].tolist(),
+              "rotation_bias_mrad": cal["rotation_bias_mrad"],
+              "rotation_bias_sigma_mrad": cal["rotation_bias_sigma_mrad"],
+              "images_taken": cal["taken"],
+              "methods": {m: result_json(f, bench["camera"]["id"]) for m, f in cal["fits"].items()}}
+    for m, f in cal["fits"].items():
+        if "covariance" in f.diagnostics:
+            result["methods"][m]["covariance"] = f.diagnostics["covariance"]
+    if freiburg:
+        t0 = time.perf_counter()
+        result["freiburg"] = {}
+        for name, pairs in freiburg_setups().items():
+            obs = observe(R, pairs, pivot_mount_mm=pupil, n_rays=2 ** 16, seed=seed,
+                          noisy=errors.spot_noise, light_offset_mm=light)
+            joint = cal["fits"]["joint"]
+            sigma = joint.diagnostics.get("spot_sigma_um_per_axis", 0.0) if errors.spot_noise \
+                else 0.0
+            result["freiburg"][name] = {
+                m: evaluate(f.camera, obs, pupil) for m, f in cal["fits"].items()}
+            result["freiburg"][name]["predicted_joint"] = predicted(
+                joint.camera, joint.diagnostics["covariance"], obs, spot_sigma_um=sigma)
+        timings["freiburg_s"] = time.perf_counter() - t0
+    result["timings_s"] = timings
+    result["_cal"] = cal
+    return result
