@@ -22,16 +22,14 @@ import tempfile
 
 import numpy as np
 
+from virtual_bench.render_backend import RenderBackendError
+
 from .meshes import optics_meshes, write_ply
 from .optics import Optics
 
 SPAWN_EPS_MM = 1e-4
 MAX_DEPTH = 12
 _VARIANT: str | None = None
-
-
-class RenderBackendError(RuntimeError):
-    """No Mitsuba variant that this tracer can use."""
 
 
 def use_variant(variant: str | None = None) -> str:

@@ -48,11 +48,13 @@ def _write_outputs(out_dir: str, bench: Bench, seed: int, result: dict) -> None:
 
 
 def run_job(bench: Bench, *, out_dir: str, seed: int, resume: bool = False,
-            budget: bool = True, repeat: bool = True, spp: int = 16, progress=None) -> dict:
+            budget: bool = True, repeat: bool = True, spp: int = 16, progress=None,
+            tracer: str = "mitsuba", source: str = "model") -> dict:
     """The main job (module docstring)."""
     t_all = time.perf_counter()
-    main = run_calibration(bench, out_dir=out_dir, seed=seed, resume=resume, spp=spp,
-                           progress=progress)
+    kw = {"spp": spp, "progress": progress, "tracer": tracer, "source": source,
+          "resume": resume}
+    main = run_calibration(bench, out_dir=out_dir, seed=seed, **kw)
     _write_outputs(out_dir, bench, seed, main)
     timings = dict(main["timings_s"])
     job = {"seed": seed, "camera_id": bench["camera"]["id"], "bench_name": bench["name"],
@@ -70,8 +72,8 @@ def run_job(bench: Bench, *, out_dir: str, seed: int, resume: bool = False,
         rng = np.random.default_rng([seed, 7])
         moved = bench.with_values(source_block__offset_xy_mm=rng.normal(0, 0.3, 2).tolist())
         again = run_calibration(moved, out_dir=os.path.join(out_dir, "repeat"), seed=seed + 1,
-                                resume=resume, spp=spp, freiburg=False, progress=progress,
-                                rotation_bias_mrad=main["rotation_bias_mrad"])
+                                freiburg=False, rotation_bias_mrad=main["rotation_bias_mrad"],
+                                **kw)
         _write_outputs(os.path.join(out_dir, "repeat"), moved, seed + 1, again)
         from .report import _vec
         job["repeatability"] = {m: (_vec(again["methods"][m]) - _vec(main["methods"][m])).tolist()
@@ -82,8 +84,7 @@ def run_job(bench: Bench, *, out_dir: str, seed: int, resume: bool = False,
         job["budget"] = {}
         for name in (None, *BUDGET):
             r = run_calibration(bench, out_dir=os.path.join(out_dir, "budget", name or "none"),
-                                seed=seed, errors=ErrorSources.only(name), resume=resume,
-                                spp=spp, progress=progress)
+                                seed=seed, errors=ErrorSources.only(name), **kw)
             _write_outputs(os.path.join(out_dir, "budget", name or "none"), bench, seed, r)
             job["budget"][name or "none"] = {k: {"sagitta_rms_urad": v["joint"]["sagitta_rms_urad"],
                                                  "absolute_rms_urad": v["joint"]["absolute_rms_urad"]}

@@ -125,11 +125,15 @@ def cmd_calibrate(a) -> int:
         raise UsageError(f"--spp must be >= 1, got {a.spp}")
     from tqdm import tqdm
     bar = tqdm(desc="images", unit="img", disable=a.json or not sys.stderr.isatty())
+    from .render_backend import RenderBackendError
     try:
         job = run_job(bench, out_dir=a.out, seed=a.seed, resume=a.resume, budget=not a.quick,
-                      repeat=not a.quick, spp=a.spp, progress=lambda shot: bar.update(1))
+                      repeat=not a.quick, spp=a.spp, progress=lambda shot: bar.update(1),
+                      tracer=a.tracer, source=a.source)
     except SessionError as e:
         raise UsageError(str(e)) from None
+    except RenderBackendError as e:
+        raise UsageError(f"rendering: {e}") from None
     finally:
         bar.close()
     if a.json:
@@ -196,11 +200,15 @@ def cmd_render(a) -> int:
                          f"{','.join(map(str, valid))}")
     if a.spp < 1:
         raise UsageError(f"--spp must be >= 1, got {a.spp}")
-    truth = render_to_folder(bench, orientation_deg=a.orientation, range_name=a.range,
-                             source_ids=ids, spp=a.spp, seed=a.seed, out_dir=a.out,
-                             tracer=a.tracer, source=a.source,
-                             progress=lambda stem: print(f"wrote {os.path.join(a.out, stem)}"
-                                                         ".{daq,png,json}", file=sys.stderr))
+    from .render_backend import RenderBackendError
+    try:
+        truth = render_to_folder(bench, orientation_deg=a.orientation, range_name=a.range,
+                                 source_ids=ids, spp=a.spp, seed=a.seed, out_dir=a.out,
+                                 tracer=a.tracer, source=a.source,
+                                 progress=lambda stem: print(f"wrote {os.path.join(a.out, stem)}"
+                                                             ".{daq,png,json}", file=sys.stderr))
+    except RenderBackendError as e:
+        raise UsageError(f"rendering: {e}") from None
     if a.json:
         print(json.dumps(truth["sources"]))
     else:
@@ -280,6 +288,8 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--spp", type=int, default=16, help="rays per pixel of each spot region")
     v.add_argument("--quick", action="store_true",
                    help="the calibration and its Freiburg tests only (no repeat, no budget)")
+    v.add_argument("--tracer", choices=("mitsuba", "mitsuba-ccd", "reference"), default="mitsuba")
+    v.add_argument("--source", choices=("model", "uniform"), default="model")
     v.add_argument("--json", action="store_true")
     v.set_defaults(run=cmd_calibrate)
     k = sub.add_parser("calibrate-model", help="a calibration from model spots (no rendering)")

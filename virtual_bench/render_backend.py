@@ -14,6 +14,10 @@ import subprocess
 import sys
 
 MIN_LLVM = 19
+
+
+class RenderBackendError(RuntimeError):
+    """No Mitsuba variant that the lab's tracers can use; the message says why."""
 PREFERRED = ("llvm_ad_mono", "scalar_rgb")  # the PyPI wheels ship no scalar_mono
 _LIB_DIRS = ("/usr/lib/x86_64-linux-gnu", "/usr/lib/aarch64-linux-gnu", "/usr/lib64", "/usr/lib")
 

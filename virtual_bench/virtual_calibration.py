@@ -135,8 +135,11 @@ def calibrate_with_camera(camera, session: Session, apparatus_cmm: Apparatus, *,
 
 def run_calibration(bench: Bench, *, out_dir: str, seed: int, errors: ErrorSources =
                     ErrorSources(), spp: int = 16, resume: bool = False, freiburg: bool = True,
-                    rotation_bias_mrad: float | None = None, progress=None) -> dict:
-    """The whole virtual calibration (module docstring); returns the result dict."""
+                    rotation_bias_mrad: float | None = None, tracer: str = "mitsuba",
+                    source: str = "model", progress=None) -> dict:
+    """The whole virtual calibration (module docstring); returns the result dict.
+    tracer, source: as for scenes.render.BenchRenderer (reference + uniform runs
+    without Mitsuba)."""
     from hardware.simulated import SimulatedCamera
     from scenes.pupil import entrance_pupil_mount, radiance_centroid_mm
 
@@ -152,14 +155,14 @@ def run_calibration(bench: Bench, *, out_dir: str, seed: int, errors: ErrorSourc
     app_true, app_cmm = true_apparatus(bench, rng, errors)
     eps = rng.normal(0, STAGE_SCALE_SIGMA) if errors.block_calibration else 0.0
     camera = SimulatedCamera(bench, seed=seed, spp=spp, apparatus=app_true,
-                             stage_scale=1 + eps)
+                             stage_scale=1 + eps, tracer=tracer, source=source)
     R = camera.renderer
     light = radiance_centroid_mm(R.radiance, R.hole_radius_mm)
     true_xy = R.p_sources_global[0, :, :2] + light  # the light's centroids, global x, y
     pupil = entrance_pupil_mount(R.optics)
     timings["setup_s"] = time.perf_counter() - t0
     header = {"bench": bench.to_dict(), "seed": seed, "camera_kind": "simulated",
-              "errors": asdict(errors), "spp": spp}
+              "errors": asdict(errors), "spp": spp, "tracer": tracer, "source": source}
     session = Session.open(out_dir, header, resume=resume)
     cal = calibrate_with_camera(
         camera, session, app_cmm, nominal_xy_mm=bench["source_block"]["sources_xy_global_mm"],
