@@ -22,7 +22,7 @@ import numpy as np
 from .atomic import write_text_atomic
 from .bench import Bench
 from .calibration_db import calibration_text
-from .fitting import METHODS
+from .fitting import METHODS, result_json
 from .report import write_report
 from .virtual_calibration import ErrorSources, run_calibration
 
@@ -111,3 +111,35 @@ def job_json(job: dict) -> dict:
         out["methods"][m] = entry
     out["timings_s"] = job["timings_s"]
     return out
+
+
+def run_camera_job(camera, kind: str, bench: Bench, *, out_dir: str, seed: int,
+                   apparatus, resume: bool = False, positioner=None, progress=None) -> dict:
+    """The procedure with any camera (a real one through LWDAQ, a replay): acquisition,
+    block calibration, rotation bias, the three solvers, the files and the report. There
+    is no truth and no Freiburg test: those need the virtual bench."""
+    from .session import Session
+    from .virtual_calibration import calibrate_with_camera
+    t0 = time.perf_counter()
+    header = {"bench": bench.to_dict(), "seed": seed, "camera_kind": kind,
+              "camera": camera.describe()}
+    session = Session.open(out_dir, header, resume=resume)
+    timings = {}
+    cal = calibrate_with_camera(camera, session, apparatus,
+                                nominal_xy_mm=apparatus.sources_xy_mm, progress=progress,
+                                positioner=positioner, timings=timings)
+    result = {"seed": seed, "camera": camera.describe(), "truth": {"camera": None},
+              "magnifications": cal["magnifications"], "block_xy_mm": cal["block_xy_mm"].tolist(),
+              "rotation_bias_mrad": cal["rotation_bias_mrad"],
+              "rotation_bias_sigma_mrad": cal["rotation_bias_sigma_mrad"],
+              "images_taken": cal["taken"],
+              "methods": {m: result_json(f, camera.describe()["id"]) for m, f in cal["fits"].items()},
+              "_cal": cal}
+    _write_outputs(out_dir, bench, seed, result)
+    timings["total_s"] = time.perf_counter() - t0
+    job = {"seed": seed, "camera_id": camera.describe()["id"], "bench_name": bench["name"],
+           "methods": list(METHODS), "main": _public(result), "timings_s": timings,
+           "spots_um": cal["measurements"].spots_um,
+           "residuals_um": cal["fits"]["joint"].residuals_um}
+    write_report(out_dir, job)
+    return job

@@ -1,6 +1,7 @@
 """`bcam-lab`: thin command-line wrappers over the library.
 
-Commands: fit, compare, image, bearing, spots, render, calibrate, calibrate-model. Bad input exits with code 2 and one
+Commands: fit, compare, image, bearing, spots, render, calibrate, acquire,
+calibrate-model. Bad input exits with code 2 and one
 line on stderr, and writes nothing. Heavy imports (scipy, the solvers) happen inside the
 commands that need them, so `image` and `bearing` answer fast.
 """
@@ -123,6 +124,8 @@ def cmd_calibrate(a) -> int:
         raise UsageError(str(e)) from None
     if a.spp < 1:
         raise UsageError(f"--spp must be >= 1, got {a.spp}")
+    if a.camera != "simulated":
+        return _calibrate_camera(a, bench)
     from tqdm import tqdm
     bar = tqdm(desc="images", unit="img", disable=a.json or not sys.stderr.isatty())
     from .render_backend import RenderBackendError
@@ -141,6 +144,71 @@ def cmd_calibrate(a) -> int:
     else:
         print(open(os.path.join(a.out, "report.md")).read())
         print(f"written to {a.out} (report.md, constants.json, calibration.txt, images/)")
+    return 0
+
+
+def _open(a, bench):
+    from .cameras import open_camera, open_positioner
+    try:
+        camera, kind = open_camera(a.camera, bench, seed=a.seed, spp=a.spp)
+        return camera, kind, open_positioner(a.positioner, a.camera)
+    except (ValueError, LookupError) as e:
+        raise UsageError(str(e)) from None
+
+
+def _calibrate_camera(a, bench) -> int:
+    """calibrate with a real (LWDAQ) or replayed camera."""
+    from hardware.lwdaq import LWDAQError
+    from hardware.positioner import OperatorAbort
+    from hardware.replay import ReplayError
+    from .calibration_db import load_calibration
+    from .calibration_job import job_json, run_camera_job
+    from .session import SessionError
+    camera, kind, positioner = _open(a, bench)
+    if a.apparatus:
+        apparatus = load_calibration(a.apparatus)[0]
+    else:
+        apparatus = bench.apparatus()
+        print("bcam-lab: warning: no --apparatus: using the bench's nominal apparatus, not "
+              "a CMM measurement", file=sys.stderr)
+    try:
+        job = run_camera_job(camera, kind, bench, out_dir=a.out, seed=a.seed,
+                             apparatus=apparatus, resume=a.resume, positioner=positioner)
+    except (SessionError, LWDAQError, ReplayError, OperatorAbort) as e:
+        raise UsageError(f"{e} (the images taken so far are kept in {a.out}; go on with "
+                         "--resume)") from None
+    if a.json:
+        print(json.dumps(job_json(job)))
+    else:
+        print(f"written to {a.out} (report.md, constants.json, calibration.txt, images/)")
+    return 0
+
+
+def cmd_acquire(a) -> int:
+    from hardware.lwdaq import LWDAQError
+    from hardware.replay import ReplayError
+    from .bench import default_bench
+    from .procedure import spot_of
+    from .render_files import write_image_files
+    camera, kind, positioner = _open(a, default_bench())
+    try:
+        ids = [int(x) for x in a.sources.split(",") if x.strip()]
+    except ValueError:
+        raise UsageError(f"--sources {a.sources!r}: expected source ids like 5,6") from None
+    os.makedirs(a.out, exist_ok=True)
+    if positioner is not None:
+        positioner.move_to(orientation_deg=a.orientation, range_name=a.range,
+                           stage_mm=(0.0, 0.0))
+    try:
+        img = camera.take_image(orientation_deg=a.orientation, range_name=a.range,
+                                source_ids=ids)
+    except (LWDAQError, ReplayError, ValueError) as e:
+        raise UsageError(str(e)) from None
+    stem = f"acquired_o{a.orientation:03d}_{a.range}_s{'-'.join(map(str, ids))}"
+    img.metadata["spot"] = spot_of(img)
+    write_image_files(img, a.out, stem)
+    s = img.metadata["spot"]
+    print(f"{stem}: spot {s['x_um']} {s['y_um']}" if s["x_um"] is not None else f"{stem}: no spot")
     return 0
 
 
@@ -288,10 +356,26 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--spp", type=int, default=16, help="rays per pixel of each spot region")
     v.add_argument("--quick", action="store_true",
                    help="the calibration and its Freiburg tests only (no repeat, no budget)")
+    v.add_argument("--camera", default="simulated",
+                   help="simulated (default), lwdaq://HOST:PORT?driver=IP&... or replay:DIR")
+    v.add_argument("--positioner", choices=("manual", "none", "standin"),
+                   help="who moves camera and block (default: manual for lwdaq)")
+    v.add_argument("--apparatus", help="database file with the CMM's apparatus measurement "
+                   "(cameras other than simulated)")
     v.add_argument("--tracer", choices=("mitsuba", "mitsuba-ccd", "reference"), default="mitsuba")
     v.add_argument("--source", choices=("model", "uniform"), default="model")
     v.add_argument("--json", action="store_true")
     v.set_defaults(run=cmd_calibrate)
+    q = sub.add_parser("acquire", help="take one image with a camera")
+    q.add_argument("--camera", default="simulated")
+    q.add_argument("--positioner", choices=("manual", "none", "standin"))
+    q.add_argument("--orientation", type=int, choices=(0, 90, 180, 270), default=0)
+    q.add_argument("--range", choices=("near", "far"), default="near")
+    q.add_argument("--sources", default="5")
+    q.add_argument("--seed", type=int, default=1)
+    q.add_argument("--spp", type=int, default=16)
+    q.add_argument("--out", required=True)
+    q.set_defaults(run=cmd_acquire)
     k = sub.add_parser("calibrate-model", help="a calibration from model spots (no rendering)")
     k.add_argument("--out", default="runs/model")
     k.add_argument("--seed", type=int, default=1)

@@ -79,6 +79,14 @@ def _daq(path: str, data: bytes) -> Image:
                  name=path, metadata={"format": "daq"})
 
 
+def image_from_daq_bytes(data: bytes, name: str) -> Image:
+    """The Image held by .daq file content (e.g. fetched over a network); errors name
+    `name` as they would a file."""
+    if not data:
+        raise ImageFileError(f"{name}: empty .daq data")
+    return _daq(name, data)
+
+
 def read_image(path: str | os.PathLike, *, pitch_um: float | None = None) -> Image:
     """Read a .daq, PNG (8/16-bit), GIF or TIFF file. pitch_um defaults to 10 (TC255P).
 

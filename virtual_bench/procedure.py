@@ -69,16 +69,29 @@ def spot_of(image, *, threshold: str = THRESHOLD) -> dict:
             "warnings": a.warnings}
 
 
-def acquire(camera, session: Session, plan: list[Shot], *, progress=None) -> int:
+def acquire(camera, session: Session, plan: list[Shot], *, positioner=None,
+            progress=None) -> int:
     """Take every shot of plan that the session lacks; returns how many were taken.
-    Each image is written (with its spot) before the next is taken."""
+    Each image is written (with its spot) before the next is taken. With a positioner
+    (hardware.positioner), each new pose is asked for first; a skipped pose's shots are
+    left for a resumed session."""
     taken = 0
-    for shot in plan:
+    pose, skip = None, False
+    for index, shot in enumerate(plan):
+        here = (shot.orientation_deg, shot.range_name, shot.stage_mm)
+        if positioner is not None and not session.done(shot.name) and here != pose:
+            pose = here
+            skip = positioner.move_to(orientation_deg=shot.orientation_deg,
+                                      range_name=shot.range_name,
+                                      stage_mm=shot.stage_mm) == "skip"
+        if skip and here == pose:
+            continue
         if not session.done(shot.name):
             img = camera.take_image(orientation_deg=shot.orientation_deg,
                                     range_name=shot.range_name, source_ids=[shot.source_id],
                                     stage_mm=shot.stage_mm)
-            img.metadata["shot"] = {"step": shot.step, "stage_mm": list(shot.stage_mm),
+            img.metadata["shot"] = {"name": shot.name, "index": index, "step": shot.step,
+                                    "stage_mm": list(shot.stage_mm),
                                     "orientation_deg": shot.orientation_deg,
                                     "range": shot.range_name, "source_id": shot.source_id}
             session.record(shot.name, img, spot_of(img))

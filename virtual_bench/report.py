@@ -28,11 +28,19 @@ def constants_table(main: dict) -> str:
     if main["truth"].get("camera"):
         rows.append("| truth (exact) | " + " | ".join(f"{v:.4f}" for v in _vec(
             main["truth"]["camera"])) + " |")
-    p = main["truth"]["entrance_pupil_mount_mm"]
-    rows.append("| entrance pupil | " + " | ".join(f"{v:.4f}" for v in p) + " |" + " |" * 6)
+    p = main["truth"].get("entrance_pupil_mount_mm")
+    if p is not None:
+        rows.append("| entrance pupil | " + " | ".join(f"{v:.4f}" for v in p) + " |" + " |" * 6)
+    else:
+        p = [np.nan] * 3
+    exact = main["truth"].get("camera")
+    truth = _vec(exact) if exact else np.array([*p, *[np.nan] * 6])
     for m, js in main["methods"].items():
         rows.append(f"| {m} | " + " | ".join(f"{v:.4f}" for v in _vec(js)) + " |")
         rows.append(f"| {m} sigma | " + " | ".join(f"{v:.4f}" for v in _vec(js["sigma"])) + " |")
+        z = (_vec(js) - truth) / _vec(js["sigma"])
+        rows.append(f"| {m} (error / sigma) | " + " | ".join(
+            "" if not np.isfinite(v) else f"{v:+.2f}" for v in z) + " |")
     return "\n".join(rows)
 
 
@@ -106,6 +114,9 @@ def write_report(session_dir: str, job: dict) -> str:
              f"{main['magnifications']['m_x_um_per_mm']:.4f} and "
              f"{main['magnifications']['m_y_um_per_mm']:.4f} um/mm.", "",
              "## Constants (the note's Table 5), truth beside them", "",
+             "The truth: the exact constants for ideal optics; for a real lens the pivot's "
+             "truth is the entrance pupil, found from the geometry (the other constants of a "
+             "real lens have no exact value). Sigma: each solver's stated uncertainty.", "",
              constants_table(main), ""]
     if main.get("freiburg"):
         lines += ["## Freiburg tests (note 5.2): RMS errors, urad", "",

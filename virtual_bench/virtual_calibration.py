@@ -31,7 +31,9 @@ from .session import Session
 CMM_ACCURACY_MM = 7.6e-3 / np.sqrt(3)
 CMM_REPEATABILITY_MM = 2.2e-3 / np.sqrt(3)
 STAGE_SCALE_SIGMA = 2e-4
-SEATING_MM, SEATING_MRAD = 2e-3, 0.02  # the camera on its balls, per coordinate, 1 sigma
+# the camera's seating on its kinematic mount, per coordinate, 1 sigma: a cone-slot-flat
+# coupling repeats to ~0.1 um (Slocum), i.e. a few urad over the balls' 40 mm
+SEATING_MM, SEATING_MRAD = 1e-4, 3e-3
 
 
 @dataclass(frozen=True)
@@ -85,7 +87,7 @@ def _with_sources(app: Apparatus, xy, rotation_mrad: float) -> Apparatus:
 def calibrate_with_camera(camera, session: Session, apparatus_cmm: Apparatus, *,
                           nominal_xy_mm, true_xy_mm=None, spot_source: str = "field",
                           rotation_bias_mrad: float | None = None, progress=None,
-                          timings: dict | None = None) -> dict:
+                          positioner=None, timings: dict | None = None) -> dict:
     """Steps 2-4 with any camera adapter: acquire, calibrate the block, fit, find the
     rotation bias, fit with all methods. true_xy_mm replaces the block calibration; a
     given rotation_bias_mrad (from an earlier calibration, as the note applied its
@@ -95,7 +97,7 @@ def calibrate_with_camera(camera, session: Session, apparatus_cmm: Apparatus, *,
     if rotation_bias_mrad is not None:
         plan = [s for s in plan if s.step != "granite"]
     t0 = time.perf_counter()
-    taken = procedure.acquire(camera, session, plan, progress=progress)
+    taken = procedure.acquire(camera, session, plan, progress=progress, positioner=positioner)
     timings["acquisition_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     spots = procedure.measure(session, plan, source=spot_source)

@@ -1,0 +1,41 @@
+"""Who moves the camera and the block: the positioner interface and the operator.
+
+Order of calls: the procedure calls `positioner.move_to(orientation_deg=..., range_name=...,
+stage_mm=...)` before the first image of each new pose; the answer is "confirm" (the pose
+is set: take the images), "skip" (leave this pose's images for a later, resumed session)
+or raises `OperatorAbort`. `ManualPositioner` asks a person, step by step; a motorised
+stage would implement the same method (a serial-port stage can come later).
+"""
+from __future__ import annotations
+
+import sys
+
+
+class OperatorAbort(RuntimeError):
+    """The operator stopped the session; everything taken so far is kept."""
+
+
+class ManualPositioner:
+    """Asks the operator to set each pose (confirm, skip, redo the prompt, abort).
+
+    ask: a function that shows a prompt and returns the answer (default: input())."""
+
+    CHOICES = {"": "confirm", "c": "confirm", "s": "skip", "r": "redo", "a": "abort"}
+
+    def __init__(self, ask=None, out=None):
+        self.ask = ask or input
+        self.out = out or sys.stderr
+
+    def move_to(self, *, orientation_deg: int, range_name: str, stage_mm) -> str:
+        stage = "" if not any(stage_mm) else f", source stage at x {stage_mm[0]:+.3f} mm"
+        prompt = (f"Mount the camera in the {orientation_deg}-degree position of the roll "
+                  f"cage, the source block at the {range_name} range{stage}. "
+                  "[Enter/c] confirm, [s] skip, [r] repeat this, [a] abort: ")
+        while True:
+            choice = self.CHOICES.get(self.ask(prompt).strip().lower())
+            if choice == "abort":
+                raise OperatorAbort("the operator aborted the session; resume it with --resume")
+            if choice in ("confirm", "skip"):
+                return choice
+            if choice is None:
+                print("please answer c, s, r or a", file=self.out)
