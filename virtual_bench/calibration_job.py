@@ -22,11 +22,17 @@ import numpy as np
 from .atomic import write_text_atomic
 from .bench import Bench
 from .calibration_db import calibration_text
-from .fitting import METHODS, result_json
+from .fitting import METHODS, compare_table, result_json, result_table
 from .report import write_report
 from .virtual_calibration import ErrorSources, run_calibration
 
 BUDGET = ("spot_noise", "cmm", "block_calibration", "placement", "mirror_figure")
+
+
+def _tables(cal: dict) -> dict:
+    """The note's Table 3 (global fit per orientation) and Table 6 (analytic - global)."""
+    f = cal["fits"]
+    return {"table3": result_table(f["global"]), "table6": compare_table(f["analytic"], f["global"])}
 
 
 def _public(result: dict) -> dict:
@@ -60,6 +66,7 @@ def run_job(bench: Bench, *, out_dir: str, seed: int, resume: bool = False,
     job = {"seed": seed, "camera_id": bench["camera"]["id"], "bench_name": bench["name"],
            "methods": list(METHODS), "main": _public(main)}
     cal = main["_cal"]
+    job["tables"] = _tables(cal)
     joint = cal["fits"]["joint"]
     job["spots_um"] = cal["measurements"].spots_um
     job["residuals_um"] = joint.residuals_um
@@ -82,11 +89,14 @@ def run_job(bench: Bench, *, out_dir: str, seed: int, resume: bool = False,
     if budget:
         t0 = time.perf_counter()
         job["budget"] = {}
-        for name in (None, *BUDGET):
-            r = run_calibration(bench, out_dir=os.path.join(out_dir, "budget", name or "none"),
-                                seed=seed, errors=ErrorSources.only(name), **kw)
-            _write_outputs(os.path.join(out_dir, "budget", name or "none"), bench, seed, r)
-            job["budget"][name or "none"] = {k: {"sagitta_rms_urad": v["joint"]["sagitta_rms_urad"],
+        cases = [(n or "none", ErrorSources.only(n)) for n in (None, *BUDGET)]
+        cases.append(("all but cmm (ideal balls)", ErrorSources(cmm=False)))
+        for label, errs in cases:
+            folder = os.path.join(out_dir, "budget", label.split(" ")[0] if "(" not in label
+                                  else "ideal_balls")
+            r = run_calibration(bench, out_dir=folder, seed=seed, errors=errs, **kw)
+            _write_outputs(folder, bench, seed, r)
+            job["budget"][label] = {k: {"sagitta_rms_urad": v["joint"]["sagitta_rms_urad"],
                                                  "absolute_rms_urad": v["joint"]["absolute_rms_urad"]}
                                              for k, v in r["freiburg"].items()}
         timings["error_budget_s"] = time.perf_counter() - t0
@@ -139,6 +149,7 @@ def run_camera_job(camera, kind: str, bench: Bench, *, out_dir: str, seed: int,
     timings["total_s"] = time.perf_counter() - t0
     job = {"seed": seed, "camera_id": camera.describe()["id"], "bench_name": bench["name"],
            "methods": list(METHODS), "main": _public(result), "timings_s": timings,
+           "kind": kind, "tables": _tables(cal),
            "spots_um": cal["measurements"].spots_um,
            "residuals_um": cal["fits"]["joint"].residuals_um}
     write_report(out_dir, job)

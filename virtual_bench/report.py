@@ -39,6 +39,8 @@ def constants_table(main: dict) -> str:
         rows.append(f"| {m} | " + " | ".join(f"{v:.4f}" for v in _vec(js)) + " |")
         rows.append(f"| {m} sigma | " + " | ".join(f"{v:.4f}" for v in _vec(js["sigma"])) + " |")
         z = (_vec(js) - truth) / _vec(js["sigma"])
+        if np.all(~np.isfinite(z)):
+            continue
         rows.append(f"| {m} (error / sigma) | " + " | ".join(
             "" if not np.isfinite(v) else f"{v:+.2f}" for v in z) + " |")
     return "\n".join(rows)
@@ -107,7 +109,9 @@ def write_report(session_dir: str, job: dict) -> str:
     """report.md (and figures/) in session_dir; returns the report's path."""
     figs = _figures(os.path.join(session_dir, "figures"), job)
     main = job["main"]
-    lines = [f"# Virtual calibration of {job['camera_id']} (seed {job['seed']})", "",
+    kind = job.get("kind", "simulated")
+    title = "Virtual calibration" if kind == "simulated" else f"Calibration ({kind} camera)"
+    lines = [f"# {title} of {job['camera_id']} (seed {job['seed']})", "",
              f"Bench: {job['bench_name']}. Images: {main['images_taken']} taken in this run "
              f"(the rest resumed). Rotation bias from the granite bar: "
              f"{main['rotation_bias_mrad']:.3f} mrad. Magnifications: "
@@ -118,8 +122,25 @@ def write_report(session_dir: str, job: dict) -> str:
              "truth is the entrance pupil, found from the geometry (the other constants of a "
              "real lens have no exact value). Sigma: each solver's stated uncertainty.", "",
              constants_table(main), ""]
+    truth_xy = main["truth"].get("sources_xy_true_mm")
+    if truth_xy is not None:
+        m = np.asarray(main["block_xy_mm"])
+        t = np.asarray(truth_xy)
+        m, t = m - m.mean(axis=0), t - t.mean(axis=0)
+        lines += ["## Source block calibration (the note's Table 1): positions about their "
+                  "centroid, mm", "", "| source | measured x | measured y | true x | true y |",
+                  "|---|---|---|---|---|"]
+        lines += [f"| {i + 1} | {a[0]:.4f} | {a[1]:.4f} | {b[0]:.4f} | {b[1]:.4f} |"
+                  for i, (a, b) in enumerate(zip(m, t))]
+        lines.append("")
+    for key, title3 in (("table3", "The global fit per orientation (the note's Table 3)"),
+                        ("table6", "Analytic minus global (the note's Table 6)")):
+        if job.get("tables", {}).get(key):
+            lines += [f"## {title3}", "", "```", job["tables"][key], "```", ""]
     if main.get("freiburg"):
         lines += ["## Freiburg tests (note 5.2): RMS errors, urad", "",
+                  "Predicted: from the joint fit's covariance (scaled by its residuals) and "
+                  "the spot noise, to first order.", "",
                   "| setup | method | sagitta | absolute | predicted sagitta | predicted absolute |",
                   "|---|---|---|---|---|---|"]
         note = {"freiburg_4m": "note: 7.2, 42", "freiburg_16m": "note: 2-6"}
