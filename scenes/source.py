@@ -2,7 +2,9 @@
 
 Order of calls: `SourceModel(bench)` builds the scene of one hole once: the LED die (an
 875 nm area emitter, offset, tilted and with a radiance gradient as the bench says),
-the opal glass (a thin diffusely transmitting layer, Mitsuba's `principledthin` with
+the 8 conical holes of the block's face (the walls; the other seven holes unlit; the
+flat face between them, which no light reaches, is not modelled), the opal glass (a thin
+diffusely transmitting layer, Mitsuba's `principledthin` with
 `diff_trans` 1, across the hole's large end), the conical hole in
 the aluminium face (`roughconductor`, Al at 875 nm, so the walls' reflections are
 rendered); `model.radiance_map(view_block, spp=..., seed=...)` renders, with Mitsuba's
@@ -60,6 +62,16 @@ class SourceModel:
         self.r_exit = self.sb["hole_small_diameter_mm"] / 2
         self.resolution = resolution
 
+    def _other_holes_mm(self) -> list:
+        """Block x, y (mm) of the other seven holes relative to the lit (first) source:
+        the inner rectangle's three others and the outer rectangle's four corners."""
+        xy = np.array(self.sb["sources_xy_global_mm"])
+        c, half = xy.mean(axis=0), np.abs(xy - xy.mean(axis=0)).mean(axis=0)
+        out = np.asarray(self.sb["outer_sources_xy_offset_mm"])
+        outer = [c + sx * (half + out) * [1, 0] + sy * (half + out) * [0, 1]
+                 for sx in (-1, 1) for sy in (-1, 1)]
+        return [tuple(p - xy[0]) for p in [*xy[1:], *outer]]
+
     def is_trivial(self) -> bool:
         """True when the LED is centred, untilted and uniform: the map is then uniform
         by symmetry up to the render's noise, and `uniform_radiance` may stand for it."""
@@ -80,6 +92,13 @@ class SourceModel:
         folder = tempfile.mkdtemp(prefix="bcam-source-")
         wall = os.path.join(folder, "wall.ply")
         write_ply(_cone_mesh(self.r_exit, r2, depth), wall)
+        others = {}  # the block's other seven holes, unlit, their walls rough aluminium too
+        for k, (dx, dy) in enumerate(self._other_holes_mm()):
+            path = os.path.join(folder, f"hole{k}.ply")
+            mesh = _cone_mesh(self.r_exit, r2, depth)
+            mesh.apply_translation([dx, dy, 0.0])
+            write_ply(mesh, path)
+            others[f"hole{k}"] = path
         half = led["die_size_mm"] / 2
         tx, ty = (np.degrees(t * 1e-3) for t in led["tilt_mrad"])
         die = (T().translate([*led["offset_mm"], -depth - led["distance_behind_opal_mm"]])
@@ -110,6 +129,8 @@ class SourceModel:
                      "emitter": {"type": "area", "radiance": {
                          "type": "bitmap", "data": mi.TensorXf(tex[..., None].astype(np.float32)),
                          "raw": True, "filter_type": "bilinear"}}}}
+        for name, path in others.items():
+            d[name] = {"type": "ply", "filename": path, "bsdf": d["wall"]["bsdf"]}
         try:
             return mi.load_dict(d), s, dr
         finally:

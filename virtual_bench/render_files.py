@@ -5,7 +5,8 @@ spp=..., seed=..., out_dir=...)` -> the truth dict it wrote. One lit source per 
 Each file is written atomically as soon as its image exists, so an interrupted run keeps
 every image it finished. The truth of each source holds its true position, its bearing
 from the lens centre, the light's centroid on the CCD from the independent float64 tracer
-(`scenes.reference`) and, for an ideal camera, the exact constants and their image point.
+(`scenes.reference`), its bearing from the entrance pupil (the true pivot, from the
+geometry) and, for an ideal camera, the exact constants and their image point.
 """
 from __future__ import annotations
 
@@ -19,6 +20,10 @@ from .bench import Bench
 from .images import Image, write_daq, write_png
 
 TRUTH_RAYS = 2 ** 18
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / np.linalg.norm(v)
 
 
 def image_stem(orientation_deg: int, range_name: str, source_id: int) -> str:
@@ -50,6 +55,9 @@ def render_to_folder(bench: Bench, *, orientation_deg: int, range_name: str,
     os.makedirs(out_dir, exist_ok=True)
     camera = SimulatedCamera(bench, seed=seed, spp=spp, tracer=tracer, source=source)
     renderer = camera.renderer
+    from scenes.pupil import entrance_pupil_mount, radiance_centroid_mm
+    pupil = entrance_pupil_mount(renderer.optics)
+    light = radiance_centroid_mm(renderer.radiance, renderer.hole_radius_mm)
     try:
         ideal = renderer.optics.ideal_camera()
     except ValueError as e:
@@ -59,7 +67,9 @@ def render_to_folder(bench: Bench, *, orientation_deg: int, range_name: str,
              "camera": camera.describe(),
              "ideal_camera": ideal.constants() if ideal else None,
              "ideal_camera_string": ideal.to_string(with_distortion=True) if ideal else None,
-             "ideal_camera_note": None if ideal else why, "sources": {}}
+             "ideal_camera_note": None if ideal else why,
+             "entrance_pupil_mount_mm": pupil.tolist(),
+             "light_centroid_offset_block_mm": light.tolist(), "sources": {}}
     for sid in source_ids:
         img = camera.take_image(orientation_deg=orientation_deg, range_name=range_name,
                                 source_ids=[sid])
@@ -73,6 +83,8 @@ def render_to_folder(bench: Bench, *, orientation_deg: int, range_name: str,
         entry = {"image": stem, "p_source_global_mm": spot["p_source_global_mm"],
                  "p_source_mount_mm": spot["p_source_mount_mm"],
                  "bearing_from_lens_centre_mount": spot["bearing_from_lens_centre_mount"],
+                 "bearing_from_entrance_pupil_mount": _unit(
+                     np.array(spot["p_source_mount_mm"]) - pupil).tolist(),
                  "centroid_reference_um": centroid_um(ref).tolist(),
                  "centroid_rendered_um": spot["centroid_um"],
                  "reference_rays": TRUTH_RAYS}
