@@ -22,18 +22,15 @@ import numpy as np
 from . import block_calibration as bc
 from . import procedure
 from .apparatus import Apparatus, Measurements
+from .apparatus_errors import ApparatusSpec
 from .bench import Bench
 from .fitting import METHODS, result_json, run_method
 from .frames import Transform, mount_frame, small_rotation
 from .session import Session
 
-# the note's CMM figures, read as 3-D RMS: per coordinate they are / sqrt(3)
-CMM_ACCURACY_MM = 7.6e-3 / np.sqrt(3)
-CMM_REPEATABILITY_MM = 2.2e-3 / np.sqrt(3)
-STAGE_SCALE_SIGMA = 2e-4
-# the camera's seating on its kinematic mount, per coordinate, 1 sigma: a cone-slot-flat
-# coupling repeats to ~0.1 um (Slocum), i.e. a few urad over the balls' 40 mm
-SEATING_MM, SEATING_MRAD = 1e-4, 3e-3
+#: The errors the virtual apparatus really has: drawn at the stated specs (the note's CMM
+#: read as 3-D RMS, a kinematic mount repeating to ~0.1 um, the stage good to 0.02 %).
+SPEC = ApparatusSpec()
 
 
 @dataclass(frozen=True)
@@ -62,8 +59,8 @@ def true_apparatus(bench: Bench, rng, errors: ErrorSources) -> tuple[Apparatus, 
     if errors.placement:
         for k in range(4):
             T = mount_frame(*balls_true[k])
-            seat = Transform(small_rotation(*rng.normal(0, SEATING_MRAD * 1e-3, 3)),
-                             rng.normal(0, SEATING_MM, 3))
+            seat = Transform(small_rotation(*rng.normal(0, SPEC.seating_mrad * 1e-3, 3)),
+                             rng.normal(0, SPEC.seating_mm, 3))
             # the camera's frame is the balls' frame moved by the seating error
             moved = T.compose(seat)
             balls_true[k] = moved.apply(T.inverse().apply(balls_true[k]))
@@ -71,8 +68,8 @@ def true_apparatus(bench: Bench, rng, errors: ErrorSources) -> tuple[Apparatus, 
     if errors.cmm:
         # accuracy: one offset of the whole measurement (it moves every ball alike);
         # repeatability: each ball coordinate on its own
-        cmm = cmm + rng.normal(0, CMM_ACCURACY_MM, 3) \
-            + rng.normal(0, CMM_REPEATABILITY_MM, cmm.shape)
+        cmm = cmm + rng.normal(0, SPEC.cmm_accuracy_mm, 3) \
+            + rng.normal(0, SPEC.cmm_repeatability_mm, cmm.shape)
     kw = dict(ranges_z_mm=app.ranges_z_mm, sources_xy_mm=app.sources_xy_mm,
               source_rotation_mrad=app.source_rotation_mrad, source_ids=app.source_ids)
     return Apparatus(balls_global=balls_true, **kw), Apparatus(balls_global=cmm, **kw)
@@ -87,11 +84,18 @@ def _with_sources(app: Apparatus, xy, rotation_mrad: float) -> Apparatus:
 def calibrate_with_camera(camera, session: Session, apparatus_cmm: Apparatus, *,
                           nominal_xy_mm, true_xy_mm=None, spot_source: str = "field",
                           rotation_bias_mrad: float | None = None, progress=None,
-                          positioner=None, timings: dict | None = None) -> dict:
+                          positioner=None, spec=None, rng=None,
+                          timings: dict | None = None) -> dict:
     """Steps 2-4 with any camera adapter: acquire, calibrate the block, fit, find the
     rotation bias, fit with all methods. true_xy_mm replaces the block calibration; a
     given rotation_bias_mrad (from an earlier calibration, as the note applied its
-    granite-bar result to all later ones) replaces the granite bar, which is not taken."""
+    granite-bar result to all later ones) replaces the granite bar, which is not taken.
+    spec: the apparatus's stated errors (default: the note's CMM, a kinematic mount, the
+    block calibration); each method's sigma then adds what they leave open
+    (`apparatus_errors`), and the rotation bias's own sigma."""
+    from dataclasses import replace
+
+    from .apparatus_errors import apparatus_sigma
     timings = {} if timings is None else timings
     plan = procedure.acquisition_plan(apparatus_cmm.source_ids)
     if rotation_bias_mrad is not None:
@@ -123,11 +127,17 @@ def calibrate_with_camera(camera, session: Session, apparatus_cmm: Apparatus, *,
     timings["block_calibration_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     fits = {m: run_method(m, apparatus, meas) for m in METHODS}
-    for f in fits.values():  # psi inherits the rotation bias's uncertainty
-        f.sigma[6] = float(np.hypot(f.sigma[6], rho_sigma))
+    spec = replace(spec if spec is not None else ApparatusSpec(), rotation_mrad=rho_sigma)
+    rng = rng if rng is not None else np.random.default_rng(0)
+    for m, f in fits.items():  # what the apparatus leaves open, the rotation bias included
+        s_app = apparatus_sigma(m, apparatus, meas, spec, rng=rng)
+        f.diagnostics["sigma_fit"] = f.sigma.tolist()
+        f.diagnostics["sigma_apparatus"] = s_app.tolist()
         f.diagnostics["rotation_bias_sigma_mrad"] = rho_sigma
+        f.sigma[:] = np.hypot(f.sigma, s_app)
         if "covariance" in f.diagnostics:
-            f.diagnostics["covariance"][6][6] += rho_sigma ** 2
+            f.diagnostics["covariance"] = (np.asarray(f.diagnostics["covariance"])
+                                           + np.diag(s_app ** 2)).tolist()
     timings["fits_s"] = time.perf_counter() - t0
     return {"plan": plan, "spots": spots, "taken": taken, "magnifications": mags,
             "block_xy_mm": xy, "rotation_bias_mrad": float(rho),
@@ -155,7 +165,7 @@ def run_calibration(bench: Bench, *, out_dir: str, seed: int, errors: ErrorSourc
                                   camera__mirror2__sag_spherical_waves=0.0,
                                   camera__mirror2__sag_cylindrical_waves=0.0)
     app_true, app_cmm = true_apparatus(bench, rng, errors)
-    eps = rng.normal(0, STAGE_SCALE_SIGMA) if errors.block_calibration else 0.0
+    eps = rng.normal(0, SPEC.block_scale) if errors.block_calibration else 0.0
     camera = SimulatedCamera(bench, seed=seed, spp=spp, apparatus=app_true,
                              stage_scale=1 + eps, tracer=tracer, source=source)
     R = camera.renderer
@@ -166,8 +176,17 @@ def run_calibration(bench: Bench, *, out_dir: str, seed: int, errors: ErrorSourc
     header = {"bench": bench.to_dict(), "seed": seed, "camera_kind": "simulated",
               "errors": asdict(errors), "spp": spp, "tracer": tracer, "source": source}
     session = Session.open(out_dir, header, resume=resume)
+    full = SPEC
+    spec = ApparatusSpec(
+        cmm_accuracy_mm=full.cmm_accuracy_mm * errors.cmm,
+        cmm_repeatability_mm=full.cmm_repeatability_mm * errors.cmm,
+        seating_mm=full.seating_mm * errors.placement,
+        seating_mrad=full.seating_mrad * errors.placement,
+        block_position_mm=full.block_position_mm * errors.block_calibration,
+        block_scale=full.block_scale * errors.block_calibration)
     cal = calibrate_with_camera(
         camera, session, app_cmm, nominal_xy_mm=bench["source_block"]["sources_xy_global_mm"],
+        spec=spec, rng=np.random.default_rng([seed, 99]),
         true_xy_mm=None if errors.block_calibration else true_xy,
         spot_source="field" if errors.spot_noise else "render",
         rotation_bias_mrad=rotation_bias_mrad, progress=progress, timings=timings)

@@ -1,0 +1,69 @@
+"""What the apparatus's own errors do to the constants: Monte Carlo over its stated specs.
+
+Order of calls: `ApparatusSpec(...)` (the lab's stated CMM accuracy and repeatability,
+the mount's seating repeatability, the block calibration's and the rotation bias's
+uncertainty) -> `apparatus_sigma(method, apparatus, measurements, spec, rng=...)` -> the
+standard deviation (9,) of the method's constants over `n` apparatus measurements drawn
+about the one used. A solver's covariance holds only what the 64 spot positions say; this
+adds what the ball and block measurements leave open, from the specs, never from the
+truth. It does not fit anything new: it refits the same measurements.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .apparatus import Apparatus, Measurements
+from .fitting import run_method
+from .frames import Transform, mount_frame, small_rotation
+
+
+@dataclass(frozen=True)
+class ApparatusSpec:
+    """1-sigma specs, per coordinate. The note's CMM: 7.6 um accuracy (one offset of a
+    whole measurement) and 2.2 um repeatability (each ball), read as 3-D RMS."""
+
+    cmm_accuracy_mm: float = 7.6e-3 / np.sqrt(3)
+    cmm_repeatability_mm: float = 2.2e-3 / np.sqrt(3)
+    seating_mm: float = 1e-4
+    seating_mrad: float = 3e-3
+    block_position_mm: float = 1e-3    # each source, from the block calibration
+    block_scale: float = 2e-4          # the stage's scale, common to the block
+    rotation_mrad: float = 0.0         # the rotation bias's sigma
+
+    @classmethod
+    def none(cls) -> "ApparatusSpec":
+        """A perfect apparatus (no term)."""
+        return cls(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+    def is_zero(self) -> bool:
+        return not any(vars(self).values())
+
+
+def _draw(app: Apparatus, spec: ApparatusSpec, rng) -> Apparatus:
+    balls = app.balls_global + rng.normal(0, spec.cmm_accuracy_mm, 3) \
+        + rng.normal(0, spec.cmm_repeatability_mm, app.balls_global.shape)
+    for k in range(4):
+        T = mount_frame(*balls[k])
+        seat = Transform(small_rotation(*rng.normal(0, spec.seating_mrad * 1e-3, 3)),
+                         rng.normal(0, spec.seating_mm, 3))
+        balls[k] = T.compose(seat).apply(T.inverse().apply(balls[k]))
+    xy = app.sources_xy_mm
+    c = xy.mean(axis=0)
+    xy = c + (xy - c) * (1 + rng.normal(0, spec.block_scale)) \
+        + rng.normal(0, spec.block_position_mm, xy.shape)
+    return Apparatus(balls_global=balls, ranges_z_mm=app.ranges_z_mm, sources_xy_mm=xy,
+                     source_rotation_mrad=app.source_rotation_mrad
+                     + rng.normal(0, spec.rotation_mrad), source_ids=app.source_ids)
+
+
+def apparatus_sigma(method: str, apparatus: Apparatus, measurements: Measurements,
+                    spec: ApparatusSpec, *, rng: np.random.Generator, n: int = 16) -> np.ndarray:
+    """Std (9,) of method's constants over n apparatus draws about `apparatus`."""
+    if spec.is_zero():
+        return np.zeros(9)
+    kw = {"uncertainty": "scatter"} if method == "analytic" else {}
+    out = [run_method(method, _draw(apparatus, spec, rng), measurements, **kw).constants()
+           for _ in range(n)]
+    return np.std(out, axis=0, ddof=1)
