@@ -137,39 +137,55 @@ def write_report(session_dir: str, job: dict) -> str:
                         ("table6", "Analytic minus global (the note's Table 6)")):
         if job.get("tables", {}).get(key):
             lines += [f"## {title3}", "", "```", job["tables"][key], "```", ""]
-    if main.get("freiburg"):
-        lines += ["## Freiburg tests (note 5.2): RMS errors, urad", "",
-                  "Predicted: from the joint fit's covariance (scaled by its residuals) and "
-                  "the spot noise, to first order.", "",
-                  "| setup | method | sagitta | absolute | predicted sagitta | predicted absolute |",
-                  "|---|---|---|---|---|---|"]
-        note = {"freiburg_4m": "note: 7.2, 42", "freiburg_16m": "note: 2-6"}
-        for name, d in main["freiburg"].items():
-            p = d["predicted_joint"]
-            for m in job["methods"]:
-                lines.append(f"| {name} ({note[name]}) | {m} | {d[m]['sagitta_rms_urad']:.2f} | "
-                             f"{d[m]['absolute_rms_urad']:.2f} | "
-                             f"{p['sagitta_rms_urad']:.2f} | {p['absolute_rms_urad']:.2f} |")
-        lines.append("")
-    if job.get("budget"):
-        lines += ["## Error budget: each error source alone (joint fit), urad", "",
-                  "| error source | 4 m sagitta | 4 m absolute | 16 m sagitta | 16 m absolute |",
-                  "|---|---|---|---|---|"]
-        for name, b in job["budget"].items():
-            lines.append(f"| {name} | {b['freiburg_4m']['sagitta_rms_urad']:.2f} | "
-                         f"{b['freiburg_4m']['absolute_rms_urad']:.2f} | "
-                         f"{b['freiburg_16m']['sagitta_rms_urad']:.2f} | "
-                         f"{b['freiburg_16m']['absolute_rms_urad']:.2f} |")
-        lines.append("")
-    if job.get("repeatability"):
-        lines += ["## Repeatability (the note's Table 7): second calibration minus first", "",
-                  "| method | " + " | ".join(NAMES) + " |", "|---" * (len(NAMES) + 1) + "|"]
-        for m, d in job["repeatability"].items():
-            lines.append(f"| {m} | " + " | ".join(f"{v:.4f}" for v in d) + " |")
-        lines.append("")
+    lines += _freiburg_lines(main, job) + _budget_lines(job) + _repeat_lines(job)
     lines += ["## Time per stage (s)", "", "| stage | s |", "|---|---|"]
     lines += [f"| {k} | {v:.1f} |" for k, v in job["timings_s"].items()]
     lines += ["", "## Figures", ""] + [f"![{f}](figures/{f})" for f in figs]
     path = os.path.join(session_dir, "report.md")
     write_text_atomic(path, "\n".join(lines) + "\n")
     return path
+
+
+def _freiburg_lines(main: dict, job: dict) -> list:
+    out = []
+    if main.get("freiburg"):
+        out += ["## Freiburg tests (note 5.2): RMS errors, urad", "",
+                "Predicted: from the joint fit's covariance (scaled by its residuals) and "
+                "the spot noise, to first order.", "",
+                "| setup | method | sagitta | absolute | predicted sagitta | predicted absolute |",
+                "|---|---|---|---|---|---|"]
+        note = {"freiburg_4m": "note: 7.2, 42", "freiburg_16m": "note: 2-6"}
+        for name, d in main["freiburg"].items():
+            p = d["predicted_joint"]
+            for m in job["methods"]:
+                out.append(f"| {name} ({note[name]}) | {m} | {d[m]['sagitta_rms_urad']:.2f} | "
+                           f"{d[m]['absolute_rms_urad']:.2f} | "
+                           f"{p['sagitta_rms_urad']:.2f} | {p['absolute_rms_urad']:.2f} |")
+        out.append("")
+    return out
+
+
+def _budget_lines(job: dict) -> list:
+    out = []
+    if job.get("budget"):
+        out += ["## Error budget: each error source alone (joint fit), urad", "",
+                "| error source | 4 m sagitta | 4 m absolute | 16 m sagitta | 16 m absolute |",
+                "|---|---|---|---|---|"]
+        for name, b in job["budget"].items():
+            out.append(f"| {name} | {b['freiburg_4m']['sagitta_rms_urad']:.2f} | "
+                       f"{b['freiburg_4m']['absolute_rms_urad']:.2f} | "
+                       f"{b['freiburg_16m']['sagitta_rms_urad']:.2f} | "
+                       f"{b['freiburg_16m']['absolute_rms_urad']:.2f} |")
+        out.append("")
+    return out
+
+
+def _repeat_lines(job: dict) -> list:
+    out = []
+    if job.get("repeatability"):
+        out += ["## Repeatability (the note's Table 7): second calibration minus first", "",
+                "| method | " + " | ".join(NAMES) + " |", "|---" * (len(NAMES) + 1) + "|"]
+        for m, d in job["repeatability"].items():
+            out.append(f"| {m} | " + " | ".join(f"{v:.4f}" for v in d) + " |")
+        out.append("")
+    return out

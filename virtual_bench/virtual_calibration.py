@@ -81,6 +81,33 @@ def _with_sources(app: Apparatus, xy, rotation_mrad: float) -> Apparatus:
                      source_ids=app.source_ids)
 
 
+def _rotation_bias(spots, plan, apparatus_cmm, xy, meas) -> tuple[float, float, float]:
+    """(measured track mrad, block rotation mrad, its sigma) by the bias method: the
+    rotation that makes the joint fit's predicted granite track match the measured one
+    (solved from fits at 0 and 1 mrad; psi follows the rotation linearly)."""
+    _, track = bc.granite_track(spots, plan)
+    measured, track_sigma = bc.track_fit(track)
+    pred = []
+    for rho in (0.0, 1.0):
+        cam = run_method("joint", _with_sources(apparatus_cmm, xy, rho), meas).camera
+        pred.append(bc.predicted_track_mrad(cam, _with_sources(apparatus_cmm, xy, rho), plan))
+    slope = pred[1] - pred[0]
+    return measured, (measured - pred[0]) / slope, track_sigma / abs(slope)
+
+
+def _add_apparatus_sigma(method, fit, apparatus, meas, spec, rho_sigma, rng) -> None:
+    """Fold what the apparatus's specs leave open into fit.sigma (and its covariance)."""
+    from .apparatus_errors import apparatus_sigma
+    s_app = apparatus_sigma(method, apparatus, meas, spec, rng=rng)
+    fit.diagnostics["sigma_fit"] = fit.sigma.tolist()
+    fit.diagnostics["sigma_apparatus"] = s_app.tolist()
+    fit.diagnostics["rotation_bias_sigma_mrad"] = rho_sigma
+    fit.sigma[:] = np.hypot(fit.sigma, s_app)
+    if "covariance" in fit.diagnostics:
+        fit.diagnostics["covariance"] = (np.asarray(fit.diagnostics["covariance"])
+                                         + np.diag(s_app ** 2)).tolist()
+
+
 def calibrate_with_camera(camera, session: Session, apparatus_cmm: Apparatus, *,
                           nominal_xy_mm, true_xy_mm=None, spot_source: str = "field",
                           rotation_bias_mrad: float | None = None, progress=None,
@@ -94,8 +121,6 @@ def calibrate_with_camera(camera, session: Session, apparatus_cmm: Apparatus, *,
     block calibration); each method's sigma then adds what they leave open
     (`apparatus_errors`), and the rotation bias's own sigma."""
     from dataclasses import replace
-
-    from .apparatus_errors import apparatus_sigma
     timings = {} if timings is None else timings
     plan = procedure.acquisition_plan(apparatus_cmm.source_ids)
     if rotation_bias_mrad is not None:
@@ -111,38 +136,72 @@ def calibrate_with_camera(camera, session: Session, apparatus_cmm: Apparatus, *,
     xy = bc.block_positions(spots, plan, mags, apparatus_cmm, nominal_centre_xy_mm=np.mean(
         nominal_xy_mm, axis=0)) if true_xy_mm is None else np.asarray(true_xy_mm, float)
     meas = Measurements(procedure.data_spots(spots, plan, apparatus_cmm.source_ids))
-    measured_track, rho_sigma = None, 0.0
+    measured_track, rho, rho_sigma = None, rotation_bias_mrad, 0.0
     if rotation_bias_mrad is None:
-        _, track = bc.granite_track(spots, plan)
-        measured_track, track_sigma = bc.track_fit(track)
-        pred = []
-        for rho in (0.0, 1.0):
-            cam = run_method("joint", _with_sources(apparatus_cmm, xy, rho), meas).camera
-            pred.append(bc.predicted_track_mrad(cam, _with_sources(apparatus_cmm, xy, rho), plan))
-        rho = (measured_track - pred[0]) / (pred[1] - pred[0])
-        rho_sigma = track_sigma / abs(pred[1] - pred[0])
-    else:
-        rho = float(rotation_bias_mrad)
+        measured_track, rho, rho_sigma = _rotation_bias(spots, plan, apparatus_cmm, xy, meas)
     apparatus = _with_sources(apparatus_cmm, xy, rho)
     timings["block_calibration_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     fits = {m: run_method(m, apparatus, meas) for m in METHODS}
     spec = replace(spec if spec is not None else ApparatusSpec(), rotation_mrad=rho_sigma)
-    rng = rng if rng is not None else np.random.default_rng(0)
-    for m, f in fits.items():  # what the apparatus leaves open, the rotation bias included
-        s_app = apparatus_sigma(m, apparatus, meas, spec, rng=rng)
-        f.diagnostics["sigma_fit"] = f.sigma.tolist()
-        f.diagnostics["sigma_apparatus"] = s_app.tolist()
-        f.diagnostics["rotation_bias_sigma_mrad"] = rho_sigma
-        f.sigma[:] = np.hypot(f.sigma, s_app)
-        if "covariance" in f.diagnostics:
-            f.diagnostics["covariance"] = (np.asarray(f.diagnostics["covariance"])
-                                           + np.diag(s_app ** 2)).tolist()
+    for m, f in fits.items():
+        _add_apparatus_sigma(m, f, apparatus, meas, spec, rho_sigma,
+                             rng if rng is not None else np.random.default_rng(0))
     timings["fits_s"] = time.perf_counter() - t0
     return {"plan": plan, "spots": spots, "taken": taken, "magnifications": mags,
             "block_xy_mm": xy, "rotation_bias_mrad": float(rho),
             "rotation_bias_sigma_mrad": float(rho_sigma), "apparatus": apparatus,
             "measurements": meas, "fits": fits, "granite_track_mrad": measured_track}
+
+
+def _spec_for(errors: ErrorSources) -> ApparatusSpec:
+    """The stated specs of the error sources that are on (the others are perfect)."""
+    return ApparatusSpec(
+        cmm_accuracy_mm=SPEC.cmm_accuracy_mm * errors.cmm,
+        cmm_repeatability_mm=SPEC.cmm_repeatability_mm * errors.cmm,
+        seating_mm=SPEC.seating_mm * errors.placement,
+        seating_mrad=SPEC.seating_mrad * errors.placement,
+        block_position_mm=SPEC.block_position_mm * errors.block_calibration,
+        block_scale=SPEC.block_scale * errors.block_calibration)
+
+
+def _flat_mirrors(bench: Bench) -> Bench:
+    return bench.with_values(camera__mirror1__sag_spherical_waves=0.0,
+                             camera__mirror1__sag_cylindrical_waves=0.0,
+                             camera__mirror2__sag_spherical_waves=0.0,
+                             camera__mirror2__sag_cylindrical_waves=0.0)
+
+
+def _truth(bench: Bench, renderer, eps: float) -> dict:
+    """The truth of a simulated calibration, from the geometry (scenes.pupil)."""
+    from scenes.pupil import entrance_pupil_mount, radiance_centroid_mm
+    light = radiance_centroid_mm(renderer.radiance, renderer.hole_radius_mm)
+    true_xy = renderer.p_sources_global[0, :, :2] + light  # the light's centroids, global
+    truth = {"entrance_pupil_mount_mm": entrance_pupil_mount(renderer.optics).tolist(),
+             "stage_scale_error": float(eps), "light_centroid_offset_mm": light.tolist(),
+             "sources_xy_true_mm": true_xy.tolist(),
+             "block_rotation_mrad": bench["source_block"]["rotation_mrad"]}
+    try:
+        truth["camera"] = renderer.optics.ideal_camera().constants()
+    except ValueError as e:
+        truth["camera"], truth["camera_note"] = None, str(e)
+    return truth
+
+
+def _freiburg(renderer, cal: dict, truth: dict, *, seed: int, noisy: bool) -> dict:
+    """Both Freiburg setups for every method, and the joint fit's prediction."""
+    from .freiburg import evaluate, freiburg_setups, observe, predicted
+    pupil = np.array(truth["entrance_pupil_mount_mm"])
+    joint = cal["fits"]["joint"]
+    sigma = joint.diagnostics.get("spot_sigma_um_per_axis", 0.0) if noisy else 0.0
+    out = {}
+    for name, pairs in freiburg_setups().items():
+        obs = observe(renderer, pairs, pivot_mount_mm=pupil, n_rays=2 ** 16, seed=seed,
+                      noisy=noisy, light_offset_mm=truth["light_centroid_offset_mm"])
+        out[name] = {m: evaluate(f.camera, obs, pupil) for m, f in cal["fits"].items()}
+        out[name]["predicted_joint"] = predicted(
+            joint.camera, joint.diagnostics["covariance"], obs, spot_sigma_um=sigma)
+    return out
 
 
 def run_calibration(bench: Bench, *, out_dir: str, seed: int, errors: ErrorSources =
@@ -153,50 +212,25 @@ def run_calibration(bench: Bench, *, out_dir: str, seed: int, errors: ErrorSourc
     tracer, source: as for scenes.render.BenchRenderer (reference + uniform runs
     without Mitsuba)."""
     from hardware.simulated import SimulatedCamera
-    from scenes.pupil import entrance_pupil_mount, radiance_centroid_mm
-
-    from .freiburg import evaluate, freiburg_setups, observe, predicted
     timings = {}
     t0 = time.perf_counter()
     rng = np.random.default_rng([seed, 2000])
-    if not errors.mirror_figure:
-        bench = bench.with_values(camera__mirror1__sag_spherical_waves=0.0,
-                                  camera__mirror1__sag_cylindrical_waves=0.0,
-                                  camera__mirror2__sag_spherical_waves=0.0,
-                                  camera__mirror2__sag_cylindrical_waves=0.0)
+    bench = bench if errors.mirror_figure else _flat_mirrors(bench)
     app_true, app_cmm = true_apparatus(bench, rng, errors)
     eps = rng.normal(0, SPEC.block_scale) if errors.block_calibration else 0.0
     camera = SimulatedCamera(bench, seed=seed, spp=spp, apparatus=app_true,
                              stage_scale=1 + eps, tracer=tracer, source=source)
-    R = camera.renderer
-    light = radiance_centroid_mm(R.radiance, R.hole_radius_mm)
-    true_xy = R.p_sources_global[0, :, :2] + light  # the light's centroids, global x, y
-    pupil = entrance_pupil_mount(R.optics)
+    truth = _truth(bench, camera.renderer, eps)
     timings["setup_s"] = time.perf_counter() - t0
     header = {"bench": bench.to_dict(), "seed": seed, "camera_kind": "simulated",
               "errors": asdict(errors), "spp": spp, "tracer": tracer, "source": source}
     session = Session.open(out_dir, header, resume=resume)
-    full = SPEC
-    spec = ApparatusSpec(
-        cmm_accuracy_mm=full.cmm_accuracy_mm * errors.cmm,
-        cmm_repeatability_mm=full.cmm_repeatability_mm * errors.cmm,
-        seating_mm=full.seating_mm * errors.placement,
-        seating_mrad=full.seating_mrad * errors.placement,
-        block_position_mm=full.block_position_mm * errors.block_calibration,
-        block_scale=full.block_scale * errors.block_calibration)
     cal = calibrate_with_camera(
         camera, session, app_cmm, nominal_xy_mm=bench["source_block"]["sources_xy_global_mm"],
-        spec=spec, rng=np.random.default_rng([seed, 99]),
-        true_xy_mm=None if errors.block_calibration else true_xy,
+        spec=_spec_for(errors), rng=np.random.default_rng([seed, 99]),
+        true_xy_mm=None if errors.block_calibration else truth["sources_xy_true_mm"],
         spot_source="field" if errors.spot_noise else "render",
         rotation_bias_mrad=rotation_bias_mrad, progress=progress, timings=timings)
-    truth = {"entrance_pupil_mount_mm": pupil.tolist(), "stage_scale_error": float(eps),
-             "light_centroid_offset_mm": light.tolist(), "sources_xy_true_mm": true_xy.tolist(),
-             "block_rotation_mrad": bench["source_block"]["rotation_mrad"]}
-    try:
-        truth["camera"] = R.optics.ideal_camera().constants()
-    except ValueError as e:
-        truth["camera"], truth["camera_note"] = None, str(e)
     result = {"seed": seed, "errors": asdict(errors), "spp": spp, "truth": truth,
               "magnifications": cal["magnifications"], "block_xy_mm": cal["block_xy_mm"].tolist(),
               "rotation_bias_mrad": cal["rotation_bias_mrad"],
@@ -208,17 +242,8 @@ def run_calibration(bench: Bench, *, out_dir: str, seed: int, errors: ErrorSourc
             result["methods"][m]["covariance"] = f.diagnostics["covariance"]
     if freiburg:
         t0 = time.perf_counter()
-        result["freiburg"] = {}
-        for name, pairs in freiburg_setups().items():
-            obs = observe(R, pairs, pivot_mount_mm=pupil, n_rays=2 ** 16, seed=seed,
-                          noisy=errors.spot_noise, light_offset_mm=light)
-            joint = cal["fits"]["joint"]
-            sigma = joint.diagnostics.get("spot_sigma_um_per_axis", 0.0) if errors.spot_noise \
-                else 0.0
-            result["freiburg"][name] = {
-                m: evaluate(f.camera, obs, pupil) for m, f in cal["fits"].items()}
-            result["freiburg"][name]["predicted_joint"] = predicted(
-                joint.camera, joint.diagnostics["covariance"], obs, spot_sigma_um=sigma)
+        result["freiburg"] = _freiburg(camera.renderer, cal, truth, seed=seed,
+                                       noisy=errors.spot_noise)
         timings["freiburg_s"] = time.perf_counter() - t0
     result["timings_s"] = timings
     result["_cal"] = cal
