@@ -146,46 +146,44 @@ def write_report(session_dir: str, job: dict) -> str:
     return path
 
 
+def _md_table(title: str, header: list, rows: list, note: str = "") -> list:
+    """A Markdown section: title, an optional sentence, a table of rows (lists of cells)."""
+    out = [f"## {title}", ""] + ([note, ""] if note else [])
+    out += ["| " + " | ".join(header) + " |", "|---" * len(header) + "|"]
+    out += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
+    return out + [""]
+
+
 def _freiburg_lines(main: dict, job: dict) -> list:
-    out = []
-    if main.get("freiburg"):
-        out += ["## Freiburg tests (note 5.2): RMS errors, urad", "",
-                "Predicted: from the joint fit's covariance (scaled by its residuals) and "
-                "the spot noise, to first order.", "",
-                "| setup | method | sagitta | absolute | predicted sagitta | predicted absolute |",
-                "|---|---|---|---|---|---|"]
-        note = {"freiburg_4m": "note: 7.2, 42", "freiburg_16m": "note: 2-6"}
-        for name, d in main["freiburg"].items():
-            p = d["predicted_joint"]
-            for m in job["methods"]:
-                out.append(f"| {name} ({note[name]}) | {m} | {d[m]['sagitta_rms_urad']:.2f} | "
-                           f"{d[m]['absolute_rms_urad']:.2f} | "
-                           f"{p['sagitta_rms_urad']:.2f} | {p['absolute_rms_urad']:.2f} |")
-        out.append("")
-    return out
+    if not main.get("freiburg"):
+        return []
+    note = {"freiburg_4m": "note: 7.2, 42", "freiburg_16m": "note: 2-6"}
+    rows = [[f"{name} ({note[name]})", m, f"{d[m]['sagitta_rms_urad']:.2f}",
+             f"{d[m]['absolute_rms_urad']:.2f}",
+             f"{d['predicted_joint']['sagitta_rms_urad']:.2f}",
+             f"{d['predicted_joint']['absolute_rms_urad']:.2f}"]
+            for name, d in main["freiburg"].items() for m in job["methods"]]
+    return _md_table("Freiburg tests (note 5.2): RMS errors, urad",
+                     ["setup", "method", "sagitta", "absolute", "predicted sagitta",
+                      "predicted absolute"], rows,
+                     "Predicted: from the joint fit's covariance (scaled by its residuals) "
+                     "and the spot noise, to first order.")
 
 
 def _budget_lines(job: dict) -> list:
-    out = []
-    if job.get("budget"):
-        out += ["## Error budget: each error source alone (joint fit), urad", "",
-                "| error source | 4 m sagitta | 4 m absolute | 16 m sagitta | 16 m absolute |",
-                "|---|---|---|---|---|"]
-        for name, b in job["budget"].items():
-            out.append(f"| {name} | {b['freiburg_4m']['sagitta_rms_urad']:.2f} | "
-                       f"{b['freiburg_4m']['absolute_rms_urad']:.2f} | "
-                       f"{b['freiburg_16m']['sagitta_rms_urad']:.2f} | "
-                       f"{b['freiburg_16m']['absolute_rms_urad']:.2f} |")
-        out.append("")
-    return out
+    if not job.get("budget"):
+        return []
+    rows = [[name] + [f"{b[s][k]:.2f}" for s in ("freiburg_4m", "freiburg_16m")
+                      for k in ("sagitta_rms_urad", "absolute_rms_urad")]
+            for name, b in job["budget"].items()]
+    return _md_table("Error budget: each error source alone (joint fit), urad",
+                     ["error source", "4 m sagitta", "4 m absolute", "16 m sagitta",
+                      "16 m absolute"], rows)
 
 
 def _repeat_lines(job: dict) -> list:
-    out = []
-    if job.get("repeatability"):
-        out += ["## Repeatability (the note's Table 7): second calibration minus first", "",
-                "| method | " + " | ".join(NAMES) + " |", "|---" * (len(NAMES) + 1) + "|"]
-        for m, d in job["repeatability"].items():
-            out.append(f"| {m} | " + " | ".join(f"{v:.4f}" for v in d) + " |")
-        out.append("")
-    return out
+    if not job.get("repeatability"):
+        return []
+    rows = [[m] + [f"{v:.4f}" for v in d] for m, d in job["repeatability"].items()]
+    return _md_table("Repeatability (the note's Table 7): second calibration minus first",
+                     ["method"] + NAMES, rows)
