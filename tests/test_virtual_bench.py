@@ -166,3 +166,16 @@ def test_backward_ccd_sensor_matches_the_exact_constants_and_the_forward_flux(mi
     assert ok and np.all(sig < 0.3), (err, sig)
     fwd = R.trace(R.hole(90, "far", 8), n_rays=2 ** 15, seed=1)
     assert abs(np.mean([s.flux for s in spots]) / fwd["w"].sum() - 1) < 5e-3
+
+
+def test_icx424_camera_renders_on_its_own_pixel_grid(mitsuba_variant):
+    R = renderer(ideal_bench(camera__sensor="ICX424"), source="uniform")
+    assert R.optics.sensor.name == "ICX424"
+    cam = R.optics.ideal_camera()
+    assert cam.sensor_code == 2
+    img, (sp,) = R.image(0, "far", [7], n_rays=2 ** 16, seed=1)
+    assert img.pixels.shape == (520, 700) and img.pitch_um == 7.4
+    exact = cam.image_of(mount_point(R, 0, "far", 7))
+    assert np.abs(sp.centroid_um - exact).max() < 0.05
+    a = find_spots(img, "10 #")
+    assert np.hypot(a.spots[0].x_um - exact[0], a.spots[0].y_um - exact[1]) < 1.0
