@@ -60,16 +60,22 @@ def _figures(folder: str, job: dict) -> list[str]:
         out.append(_save(fig, folder, "spot_image.png"))
     res = job.get("residuals_um")  # (2, 4, 4, 2)
     if res is not None:
-        fig, axes = plt.subplots(1, 4, figsize=(12, 3.2), sharey=True)
+        fig, axes = plt.subplots(1, 4, figsize=(12, 3.4))
         xy = np.asarray(job["spots_um"])
+        res = np.nan_to_num(np.asarray(res))
+        span = float(np.ptp(xy[..., 0]) + np.ptp(xy[..., 1])) / 2
+        gain = 0.15 * span / max(float(np.abs(res).max()), 1e-9)  # arrows ~15 % of the field
         for k, ax in enumerate(axes):
-            for r, c in ((0, "C0"), (1, "C3")):
-                ax.quiver(xy[r, k, :, 0], xy[r, k, :, 1], res[r, k, :, 0], res[r, k, :, 1],
-                          color=c, angles="xy", scale_units="xy", scale=1e-3)
-            ax.set_title(f"{90 * k} deg (residual x 1000)")
-            ax.invert_yaxis()
+            for r, c, lab in ((0, "C0", "near"), (1, "C3", "far")):
+                ax.quiver(xy[r, k, :, 0], xy[r, k, :, 1], res[r, k, :, 0] * gain,
+                          res[r, k, :, 1] * gain, color=c, angles="xy", scale_units="xy",
+                          scale=1, label=lab)
+            ax.set_xlim(xy[:, k, :, 0].min() - 0.3 * span, xy[:, k, :, 0].max() + 0.3 * span)
+            ax.set_ylim(xy[:, k, :, 1].max() + 0.3 * span, xy[:, k, :, 1].min() - 0.3 * span)
+            ax.set_title(f"{90 * k} deg (residuals x {gain:.0f})", fontsize=9)
             ax.set_xlabel("x um")
         axes[0].set_ylabel("y um")
+        axes[0].legend(fontsize=7)
         out.append(_save(fig, folder, "residuals.png"))
     fr = main.get("freiburg")
     if fr:
