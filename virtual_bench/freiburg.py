@@ -100,7 +100,9 @@ def evaluate(camera: Camera, obs: dict, truth_pivot_mm) -> dict:
     return {"sagitta_rms_urad": float(np.sqrt(np.mean(sag_err ** 2)) * 1e6),
             "absolute_rms_urad": float(np.sqrt(np.mean(abs_err ** 2)) * 1e6),
             "n_sagittas": int(len(i)), "n_bearings": int(len(meas)),
-            "sagitta_errors_urad": (sag_err * 1e6).tolist()}
+            "sagitta_errors_urad": (sag_err * 1e6).tolist(),
+            "absolute_errors_urad": (abs_err * 1e6).tolist(),
+            "ranges_m": (v[:, 2] / 1000).tolist()}
 
 
 def _with_constants(camera: Camera, v: np.ndarray) -> Camera:

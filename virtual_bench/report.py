@@ -56,7 +56,7 @@ def _figures(folder: str, job: dict) -> list[str]:
     if job.get("spot_image") is not None:
         fig, ax = plt.subplots(figsize=(4, 3.5))
         ax.imshow(job["spot_image"], cmap="gray")
-        ax.set_title("data_near_o000, first source (region of interest)")
+        ax.set_title("data_near_o000, first source", fontsize=9)
         out.append(_save(fig, folder, "spot_image.png"))
     res = job.get("residuals_um")  # (2, 4, 4, 2)
     if res is not None:
@@ -79,22 +79,25 @@ def _figures(folder: str, job: dict) -> list[str]:
         out.append(_save(fig, folder, "residuals.png"))
     fr = main.get("freiburg")
     if fr:
-        fig, ax = plt.subplots(figsize=(5, 3.5))
-        for name in fr:
-            e = np.asarray(fr[name]["joint"]["sagitta_errors_urad"])
-            ax.plot(np.full(len(e), {"freiburg_4m": 4.4, "freiburg_16m": 16.3}[name]),
-                    np.hypot(e[:, 0], e[:, 1]), "o", alpha=0.5, label=name)
-        ax.set_xlabel("far station range (m)")
-        ax.set_ylabel("|sagitta error| (urad), joint")
-        ax.legend()
+        fig, ax = plt.subplots(figsize=(5.5, 3.5))
+        for k, m in enumerate(main["methods"]):
+            r = np.concatenate([fr[n][m]["ranges_m"] for n in fr])
+            e = np.concatenate([np.asarray(fr[n][m]["absolute_errors_urad"]) for n in fr])
+            ax.plot(r * (1 + 0.01 * (k - 1)), np.hypot(e[:, 0], e[:, 1]), "o", alpha=0.6,
+                    label=m)
+        ax.set_xlabel("source range (m), Freiburg setups")
+        ax.set_ylabel("|absolute bearing error| (urad)")
+        ax.set_xscale("log")
+        ax.legend(fontsize=8)
         out.append(_save(fig, folder, "bearing_errors.png"))
-    truth = main["truth"].get("camera")
+    exact, pupil = main["truth"].get("camera"), main["truth"].get("entrance_pupil_mount_mm")
+    truth = _vec(exact) if exact else np.array([*(pupil or [np.nan] * 3), *[np.nan] * 6])
     fig, axes = plt.subplots(1, 9, figsize=(14, 3))
     for i, ax in enumerate(axes):
         for j, (m, js) in enumerate(main["methods"].items()):
             ax.errorbar([j], [_vec(js)[i]], yerr=[_vec(js["sigma"])[i]], fmt="o")
-        if truth:
-            ax.axhline(_vec(truth)[i], color="k", lw=0.8)
+        if np.isfinite(truth[i]):  # the exact constant, or the entrance pupil for a pivot
+            ax.axhline(truth[i], color="k", lw=0.8)
         ax.set_xticks(range(len(main["methods"])), list(main["methods"]), rotation=60)
         ax.set_title(NAMES[i], fontsize=8)
     out.append(_save(fig, folder, "constants.png"))
