@@ -115,15 +115,9 @@ def cmd_compare(a) -> int:
 
 
 def cmd_calibrate(a) -> int:
-    from .bench import BenchError, default_bench, load_bench
     from .calibration_job import job_json, run_job
     from .session import SessionError
-    try:
-        bench = load_bench(a.bench) if a.bench else default_bench()
-    except BenchError as e:
-        raise UsageError(str(e)) from None
-    if a.spp < 1:
-        raise UsageError(f"--spp must be >= 1, got {a.spp}")
+    bench = _bench(a)
     if a.camera != "simulated":
         return _calibrate_camera(a, bench)
     from tqdm import tqdm
@@ -250,13 +244,21 @@ def cmd_spots(a) -> int:
     return 0
 
 
-def cmd_render(a) -> int:
+def _bench(a):
+    """The --bench file (or the default bench), and --spp checked; UsageError otherwise."""
     from .bench import BenchError, default_bench, load_bench
-    from .render_files import render_to_folder
     try:
         bench = load_bench(a.bench) if a.bench else default_bench()
     except BenchError as e:
         raise UsageError(str(e)) from None
+    if a.spp < 1:
+        raise UsageError(f"--spp must be >= 1, got {a.spp}")
+    return bench
+
+
+def cmd_render(a) -> int:
+    from .render_files import render_to_folder
+    bench = _bench(a)
     try:
         ids = [int(x) for x in a.sources.split(",") if x.strip()]
     except ValueError:
@@ -266,8 +268,6 @@ def cmd_render(a) -> int:
     if bad or not ids:
         raise UsageError(f"--sources {a.sources!r}: expected ids among "
                          f"{','.join(map(str, valid))}")
-    if a.spp < 1:
-        raise UsageError(f"--spp must be >= 1, got {a.spp}")
     from .render_backend import RenderBackendError
     try:
         truth = render_to_folder(bench, orientation_deg=a.orientation, range_name=a.range,
