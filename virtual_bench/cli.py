@@ -183,7 +183,7 @@ def cmd_acquire(a) -> int:
     from hardware.replay import ReplayError
     from .bench import default_bench
     from .procedure import spot_of
-    from .render_files import write_image_files
+    from .session import write_image_files
     camera, kind, positioner = _open(a, default_bench())
     try:
         ids = [int(x) for x in a.sources.split(",") if x.strip()]
@@ -199,9 +199,8 @@ def cmd_acquire(a) -> int:
     except (LWDAQError, ReplayError, ValueError) as e:
         raise UsageError(str(e)) from None
     stem = f"acquired_o{a.orientation:03d}_{a.range}_s{'-'.join(map(str, ids))}"
-    img.metadata["spot"] = spot_of(img)
-    write_image_files(img, a.out, stem)
-    s = img.metadata["spot"]
+    s = spot_of(img)
+    write_image_files(img, a.out, stem, spot=s)
     print(f"{stem}: spot {s['x_um']} {s['y_um']}" if s["x_um"] is not None else f"{stem}: no spot")
     return 0
 

@@ -17,7 +17,7 @@ import numpy as np
 
 from .atomic import write_text_atomic
 from .bench import Bench
-from .images import Image, write_daq, write_png
+from .session import write_image_files
 
 TRUTH_RAYS = 2 ** 18
 
@@ -29,21 +29,6 @@ def _unit(v: np.ndarray) -> np.ndarray:
 def image_stem(orientation_deg: int, range_name: str, source_id: int) -> str:
     """File name stem of one spot image, e.g. o090_near_s5."""
     return f"o{int(orientation_deg):03d}_{range_name}_s{int(source_id)}"
-
-
-def write_image_files(image: Image, folder: str, stem: str) -> list[str]:
-    """stem.daq (8-bit images only), stem.png and stem.json (the sidecar)."""
-    paths = []
-    if image.pixels.dtype == np.uint8:
-        paths.append(os.path.join(folder, stem + ".daq"))
-        write_daq(image, paths[-1])
-    paths.append(os.path.join(folder, stem + ".png"))
-    write_png(image, paths[-1])
-    side = dict(image.metadata, bounds=list(image.bounds), pitch_um=image.pitch_um,
-                files=[os.path.basename(p) for p in paths])
-    paths.append(os.path.join(folder, stem + ".json"))
-    write_text_atomic(paths[-1], json.dumps(side, indent=1) + "\n")
-    return paths
 
 
 def render_to_folder(bench: Bench, *, orientation_deg: int, range_name: str,

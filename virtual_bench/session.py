@@ -13,10 +13,28 @@ from __future__ import annotations
 import json
 import os
 
+import numpy as np
+
 from .atomic import write_text_atomic
 from .images import Image, ImageFileError, read_image, write_daq, write_png
 
 HEADER = "session.json"
+
+
+def write_image_files(image: Image, folder: str, stem: str, **extra) -> list[str]:
+    """stem.daq (8-bit images only), stem.png, then stem.json: the sidecar (the image's
+    metadata, bounds, pitch, files and `extra`), each atomically. Returns the paths."""
+    paths = []
+    if image.pixels.dtype == np.uint8:
+        paths.append(os.path.join(folder, stem + ".daq"))
+        write_daq(image, paths[-1])
+    paths.append(os.path.join(folder, stem + ".png"))
+    write_png(image, paths[-1])
+    side = dict(image.metadata, bounds=list(image.bounds), pitch_um=image.pitch_um,
+                files=[os.path.basename(p) for p in paths], **extra)
+    paths.append(os.path.join(folder, stem + ".json"))
+    write_text_atomic(paths[-1], json.dumps(side, indent=1) + "\n")
+    return paths
 
 
 class SessionError(RuntimeError):
@@ -63,18 +81,10 @@ class Session:
 
     def record(self, name: str, image: Image, spot: dict) -> None:
         """Write image `name` (.daq when 8-bit, .png) and then its sidecar with spot."""
-        daq, png, side = self._paths(name)
+        side = self._paths(name)[2]
         if self.done(name):
             raise SessionError(f"{side}: image {name} was taken already; it is never rewritten")
-        files = []
-        if image.pixels.dtype.itemsize == 1:
-            write_daq(image, daq)
-            files.append(os.path.basename(daq))
-        write_png(image, png)
-        files.append(os.path.basename(png))
-        meta = dict(image.metadata, bounds=list(image.bounds), pitch_um=image.pitch_um,
-                    files=files, spot=spot)
-        write_text_atomic(side, json.dumps(meta, indent=1) + "\n")
+        write_image_files(image, self.images, name, spot=spot)
 
     def load(self, name: str) -> tuple[Image, dict]:
         """The image `name` and its sidecar; SessionError naming the file if missing or
@@ -86,7 +96,7 @@ class Session:
             raise SessionError(f"{side}: missing: image {name} was not taken") from None
         except ValueError as e:
             raise SessionError(f"{side}: corrupt sidecar of image {name}: {e}") from None
-        path = daq if "spot" in meta and os.path.basename(daq) in meta.get("files", []) else png
+        path = daq if os.path.basename(daq) in meta.get("files", []) else png
         try:
             img = read_image(path, pitch_um=meta.get("pitch_um"))
         except ImageFileError as e:
