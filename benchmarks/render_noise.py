@@ -19,17 +19,10 @@ import time
 import numpy as np
 
 from scenes.reference import centroid_um, trace_reference
-from scenes.render import BenchRenderer
+from scenes.render import BenchRenderer, pixel_centroid_um
 from scenes.rays import source_rays
 from virtual_bench.apparatus import ORIENTATIONS_DEG, RANGE_NAMES
 from virtual_bench.bench import default_bench, load_bench
-
-
-def binned_centroid(spot, pitch):
-    t, l, b, r = spot.roi
-    jj, ii = np.mgrid[t:b + 1, l:r + 1]
-    e = spot.electrons
-    return np.array([((ii + 0.5) * e).sum(), ((jj + 0.5) * e).sum()]) / e.sum() * pitch
 
 
 def one_sampler(bench, sampler, sizes, seeds):
@@ -49,7 +42,7 @@ def one_sampler(bench, sampler, sizes, seeds):
             t0 = time.perf_counter()
             im, spots = R.image(0, "near", [5], n_rays=n, seed=s)
             ti.append(time.perf_counter() - t0)
-            img.append(binned_centroid(spots[0], pitch))
+            img.append(pixel_centroid_um(spots[0].electrons, spots[0].roi, pitch))
             rays = source_rays(R.optics, R.hole(0, "near", 5), R.radiance, n_rays=n, seed=s,
                                sampler=sampler)
             diff.append(centroid_um(R._scene.trace(rays)) - centroid_um(trace_reference(R.optics, rays)))

@@ -50,6 +50,15 @@ class SpotRender:
     truth: dict = field(default_factory=dict)
 
 
+def pixel_centroid_um(electrons: np.ndarray, roi, pitch_um: float) -> np.ndarray:
+    """Irradiance-weighted centroid (2,) um of electrons (h, w) over roi (top, left,
+    bottom, right), pixel centres at (i + 0.5) pitch (SPEC 2.2); no threshold."""
+    t, l, b, r = roi
+    jj, ii = np.mgrid[t:b + 1, l:r + 1]
+    return np.array([((ii + 0.5) * electrons).sum(),
+                     ((jj + 0.5) * electrons).sum()]) / electrons.sum() * pitch_um
+
+
 class BenchRenderer:
     """The bench's camera, roll cage and block, ready to trace (module docstring)."""
 
@@ -175,11 +184,7 @@ class BenchRenderer:
         if edge > 1e-3 * e.max():
             raise RuntimeError(f"light reaches the edge of the {self._ccd.roi_px} px region "
                                "of interest: the spot is larger than the probe found")
-        t, l, b, r = roi
-        jj, ii = np.mgrid[t:b + 1, l:r + 1]
-        c = np.array([((ii + 0.5) * e).sum(), ((jj + 0.5) * e).sum()]) / e.sum() \
-            * self.optics.sensor.pitch_um
-        return c, roi, e
+        return pixel_centroid_um(e, roi, self.optics.sensor.pitch_um), roi, e
 
     def rays_for_spp(self, orientation_deg: int, range_name: str, source_id: int,
                      spp: int) -> int:

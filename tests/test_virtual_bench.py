@@ -1,7 +1,6 @@
 """Mitsuba renders of the virtual bench against the truth (skipped where Mitsuba's LLVM
 variant cannot run, with the reason)."""
 import numpy as np
-import pytest
 
 from conftest import ideal_bench
 from scenes.rays import gradient_radiance, source_rays
@@ -23,10 +22,8 @@ def mount_point(R, o, r, sid, shift=(0.0, 0.0, 0.0)):
 
 
 def binned(spot, pitch):
-    t, l, b, r = spot.roi
-    jj, ii = np.mgrid[t:b + 1, l:r + 1]
-    return np.array([((ii + 0.5) * spot.electrons).sum(),
-                     ((jj + 0.5) * spot.electrons).sum()]) / spot.electrons.sum() * pitch
+    from scenes.render import pixel_centroid_um
+    return pixel_centroid_um(spot.electrons, spot.roi, pitch)
 
 
 def within_noise(samples, exact, k=3.0):
