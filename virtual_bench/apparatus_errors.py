@@ -41,14 +41,27 @@ class ApparatusSpec:
         return not any(vars(self).values())
 
 
-def _draw(app: Apparatus, spec: ApparatusSpec, rng) -> Apparatus:
-    balls = app.balls_global + rng.normal(0, spec.cmm_accuracy_mm, 3) \
-        + rng.normal(0, spec.cmm_repeatability_mm, app.balls_global.shape)
+def cmm_measured(balls_global: np.ndarray, spec: ApparatusSpec, rng) -> np.ndarray:
+    """Balls (4, 3, 3) as the CMM reports them: accuracy, one offset of the whole
+    measurement (it moves every ball alike); repeatability, each coordinate on its own."""
+    return balls_global + rng.normal(0, spec.cmm_accuracy_mm, 3) \
+        + rng.normal(0, spec.cmm_repeatability_mm, balls_global.shape)
+
+
+def seated(balls_global: np.ndarray, spec: ApparatusSpec, rng) -> np.ndarray:
+    """Balls (4, 3, 3) re-expressed so that each mount's frame is the camera's: the balls'
+    frame moved by the seating error (a rotation, then a translation, per mount)."""
+    balls = np.array(balls_global, dtype=float)
     for k in range(4):
         T = mount_frame(*balls[k])
         seat = Transform(small_rotation(*rng.normal(0, spec.seating_mrad * 1e-3, 3)),
                          rng.normal(0, spec.seating_mm, 3))
         balls[k] = T.compose(seat).apply(T.inverse().apply(balls[k]))
+    return balls
+
+
+def _draw(app: Apparatus, spec: ApparatusSpec, rng) -> Apparatus:
+    balls = seated(cmm_measured(app.balls_global, spec, rng), spec, rng)
     xy = app.sources_xy_mm
     c = xy.mean(axis=0)
     xy = c + (xy - c) * (1 + rng.normal(0, spec.block_scale)) \

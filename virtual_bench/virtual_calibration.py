@@ -22,10 +22,9 @@ import numpy as np
 from . import block_calibration as bc
 from . import procedure
 from .apparatus import Apparatus, Measurements
-from .apparatus_errors import ApparatusSpec
+from .apparatus_errors import ApparatusSpec, cmm_measured, seated
 from .bench import Bench
 from .fitting import METHODS, result_json, run_method
-from .frames import Transform, mount_frame, small_rotation
 from .session import Session
 
 #: The errors the virtual apparatus really has: drawn at the stated specs (the note's CMM
@@ -55,21 +54,9 @@ class ErrorSources:
 def true_apparatus(bench: Bench, rng, errors: ErrorSources) -> tuple[Apparatus, Apparatus]:
     """(the frames the camera truly has, as an Apparatus; the CMM's measured balls)."""
     app = bench.apparatus()
-    balls_true = app.balls_global.copy()
-    if errors.placement:
-        for k in range(4):
-            T = mount_frame(*balls_true[k])
-            seat = Transform(small_rotation(*rng.normal(0, SPEC.seating_mrad * 1e-3, 3)),
-                             rng.normal(0, SPEC.seating_mm, 3))
-            # the camera's frame is the balls' frame moved by the seating error
-            moved = T.compose(seat)
-            balls_true[k] = moved.apply(T.inverse().apply(balls_true[k]))
-    cmm = app.balls_global.copy()
-    if errors.cmm:
-        # accuracy: one offset of the whole measurement (it moves every ball alike);
-        # repeatability: each ball coordinate on its own
-        cmm = cmm + rng.normal(0, SPEC.cmm_accuracy_mm, 3) \
-            + rng.normal(0, SPEC.cmm_repeatability_mm, cmm.shape)
+    balls_true = seated(app.balls_global, SPEC, rng) if errors.placement \
+        else app.balls_global.copy()
+    cmm = cmm_measured(app.balls_global, SPEC, rng) if errors.cmm else app.balls_global.copy()
     kw = dict(ranges_z_mm=app.ranges_z_mm, sources_xy_mm=app.sources_xy_mm,
               source_rotation_mrad=app.source_rotation_mrad, source_ids=app.source_ids)
     return Apparatus(balls_global=balls_true, **kw), Apparatus(balls_global=cmm, **kw)
