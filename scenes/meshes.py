@@ -40,7 +40,7 @@ def _polar_grid(radius: float, rings: int = RINGS, sectors: int = SECTORS, inner
     return x, y, np.concatenate(faces)
 
 
-def _oriented(v, f, n) -> trimesh.Trimesh:
+def oriented_mesh(v, f, n) -> trimesh.Trimesh:
     """A mesh whose face winding agrees with the given vertex normals."""
     fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
     flip = np.einsum("ij,ij->i", fn, n[f].mean(axis=1)) < 0
@@ -60,7 +60,7 @@ def spherical_cap(vertex_z: float, radius: float, clear_radius: float, *, convex
     v = np.stack([x, y, z], 1)
     n = (v - [0.0, 0.0, cz]) / radius
     n *= np.sign(n[:, 2:3]) * (1 if outward_plus_z else -1)
-    return _oriented(v, f, n)
+    return oriented_mesh(v, f, n)
 
 
 def plane_disk(centre: np.ndarray, normal: np.ndarray, radius: float, inner: float = 0.0
@@ -74,7 +74,7 @@ def plane_disk(centre: np.ndarray, normal: np.ndarray, radius: float, inner: flo
     if inner:  # an annulus is placed around its own centre (the stop offset)
         u, w = np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0])
     v = centre + x[:, None] * u + y[:, None] * w
-    return _oriented(v, f, np.broadcast_to(normal, v.shape).copy())
+    return oriented_mesh(v, f, np.broadcast_to(normal, v.shape).copy())
 
 
 def mirror_mesh(m: Mirror) -> trimesh.Trimesh:
@@ -86,7 +86,7 @@ def mirror_mesh(m: Mirror) -> trimesh.Trimesh:
     q0, q1, q2, q3 = idx[:-1, :-1], idx[1:, :-1], idx[:-1, 1:], idx[1:, 1:]
     f = np.concatenate([np.stack([q0, q1, q2], -1).reshape(-1, 3),
                         np.stack([q1, q3, q2], -1).reshape(-1, 3)])
-    return _oriented(p, f, n)
+    return oriented_mesh(p, f, n)
 
 
 def optics_meshes(optics: Optics) -> dict[str, trimesh.Trimesh]:

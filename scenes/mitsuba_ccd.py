@@ -26,7 +26,7 @@ import numpy as np
 
 from .mitsuba_optics import MAX_DEPTH, SPAWN_EPS_MM, interact, optics_scene_dict, shape_ids, \
     use_variant
-from .optics import Optics, reflect_point, reflect_vector
+from .optics import Optics
 from .rays import Hole, RadianceMap
 
 SAMPLERS = ("multijitter", "independent", "stratified", "ldsampler")
@@ -97,9 +97,7 @@ def _register(mi, dr) -> None:
 
 
 def _geometry(optics: Optics) -> dict:
-    m1, m2 = optics.mirrors
-    fold_v = lambda v: reflect_vector(reflect_vector(v, m1.n), m2.n)  # noqa: E731
-    fold_p = lambda p: reflect_point(reflect_point(p, m1.centre, m1.n), m2.centre, m2.n)  # noqa: E731
+    fold_v, fold_p = optics.fold_vector, optics.fold
     stop = np.array([*optics.stop_centre_mm, optics.stop_z_mm])
     r = optics.stop_radius_mm * STOP_MARGIN + 0.05
     return {"ccd": optics.ccd_centre_mm.tolist(), "ex": fold_v(optics.ccd_ex).tolist(),

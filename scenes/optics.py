@@ -84,8 +84,6 @@ class Optics:
     ccd_virtual_mm: np.ndarray  # (3,) sensor centre on the unfolded CCD
     ccd_ex: np.ndarray         # (3,) image x axis, unfolded
     ccd_ey: np.ndarray         # (3,) image y axis, unfolded
-    ccd_centre_mm: np.ndarray  # (3,) physical sensor centre
-    ccd_normal: np.ndarray     # (3,) physical CCD normal, facing the light
     wavelength_nm: float
     camera_id: str
 
@@ -114,17 +112,35 @@ class Optics:
         ex = np.array([np.cos(psi), np.sin(psi), 0.0])
         ey = np.array([-np.sin(psi), np.cos(psi), 0.0])
         a_v = np.array([*fold["ccd_shift_mm"], -fold["ccd_path_mm"]])
-        # fold the virtual CCD through mirror 1's plane, then mirror 2's
-        a_p = reflect_point(reflect_point(a_v, c1, n1), c2, n2)
-        n_p = reflect_vector(reflect_vector(np.array([0.0, 0.0, 1.0]), n1), n2)
         return cls(sensor_by_name(cam["sensor"]), np.array(lens["centre_mount_mm"]), lens,
                    filt, -stop["distance_behind_lens_mm"], np.array(stop["offset_mm"]),
-                   stop["diameter_mm"] / 2, mirrors, a_v, ex, ey, a_p, n_p,
+                   stop["diameter_mm"] / 2, mirrors, a_v, ex, ey,
                    bench.wavelength_nm, cam["id"])
 
     def mount_to_optics(self, p_mount: np.ndarray) -> np.ndarray:
         """Points (..., 3) mount -> optics frame (a translation)."""
         return np.asarray(p_mount, dtype=float) - self.lens_mount_mm
+
+    def fold(self, p_virtual: np.ndarray) -> np.ndarray:
+        """Points (..., 3) of the unfolded space -> the folded path after mirror 2 (through
+        mirror 1's nominal plane, then mirror 2's): the inverse of `unfold`."""
+        m1, m2 = self.mirrors
+        return reflect_point(reflect_point(p_virtual, m1.centre, m1.n), m2.centre, m2.n)
+
+    def fold_vector(self, v_virtual: np.ndarray) -> np.ndarray:
+        """Directions (..., 3) of the unfolded space -> the folded path after mirror 2."""
+        m1, m2 = self.mirrors
+        return reflect_vector(reflect_vector(v_virtual, m1.n), m2.n)
+
+    @property
+    def ccd_centre_mm(self) -> np.ndarray:
+        """(3,) the physical sensor centre: the virtual one, folded."""
+        return self.fold(self.ccd_virtual_mm)
+
+    @property
+    def ccd_normal(self) -> np.ndarray:
+        """(3,) the physical CCD's normal, facing the light: the virtual +z, folded."""
+        return self.fold_vector(np.array([0.0, 0.0, 1.0]))
 
     def unfold(self, p_optics: np.ndarray) -> np.ndarray:
         """Points (..., 3) of the folded path after mirror 2 -> the unfolded (virtual) space,

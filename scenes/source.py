@@ -33,7 +33,7 @@ AL_ETA, AL_K = 2.80, 8.45
 def _cone_mesh(r_small, r_large, depth, sectors=256, rings=24):
     """The hole's wall: a truncated cone from z = 0 (r_small) to z = -depth (r_large),
     normals facing the axis (the light inside the hole)."""
-    import trimesh
+    from .meshes import oriented_mesh
     z = np.linspace(0.0, -depth, rings + 1)
     r = r_small + (r_large - r_small) * (-z / depth)
     ph = np.linspace(0, 2 * np.pi, sectors, endpoint=False)
@@ -46,10 +46,7 @@ def _cone_mesh(r_small, r_large, depth, sectors=256, rings=24):
     nxt = np.roll(idx, -1, axis=1)
     f = np.concatenate([np.stack([idx[:-1], idx[1:], nxt[:-1]], -1).reshape(-1, 3),
                         np.stack([nxt[:-1], idx[1:], nxt[1:]], -1).reshape(-1, 3)])
-    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
-    flip = np.einsum("ij,ij->i", fn, n[f].mean(axis=1)) < 0
-    f = np.where(flip[:, None], f[:, ::-1], f)
-    return trimesh.Trimesh(v, f, vertex_normals=n, process=False)
+    return oriented_mesh(v, f, n)
 
 
 class SourceModel:
