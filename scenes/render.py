@@ -221,10 +221,7 @@ class BenchRenderer:
                            radiance=radiance, shift_global_mm=shift_global_mm)
                  for i, sid in enumerate(ids)]
         sensor = self.optics.sensor
-        full = np.zeros((sensor.rows, sensor.columns))
-        for s in spots:
-            t, l, b, r = s.roi
-            full[t:b + 1, l:r + 1] += s.electrons
+        full, bounds = self.full_frame(spots)
         exp = self.bench["exposure"]
         counts, info = expose(full, exp, rng=np.random.default_rng([seed, 1]))
         # the same exposure (same noise draws) through a 16-bit ADC of the same range
@@ -232,8 +229,6 @@ class BenchRenderer:
         twin = dict(exp, bits=16, gain_electrons_per_count=exp["gain_electrons_per_count"]
                     * top / 65535, dark_counts=exp["dark_counts"] * 65535 / top)
         counts16, _ = expose(full, twin, rng=np.random.default_rng([seed, 1]))
-        bounds = (min(s.roi[0] for s in spots), min(s.roi[1] for s in spots),
-                  max(s.roi[2] for s in spots), max(s.roi[3] for s in spots))
         meta = self.sidecar(orientation_deg, range_name, spots, n_rays=n_rays, seed=seed)
         meta["exposure"] = info
         meta["png16"] = {"gain_electrons_per_count": twin["gain_electrons_per_count"],
@@ -242,6 +237,18 @@ class BenchRenderer:
                     pixels16=counts16,
                     name=f"o{orientation_deg:03d}_{range_name}_s{'-'.join(map(str, ids))}")
         return img, spots
+
+    def full_frame(self, spots) -> tuple[np.ndarray, tuple[int, int, int, int]]:
+        """The whole sensor's electrons (rows, columns) holding the spots' light, and the
+        union of their regions (top, left, bottom, right): the analysis bounds."""
+        sensor = self.optics.sensor
+        full = np.zeros((sensor.rows, sensor.columns))
+        for s in spots:
+            t, l, b, r = s.roi
+            full[t:b + 1, l:r + 1] += s.electrons
+        bounds = (min(s.roi[0] for s in spots), min(s.roi[1] for s in spots),
+                  max(s.roi[2] for s in spots), max(s.roi[3] for s in spots))
+        return full, bounds
 
     def sidecar(self, orientation_deg, range_name, spots, *, n_rays, seed) -> dict:
         """Everything needed to reproduce an image: bench, pose, sources, seed, rays,

@@ -67,14 +67,12 @@ def observe(renderer, pairs, *, pivot_mount_mm, n_rays: int, seed: int, noisy: b
                                renderer.hole_radius_mm)
         sp = renderer.spot_of_hole(hole, n_rays=n_rays, seed=seed + i, pixels=noisy)
         if noisy:
-            full = np.zeros((renderer.optics.sensor.rows, renderer.optics.sensor.columns))
-            t, l, b, r = sp.roi
-            full[t:b + 1, l:r + 1] = sp.electrons
             from scenes.sensor_model import expose
+            full, bounds = renderer.full_frame([sp])
             counts, _ = expose(full, renderer.bench["exposure"],
                                rng=np.random.default_rng([seed, i, 2]))
             a = find_spots(Image(counts, pitch_um=renderer.optics.sensor.pitch_um,
-                                 bounds=sp.roi), "10 #")
+                                 bounds=bounds), "10 #")
             spots[i] = [a.spots[0].x_um, a.spots[0].y_um]
         else:
             spots[i] = sp.centroid_um
