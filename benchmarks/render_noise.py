@@ -21,8 +21,8 @@ import numpy as np
 from scenes.reference import centroid_um, trace_reference
 from scenes.render import BenchRenderer, pixel_centroid_um
 from scenes.rays import source_rays
-from virtual_bench.apparatus import ORIENTATIONS_DEG, RANGE_NAMES
-from virtual_bench.bench import default_bench, load_bench
+from virtual_bench.core.apparatus import ORIENTATIONS_DEG, RANGE_NAMES
+from virtual_bench.core.bench import default_bench, load_bench
 
 
 def one_sampler(bench, sampler, sizes, seeds):

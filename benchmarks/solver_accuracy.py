@@ -16,9 +16,8 @@ from solver_data import table5_like_camera  # noqa: E402
 from solvers.analytic import fit_analytic  # noqa: E402
 from solvers.global_fit import fit_global  # noqa: E402
 from solvers.joint import fit_joint  # noqa: E402
-from solvers.projection import constants_vector  # noqa: E402
-from virtual_bench.note_bench import note_apparatus  # noqa: E402
-from virtual_bench.synthetic import synthetic_measurements  # noqa: E402
+from virtual_bench.core.note_bench import note_apparatus  # noqa: E402
+from virtual_bench.core.synthetic import synthetic_measurements  # noqa: E402
 
 NAMES = ["Px", "Py", "Pz", "tx", "ty", "F", "psi", "Dx", "Dy"]
 FITS = {"analytic": fit_analytic, "global": fit_global, "joint": fit_joint}
@@ -44,7 +43,7 @@ def main():
     for _ in range(50):
         cam, app, meas = trial(rng, 0.0)
         for k, f in FITS.items():
-            worst[k] = np.maximum(worst[k], np.abs(f(app, meas).constants() - constants_vector(cam)))
+            worst[k] = np.maximum(worst[k], np.abs(f(app, meas).constants() - cam.constants()))
     print(f"{'':10}" + "".join(f"{n:>10}" for n in NAMES))
     for k, w in worst.items():
         print(f"{k:10}" + "".join(f"{v:10.1e}" for v in w))
@@ -57,7 +56,7 @@ def main():
             cam, app, meas = trial(rng, noise)
             for k, f in FITS.items():
                 r = f(app, meas)
-                err[k].append(r.constants() - constants_vector(cam))
+                err[k].append(r.constants() - cam.constants())
                 sig[k].append(r.sigma)
         for k in FITS:
             e, s = np.array(err[k]), np.array(sig[k])

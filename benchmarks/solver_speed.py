@@ -2,7 +2,7 @@
 
 Run: .venv/bin/python benchmarks/solver_speed.py [--n 1000] [--seed 1]
 Prints figures; asserts nothing. Data: cameras like the note's Table 5, 0.3 um spot noise,
-a random block offset, on the default bench (virtual_bench.note_bench).
+a random block offset, on the default bench (virtual_bench.core.note_bench).
 """
 import argparse
 import os
@@ -19,9 +19,9 @@ from solver_data import table5_like_camera  # noqa: E402
 from solvers.analytic import fit_analytic  # noqa: E402
 from solvers.global_fit import fit_global  # noqa: E402
 from solvers.joint import fit_joint  # noqa: E402
-from virtual_bench.calibration_db import calibration_text  # noqa: E402
-from virtual_bench.note_bench import note_apparatus  # noqa: E402
-from virtual_bench.synthetic import synthetic_measurements  # noqa: E402
+from virtual_bench.core.database import calibration_text  # noqa: E402
+from virtual_bench.core.note_bench import note_apparatus  # noqa: E402
+from virtual_bench.core.synthetic import synthetic_measurements  # noqa: E402
 
 
 def main():

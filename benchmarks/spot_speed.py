@@ -10,8 +10,8 @@ import time
 
 import numpy as np
 
-from virtual_bench.images import Image, read_image
-from virtual_bench.spots import find_spots
+from virtual_bench.core.images import Image, read_image
+from virtual_bench.core.spots import find_spots
 
 SAMPLE = os.path.join(os.path.dirname(__file__), "..", "..", "shared", "data",
                       "lwdaq-sample-images", "BCAM_tape.daq")

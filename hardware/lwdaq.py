@@ -21,7 +21,7 @@ import time
 from collections.abc import Sequence
 from urllib.parse import parse_qs, urlparse
 
-from virtual_bench.images import ImageFileError, image_from_daq_bytes
+from virtual_bench.core.images import ImageFileError, image_from_daq_bytes
 
 from .adapter import CameraAdapter
 from .tcl import ConfigValueError, tcl_word
@@ -71,11 +71,11 @@ class SystemServerClient:
         deadline = time.monotonic() + self.answer_timeout_s
         while b"\n" not in self._buf:
             if time.monotonic() > deadline:
-                raise LWDAQError(f"{step}: no answer within {self.answer_timeout_s:.0f} s")
+                raise LWDAQError(f"{step}: no answer within {self.answer_timeout_s:g} s")
             try:
                 chunk = self._sock.recv(65536)
             except socket.timeout:
-                raise LWDAQError(f"{step}: no answer within {self.answer_timeout_s:.0f} s") \
+                raise LWDAQError(f"{step}: no answer within {self.answer_timeout_s:g} s") \
                     from None
             except OSError as e:
                 raise LWDAQError(f"{step}: connection lost: {e}") from None

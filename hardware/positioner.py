@@ -1,21 +1,20 @@
-"""Who moves the camera and the block: the positioner interface and the operator.
+"""Who moves the camera and the block: the operator at a terminal.
 
-Order of calls: the procedure calls `positioner.move_to(orientation_deg=..., range_name=...,
-stage_mm=...)` before the first image of each new pose; the answer is "confirm" (the pose
-is set: take the images), "skip" (leave this pose's images for a later, resumed session)
-or raises `OperatorAbort`. `ManualPositioner` asks a person, step by step; a motorised
-stage would implement the same method (a serial-port stage can come later).
+The interface is `hardware.adapter.Positioner`. Order of calls: the procedure calls
+`positioner.move_to(orientation_deg=..., range_name=..., stage_mm=...)` before the first
+image of each new pose; the answer is "confirm" (the pose is set: take the images), "skip"
+(leave this pose's images for a later, resumed session) or raises `OperatorAbort`.
+`ManualPositioner` asks a person, step by step; a motorised stage would implement the same
+method (a serial-port stage can come later).
 """
 from __future__ import annotations
 
 import sys
 
-
-class OperatorAbort(RuntimeError):
-    """The operator stopped the session; everything taken so far is kept."""
+from .adapter import OperatorAbort, Positioner
 
 
-class ManualPositioner:
+class ManualPositioner(Positioner):
     """Asks the operator to set each pose (confirm, skip, redo the prompt, abort).
 
     ask: a function that shows a prompt and returns the answer (default: input())."""

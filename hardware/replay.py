@@ -14,7 +14,7 @@ import os
 import re
 from collections.abc import Sequence
 
-from virtual_bench.images import read_image
+from virtual_bench.core.images import read_image
 
 from .adapter import CameraAdapter
 

@@ -13,9 +13,9 @@ from collections.abc import Sequence
 import numpy as np
 
 from scenes.render import BenchRenderer
-from virtual_bench.apparatus import RANGE_NAMES
-from virtual_bench.bench import Bench
-from virtual_bench.images import Image
+from virtual_bench.core.apparatus import RANGE_NAMES
+from virtual_bench.core.bench import Bench
+from virtual_bench.core.images import Image
 
 from .adapter import CameraAdapter
 

@@ -18,14 +18,21 @@ connection (a stand-in-only command), as an operator would move the real camera;
 """
 from __future__ import annotations
 
+import argparse
 import base64
 import os
 import re
 import socketserver
 import tempfile
 import threading
+import time
 
-from virtual_bench.images import daq_bytes
+from virtual_bench.core.images import daq_bytes
+from virtual_bench.core.spots import find_spots
+
+from .adapter import Positioner
+from .lwdaq import SystemServerClient
+from .replay import ReplayCamera
 
 MARK = re.compile(r"^set bcamlab_r \[(?P<cmd>.*)\]; append bcamlab_r \{ (?P<m><bcam-lab>)\}$")
 SET = re.compile(r"^set (LWDAQ_(?:config|info)_BCAM)\((\w+)\) \{([^{}]*)\}$")
@@ -141,14 +148,13 @@ class StandInServer:
         self._n += 1
         name = f"lwdaq_image_{self._n}"
         self.images[name] = img
-        from virtual_bench.spots import find_spots
         a = find_spots(img, self.config.get("analysis_threshold", "10 #"),
                        num_spots=int(self.config.get("analysis_num_spots", "1")))
         nums = " ".join("%.2f %.2f %d %d %.3f %d" % tuple(s.field_values()) for s in a.spots)
         return f"{name} {nums}".strip()
 
 
-class StandInPositioner:
+class StandInPositioner(Positioner):
     """Moves the stand-in's camera: what an operator does to the real one."""
 
     def __init__(self, server: StandInServer):
@@ -160,12 +166,11 @@ class StandInPositioner:
         return "confirm"
 
 
-class StandInNetworkPositioner:
+class StandInNetworkPositioner(Positioner):
     """The stand-in's pose set over its own connection (`--positioner standin`): the
     operator's part, for a stand-in server in another process. Stand-in only."""
 
     def __init__(self, host: str, port: int):
-        from .lwdaq import SystemServerClient
         self.client = SystemServerClient(host, port)
 
     def move_to(self, *, orientation_deg: int, range_name: str, stage_mm) -> str:
@@ -179,8 +184,6 @@ class StandInNetworkPositioner:
 def main(argv=None) -> int:
     """`python -m hardware.standin_server [--port 1090] [--seed S] [--replay DIR]`: serve
     the simulated camera (or a replay folder) on 127.0.0.1 until interrupted."""
-    import argparse
-    import time
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--port", type=int, default=1090)
     ap.add_argument("--seed", type=int, default=1)
@@ -188,10 +191,10 @@ def main(argv=None) -> int:
     ap.add_argument("--replay")
     a = ap.parse_args(argv)
     if a.replay:
-        from .replay import ReplayCamera
         camera = ReplayCamera(a.replay)
-    else:
-        from virtual_bench.bench import default_bench
+    else:  # deferred: the simulated camera needs Mitsuba, a replay stand-in does not
+        from virtual_bench.core.bench import default_bench
+
         from .simulated import SimulatedCamera
         camera = SimulatedCamera(default_bench(), seed=a.seed, spp=a.spp)
     server = StandInServer(camera, port=a.port).start()

@@ -22,12 +22,15 @@ from __future__ import annotations
 import shutil
 import tempfile
 
+import drjit as dr
+import mitsuba as mi
 import numpy as np
 
 from .mitsuba_optics import MAX_DEPTH, SPAWN_EPS_MM, interact, optics_scene_dict, shape_ids, \
     use_variant
 from .optics import Optics
 from .rays import Hole, RadianceMap
+from .render_backend import RenderBackendError
 
 SAMPLERS = ("multijitter", "independent", "stratified", "ldsampler")
 _GEOMETRY: dict[str, dict] = {}
@@ -115,11 +118,14 @@ class CCDRenderer:
 
     def __init__(self, optics: Optics, *, roi_px: int = 64, sampler: str = "multijitter",
                  variant: str | None = None):
-        import drjit as dr
-        import mitsuba as mi
         if sampler not in SAMPLERS:
             raise ValueError(f"sampler {sampler!r}: expected one of {', '.join(SAMPLERS)}")
         self.variant = use_variant(variant)
+        if self.variant.startswith("scalar"):
+            raise RenderBackendError(
+                f"the backward tracer (--tracer mitsuba-ccd) needs a vectorised variant "
+                f"(llvm_ad_mono), not {self.variant}: its Python sensor would run once per "
+                "sample; use the forward tracer (--tracer mitsuba) here")
         _register(mi, dr)
         self.optics, self.sampler = optics, sampler
         key = f"bcam-{id(self)}"
@@ -159,8 +165,6 @@ class CCDRenderer:
     def render(self, hole: Hole, radiance: RadianceMap, *, roi: tuple[int, int, int, int],
                spp: int, seed: int) -> np.ndarray:
         """Irradiance (roi_px, roi_px) over roi, a region of `roi_at`."""
-        import drjit as dr
-        import mitsuba as mi
         if roi[2] - roi[0] + 1 != self.roi_px or roi[3] - roi[1] + 1 != self.roi_px:
             raise ValueError(f"roi {roi}: expected a {self.roi_px} px square (see roi_at)")
         r = hole.radius_mm

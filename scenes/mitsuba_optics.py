@@ -18,11 +18,14 @@ from __future__ import annotations
 
 import os
 import shutil
+import sys
 import tempfile
 
+import drjit as dr
+import mitsuba as mi
 import numpy as np
 
-from virtual_bench.render_backend import RenderBackendError
+from .render_backend import PREFERRED, RenderBackendError, choose_variant, find_libllvm
 
 from .meshes import optics_meshes, write_ply
 from .optics import Optics
@@ -34,24 +37,23 @@ _VARIANT: str | None = None
 
 def use_variant(variant: str | None = None) -> str:
     """Set (once) the Mitsuba variant: `variant`, else $BCAM_LAB_VARIANT, else the first
-    LLVM mono variant that the probe of `virtual_bench.render_backend` finds working."""
+    that the probe of `scenes.render_backend` finds working: llvm_ad_mono, or, without
+    libLLVM >= 19, scalar_rgb (slower, said once on stderr)."""
     global _VARIANT
-    import mitsuba as mi
-    from virtual_bench.render_backend import choose_variant, find_libllvm
     want = variant or os.environ.get("BCAM_LAB_VARIANT")
     if want is None and _VARIANT is not None:
         return _VARIANT
     if want is None:
-        want, msgs = choose_variant(("llvm_ad_mono",))
+        want, msgs = choose_variant(PREFERRED)
         if want is None:
             raise RenderBackendError(
-                "the Mitsuba tracer needs a vectorised LLVM variant (llvm_ad_mono), which "
-                "does not run here: " + "; ".join(msgs) + ". Install Debian's libllvm19 "
-                "(scripts/setup.sh does as root) or use the reference tracer "
+                "no Mitsuba variant runs here: " + "; ".join(msgs) + ". Install Debian's "
+                "libllvm19 (scripts/setup.sh does as root) or use the reference tracer "
                 "(--tracer reference)")
-    if want.startswith("scalar"):
-        raise RenderBackendError(f"variant {want}: this tracer traces whole ray bundles and "
-                                 "needs an llvm_* or cuda_* variant")
+        if want.startswith("scalar"):
+            print(f"bcam-lab: warning: Mitsuba renders with its {want} variant, one ray at "
+                  "a time (no libLLVM >= 19 for llvm_ad_mono: apt-get install libllvm19); "
+                  "renders take about 30 times longer", file=sys.stderr)
     lib = find_libllvm()
     if lib and want.startswith("llvm"):
         os.environ.setdefault("DRJIT_LIBLLVM_PATH", lib)
@@ -63,7 +65,6 @@ def use_variant(variant: str | None = None) -> str:
 def optics_scene_dict(optics: Optics, folder: str) -> dict:
     """The Mitsuba scene dict of optics' surfaces (PLY meshes written to folder), the
     thin lens (when ideal) and the CCD, without sensor or emitter."""
-    import mitsuba as mi
     op = optics
     glass_index = {"filter_front": op.filter and op.filter["index"],
                    "filter_back": op.filter and op.filter["index"],
@@ -97,18 +98,16 @@ def optics_scene_dict(optics: Optics, folder: str) -> dict:
 
 def shape_ids(scene) -> dict:
     """{shape id: the integer Mitsuba gives its pointer} for the scene's shapes."""
-    import drjit as dr
-    import mitsuba as mi
     return {s.id(): int(np.asarray(dr.reinterpret_array(mi.UInt32, mi.ShapePtr(s)))[0])
             for s in scene.shapes()}
 
 
-def interact(si, ray_d, active, *, mode, thin_lens_id: int, focal_length_mm: float):
+def interact(si, ray_d, active, *, mode, thin_lens_id: int, focal_length_mm: float,
+             scalar: bool = False):
     """One specular interaction at si: (new direction, weight) for glass (transmission
     only, weight the Fresnel transmittance), mirrors (reflection) and the ideal thin lens
-    (slope' = slope - h / f along the direction of travel). Weight 0 ends a ray."""
-    import drjit as dr
-    import mitsuba as mi
+    (slope' = slope - h / f along the direction of travel). Weight 0 ends a ray.
+    scalar: one ray of a scalar variant, never the thin lens (its caller bends it)."""
     ctx_t, ctx_r = mi.BSDFContext(mode), mi.BSDFContext(mode)
     ctx_t.type_mask = mi.BSDFFlags.DeltaTransmission
     ctx_r.type_mask = mi.BSDFFlags.DeltaReflection
@@ -119,6 +118,8 @@ def interact(si, ray_d, active, *, mode, thin_lens_id: int, focal_length_mm: flo
     glass = mi.has_flag(bsdf.flags(), mi.BSDFFlags.Transmission)
     wo = si.to_world(dr.select(glass, bs_t.wo, bs_r.wo))
     w = dr.select(glass, w_t[0], w_r[0])  # Spectrum -> its one (grey) channel
+    if scalar:
+        return wo, float(w)
     sid = dr.reinterpret_array(mi.UInt32, si.shape)
     is_lens = active & (sid == thin_lens_id)
     dz = dr.abs(ray_d.z)
@@ -132,7 +133,6 @@ class OpticsScene:
     """One camera's optics loaded into Mitsuba (see the module docstring)."""
 
     def __init__(self, optics: Optics, *, variant: str | None = None):
-        import mitsuba as mi
         self.variant = use_variant(variant)
         self.optics = optics
         folder = tempfile.mkdtemp(prefix="bcam-optics-")
@@ -140,13 +140,55 @@ class OpticsScene:
             self.scene = mi.load_dict(optics_scene_dict(optics, folder))
         finally:
             shutil.rmtree(folder, ignore_errors=True)
-        self._ids = shape_ids(self.scene)
+        # a scalar variant names the shape a ray hits; a vectorised one compares pointers
+        self._ids = {} if self.variant.startswith("scalar") else shape_ids(self.scene)
 
     def trace(self, rays: dict) -> dict:
         """Trace rays (dict of `source_rays`); returns p_ccd, w, image_um, ok as the
         reference tracer does. Positions come back from float32."""
-        import drjit as dr
-        import mitsuba as mi
+        if self.variant.startswith("scalar"):
+            p, weight, landed = self._trace_scalar(rays)
+        else:
+            p, weight, landed = self._trace_vectorised(rays)
+        ok = landed & (weight > 0)
+        img = self.optics.image_um(p)
+        ok &= self.optics.sensor.contains_um(img)
+        w = np.where(ok, rays["w"] * weight, 0.0)
+        return {"p_ccd": p, "w": w, "image_um": img, "ok": ok}
+
+    def _trace_scalar(self, rays: dict):
+        """The same chain one ray at a time, for a scalar variant (no libLLVM): (p_ccd
+        (N, 3), weight (N,), landed (N,))."""
+        n = len(rays["w"])
+        p, weight, landed = np.zeros((n, 3)), np.ones(n), np.zeros(n, bool)
+        f = float(self.optics.lens["focal_length_mm"])
+        for i in range(n):
+            ray = mi.Ray3f(mi.Point3f(*rays["o"][i]), mi.Vector3f(*rays["d"][i]))
+            for _ in range(MAX_DEPTH):
+                si = self.scene.ray_intersect(ray)
+                if not si.is_valid():
+                    break
+                name = si.shape.id()
+                if name == "ccd":
+                    p[i], landed[i] = si.p, True
+                    break
+                if name == "thin_lens":
+                    d = ray.d
+                    slope = np.array([d.x, d.y]) / abs(d.z) - np.array([si.p.x, si.p.y]) / f
+                    wo = mi.Vector3f(*(np.array([*slope, np.sign(d.z)])
+                                       / np.linalg.norm([*slope, 1.0])))
+                    w = 1.0
+                else:
+                    wo, w = interact(si, ray.d, True, mode=mi.TransportMode.Importance,
+                                     thin_lens_id=-1, focal_length_mm=f, scalar=True)
+                weight[i] *= w
+                if weight[i] <= 0:
+                    break
+                ray = mi.Ray3f(si.p + wo * SPAWN_EPS_MM, wo)
+        return p, weight, landed
+
+    def _trace_vectorised(self, rays: dict):
+        """The chain for every ray at once (an LLVM or CUDA variant)."""
         o, dd = rays["o"], rays["d"]
         ray = mi.Ray3f(mi.Point3f(*(o[:, i].astype(np.float32) for i in range(3))),
                        mi.Vector3f(*(dd[:, i].astype(np.float32) for i in range(3))))
@@ -174,8 +216,4 @@ class OpticsScene:
             if not bool(np.asarray(dr.any(active)).ravel()[0]):
                 break
         p = np.stack([np.asarray(c, dtype=np.float64) for c in (p_ccd.x, p_ccd.y, p_ccd.z)], 1)
-        ok = np.asarray(landed, dtype=bool) & (np.asarray(weight) > 0)
-        img = self.optics.image_um(p)
-        ok &= self.optics.sensor.contains_um(img)
-        w = np.where(ok, rays["w"] * np.asarray(weight, dtype=np.float64), 0.0)
-        return {"p_ccd": p, "w": w, "image_um": img, "ok": ok}
+        return p, np.asarray(weight, dtype=np.float64), np.asarray(landed, dtype=bool)

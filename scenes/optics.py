@@ -18,9 +18,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from virtual_bench.bench import Bench
-from virtual_bench.camera import Camera
-from virtual_bench.sensors import Sensor, sensor_by_name
+from virtual_bench.core.bench import Bench
+from virtual_bench.core.camera import Camera
+from virtual_bench.core.sensors import Sensor, sensor_by_name
 
 SQRT_HALF = np.sqrt(0.5)
 

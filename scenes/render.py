@@ -14,14 +14,15 @@ image are the union of the regions, which hold all the light that was traced.
 from __future__ import annotations
 
 import platform
+from importlib.metadata import version
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from virtual_bench.apparatus import ORIENTATIONS_DEG, RANGE_NAMES
-from virtual_bench.bench import Bench
-from virtual_bench.frames import rotation_about
-from virtual_bench.images import Image
+from virtual_bench.core.apparatus import ORIENTATIONS_DEG, RANGE_NAMES
+from virtual_bench.core.bench import Bench
+from virtual_bench.core.frames import rotation_about
+from virtual_bench.core.images import Image
 
 from .optics import Optics
 from .rays import Hole, RadianceMap, source_rays, uniform_radiance
@@ -79,17 +80,17 @@ class BenchRenderer:
         self._scene = self._ccd = None
         self.variant = "numpy-float64"
         if tracer.startswith("mitsuba"):
-            from .mitsuba_optics import OpticsScene
+            from .mitsuba_optics import OpticsScene  # deferred: Mitsuba is optional
             self._scene = OpticsScene(self.optics, variant=variant)
             self.variant = self._scene.variant
         self.source = {"kind": source, "spp": source_spp, "seed": source_seed}
         self.radiance: RadianceMap = uniform_radiance
         if source == "model":
-            from .source import SourceModel
+            from .source import SourceModel  # deferred: Mitsuba is optional
             self.radiance = SourceModel(bench, variant=variant).radiance_map(
                 spp=source_spp, seed=source_seed)
         if tracer == "mitsuba-ccd":
-            from .mitsuba_ccd import CCDRenderer
+            from .mitsuba_ccd import CCDRenderer  # deferred: Mitsuba is optional
             probe = self._probe_roi_px()
             self._ccd = CCDRenderer(self.optics, roi_px=probe, variant=variant,
                                     sampler="multijitter" if sampler == "sobol" else "independent")
@@ -272,7 +273,6 @@ def software_versions() -> dict:
         except Exception:  # not installed: recorded as such
             out[mod] = None
     try:
-        from importlib.metadata import version
         out["bcam-lab"] = version("bcam-lab")
     except Exception:
         out["bcam-lab"] = None

@@ -19,11 +19,19 @@ face normal towards the camera, x and y the block's.
 """
 from __future__ import annotations
 
+import os
+import shutil
+import tempfile
+
+import drjit as dr
+import mitsuba as mi
 import numpy as np
 from scipy.interpolate import RegularGridInterpolator
 
-from virtual_bench.bench import Bench
+from virtual_bench.core.bench import Bench
 
+from .meshes import oriented_mesh, write_ply
+from .mitsuba_optics import use_variant
 from .rays import RadianceMap
 
 #: Aluminium at 875 nm (complex index n + i k, Rakic 1998).
@@ -33,7 +41,6 @@ AL_ETA, AL_K = 2.80, 8.45
 def _cone_mesh(r_small, r_large, depth, sectors=256, rings=24):
     """The hole's wall: a truncated cone from z = 0 (r_small) to z = -depth (r_large),
     normals facing the axis (the light inside the hole)."""
-    from .meshes import oriented_mesh
     z = np.linspace(0.0, -depth, rings + 1)
     r = r_small + (r_large - r_small) * (-z / depth)
     ph = np.linspace(0, 2 * np.pi, sectors, endpoint=False)
@@ -53,7 +60,6 @@ class SourceModel:
     """The LED, opal glass and hole of one source (module docstring)."""
 
     def __init__(self, bench: Bench, *, variant: str | None = None, resolution: int = 48):
-        from .mitsuba_optics import use_variant
         self.variant = use_variant(variant)
         self.sb, self.led = bench["source_block"], bench["source_block.led"]
         self.r_exit = self.sb["hole_small_diameter_mm"] / 2
@@ -76,13 +82,6 @@ class SourceModel:
         return not any([*led["offset_mm"], *led["tilt_mrad"], *led["radiance_gradient"]])
 
     def _scene(self, view_block: np.ndarray, spp: int, seed: int):
-        import os
-        import tempfile
-
-        import drjit as dr
-        import mitsuba as mi
-
-        from .meshes import write_ply
         T = mi.ScalarTransform4f
         sb, led = self.sb, self.led
         r2, depth = sb["hole_large_diameter_mm"] / 2, sb["hole_depth_mm"]
@@ -131,14 +130,12 @@ class SourceModel:
         try:
             return mi.load_dict(d), s, dr
         finally:
-            import shutil
             shutil.rmtree(folder, ignore_errors=True)
 
     def render_map(self, view_block=(0.0, 0.0, 1.0), *, spp: int = 256, seed: int = 0
                    ) -> tuple[np.ndarray, np.ndarray]:
         """The radiance (res, res) seen from view_block (a direction in block axes towards
         the camera) and the block x, y (res,) mm of its pixel centres (y decreasing)."""
-        import mitsuba as mi
         scene, s, _ = self._scene(np.asarray(view_block, float), spp, seed)
         img = np.asarray(mi.render(scene, seed=seed), dtype=float)[:, :, 0]
         n = self.resolution

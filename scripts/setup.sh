@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # Set up the lab on a fresh Debian machine, as root or as a user; safe to run again.
 #  1. libLLVM 19 for Mitsuba's LLVM variants: installed with apt-get when we are root (or
-#     have password-less sudo), otherwise only detected; without it the lab falls back to
-#     Mitsuba's scalar variant and says so.
+#     have password-less sudo), otherwise only detected; without it the forward tracer falls
+#     back to Mitsuba's scalar_rgb variant (one ray at a time, about 30 times slower) and
+#     says so; the backward tracer (--tracer mitsuba-ccd) then refuses, with the reason.
 #  2. A virtual environment in .venv with the project installed (editable) and its extras.
 #  3. A check of which Mitsuba variant runs here.
 # Usage: scripts/setup.sh [--no-render]   (--no-render: skip Mitsuba and libLLVM)
@@ -26,11 +27,11 @@ if [ "$render" = 1 ]; then
     if as_root env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libllvm19 >/dev/null; then
       say "installed libllvm19"
     else
-      say "could not install libllvm19: Mitsuba will use its scalar variant (slow)"
+      say "could not install libllvm19: Mitsuba will render with its scalar variant (slow)"
     fi
   else
     say "libLLVM 19 not found and no root to install it: ask for 'apt-get install libllvm19';"
-    say "until then Mitsuba will use its scalar variant (about 40x slower)"
+    say "until then Mitsuba renders with its scalar variant (about 30 times slower)"
   fi
 fi
 
@@ -53,5 +54,5 @@ extras="test"
 .venv/bin/python -m pip install -q --disable-pip-version-check -e ".[$extras]"
 say "installed bcam-lab[$extras] into .venv"
 if [ "$render" = 1 ]; then
-  .venv/bin/python -m virtual_bench.render_backend | sed 's/^/setup: /' || true
+  .venv/bin/python -m scenes.render_backend | sed 's/^/setup: /' || true
 fi

@@ -25,11 +25,10 @@ from itertools import combinations
 import numpy as np
 from scipy.optimize import least_squares
 
-from virtual_bench.apparatus import Apparatus, Measurements, predict_spots
-from virtual_bench.camera import Camera, ccd_rotation_matrix, undistort
-from virtual_bench.sensors import sensor_for_code
+from virtual_bench.core.apparatus import Apparatus, Measurements, predict_spots
+from virtual_bench.core.camera import Camera, ccd_rotation_matrix, undistort
+from virtual_bench.core.sensors import sensor_for_code
 
-from .projection import constants_vector
 from .result import FitResult
 
 PAIRS = tuple(combinations(range(4), 2))  # the six source pairs
@@ -325,7 +324,7 @@ def fit_analytic(apparatus: Apparatus, measurements: Measurements, *, sensor_cod
     ~0.2 s); "scatter" gives each stage's internal scatter as the note's error lines do
     (fast, but from as few as two samples, so only indicative). appendix2: add Appendix
     II's D for each orientation to the diagnostics. Diagnostics also hold each stage's
-    values, the Pz ratio estimate and the block offset found by the flips.
+    values and the Pz ratio estimate; the result, the block offset found by the flips.
     """
     valid = ("propagate", "scatter")
     if uncertainty not in valid:
@@ -335,17 +334,18 @@ def fit_analytic(apparatus: Apparatus, measurements: Measurements, *, sensor_cod
     camera = camera.with_(id=device_id)
     residuals = spots - predict_spots(camera, apparatus, offset_xy_mm=offset)
     sigma, diag["sigma_kind"] = scatter, "internal scatter of each stage"
+    sigma_spot = None
     if uncertainty == "propagate":
         sigma_spot = float(np.sqrt(np.sum(residuals**2) / (residuals.size - 11)))
-        J = _input_jacobian(apparatus, spots, sensor_code, d_method, constants_vector(camera))
+        J = _input_jacobian(apparatus, spots, sensor_code, d_method, camera.constants())
         sigma = sigma_spot * np.sqrt(np.sum(J**2, axis=1))
         diag["sigma_kind"] = f"spot noise {sigma_spot:.4g} um (from residuals) propagated"
-        diag["spot_sigma_um_per_axis"] = sigma_spot
     if appendix2:
         diag["appendix2_distortion"] = [
             distortion_appendix2(apparatus, spots, k, start=camera.distortion).tolist()
             for k in range(4)]
-    return FitResult("analytic", camera, sigma, residuals, diag)
+    return FitResult("analytic", camera, sigma, residuals, spot_sigma_um=sigma_spot,
+                     block_offset_mm=np.asarray(offset, float), diagnostics=diag)
 
 
 def _stages(apparatus, spots, sensor_code, d_method):
@@ -371,8 +371,7 @@ def _stages(apparatus, spots, sensor_code, d_method):
     scatter = np.array([*tr["pivot_xy_se_mm"], lon["Pz_se"], *tr["axis_se_mrad"],
                         lon["F_se"], psi_se, *d_info["sigma"]])
     diag = {"distortion_stage": d_info, "Pz_ratio_mm": lon["Pz_ratio"],
-            "magnification": lon["magnification"].tolist(),
-            "block_offset_mm": tr["offset_xy_mm"].tolist()}
+            "magnification": lon["magnification"].tolist()}
     return camera, scatter, tr["offset_xy_mm"], diag
 
 
@@ -384,7 +383,7 @@ def _input_jacobian(apparatus, spots, sensor_code, d_method, c0, h_um: float = 0
         p = flat.copy()
         p[i] += h_um
         cam = _stages(apparatus, p.reshape(spots.shape), sensor_code, d_method)[0]
-        J[:, i] = (constants_vector(cam) - c0) / h_um
+        J[:, i] = (cam.constants() - c0) / h_um
     return J
 
 

@@ -19,12 +19,12 @@ from __future__ import annotations
 import numpy as np
 from scipy.optimize import least_squares
 
-from virtual_bench.apparatus import Apparatus, Measurements, predict_spots
-from virtual_bench.camera import Camera
-from virtual_bench.sensors import sensor_for_code
+from virtual_bench.core.apparatus import Apparatus, Measurements, predict_spots
+from virtual_bench.core.camera import Camera
+from virtual_bench.core.sensors import sensor_for_code
 
-from .projection import (constants_jacobian, constants_vector, from_internal, project,
-                         to_internal)
+from .analytic import fit_analytic
+from .projection import constants_jacobian, from_internal, project, to_internal
 from .result import FitResult
 
 SEVEN = [0, 1, 2, 3, 4, 5, 8]  # internal Px Py Pz ax ay G psi
@@ -99,7 +99,6 @@ def fit_global(apparatus: Apparatus, measurements: Measurements, *, sensor_code:
     """
     spots = measurements.spots_um
     if initial is None:
-        from .analytic import fit_analytic
         try:
             initial = fit_analytic(apparatus, measurements, sensor_code=sensor_code,
                                    uncertainty="scatter").camera
@@ -109,7 +108,7 @@ def fit_global(apparatus: Apparatus, measurements: Measurements, *, sensor_code:
     rows, covs, res, iters = [], [], np.empty((2, 4, 4, 2)), []
     for k in range(4):
         x, cov_unit, r, it = fit_orientation(apparatus, spots, k, x0, sensor_code=sensor_code)
-        rows.append(constants_vector(from_internal(x, sensor_code=sensor_code)))
+        rows.append(from_internal(x, sensor_code=sensor_code).constants())
         covs.append(cov_unit)
         res[:, k] = r
         iters.append(it)
@@ -131,9 +130,10 @@ def fit_global(apparatus: Apparatus, measurements: Measurements, *, sensor_code:
     offset = _implied_offset(rows, apparatus)
     whole = spots - predict_spots(camera, apparatus, offset_xy_mm=offset)
     diag = {"rows": {k: v.tolist() for k, v in table.items()}, "iterations": iters,
-            "block_offset_mm": offset.tolist(), "orientation_residuals_um": res.tolist(),
+            "orientation_residuals_um": res.tolist(),
             "sigma_kind": "per-orientation covariance, pooled residual variance"}
-    return FitResult("global", camera, sigma, whole, diag)
+    return FitResult("global", camera, sigma, whole, spot_sigma_um=float(np.sqrt(s2)),
+                     block_offset_mm=offset, diagnostics=diag)
 
 
 def _implied_offset(rows: np.ndarray, apparatus: Apparatus) -> np.ndarray:

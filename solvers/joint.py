@@ -15,10 +15,11 @@ from __future__ import annotations
 import numpy as np
 from scipy.optimize import least_squares
 
-from virtual_bench.apparatus import Apparatus, Measurements
-from virtual_bench.camera import Camera
-from virtual_bench.sensors import sensor_for_code
+from virtual_bench.core.apparatus import Apparatus, Measurements
+from virtual_bench.core.camera import Camera
+from virtual_bench.core.sensors import sensor_for_code
 
+from .analytic import fit_analytic
 from .projection import INTERNAL, constants_jacobian, from_internal, project, to_internal
 from .result import FitResult
 
@@ -78,14 +79,14 @@ def fit_joint(apparatus: Apparatus, measurements: Measurements, *, sensor_code: 
     sigma), otherwise it is degenerate with psi). reject_sigma: a spot whose residual
     length exceeds reject_sigma times the robust residual scale is dropped and the fit
     repeated, at most max_reject spots. It does not model correlated spot errors.
-    Diagnostics: block offset (and rotation) with sigmas, the rejected spots, the
-    estimated spot sigma, and `observability` (see `observability_report`).
+    The result carries the covariance, the block offset, the rejected spots, the estimated
+    spot sigma and `observability` (see `observability_report`); its diagnostics the
+    offset's sigma (and the rotation with its sigma).
     """
     if fit_rotation and rotation_prior_mrad is None:
         raise ValueError("fit_rotation=True needs rotation_prior_mrad=(value, sigma): the "
                          "block's rotation is degenerate with psi")
     if initial is None:
-        from .analytic import fit_analytic
         try:
             initial = fit_analytic(apparatus, measurements, sensor_code=sensor_code,
                                    uncertainty="scatter").camera
@@ -158,15 +159,16 @@ def _result(prob, x, free, use, rejected, sensor_code, device_id, prior) -> FitR
     full, _ = prob.residuals(x, np.ones(32, bool), want_jacobian=False)
     residuals[use] = -full.reshape(32, 2)[use]  # measured minus model
     sig = np.sqrt(np.diag(cov_c))
-    diag = {"block_offset_mm": x[9:11].tolist(), "block_offset_sigma_mm": sig[9:11].tolist(),
-            "rejected_spots": [_spot_name(i) for i in rejected],
-            "n_rejected": len(rejected), "spot_sigma_um_per_axis": float(np.sqrt(s2)),
-            "dof": dof, "covariance": cov_c[:9, :9].tolist(),
-            "observability": observability_report(J, [_param_names()[i] for i in free])}
+    diag = {"block_offset_sigma_mm": sig[9:11].tolist(), "dof": dof}
     if prior is not None:
         diag["block_rotation_mrad"] = float(x[11])
         diag["block_rotation_sigma_mrad"] = float(sig[11])
-    return FitResult("joint", camera, sig[:9], residuals.reshape(2, 4, 4, 2), diag)
+    return FitResult("joint", camera, sig[:9], residuals.reshape(2, 4, 4, 2),
+                     covariance=cov_c[:9, :9], spot_sigma_um=float(np.sqrt(s2)),
+                     block_offset_mm=x[9:11].copy(),
+                     rejected_spots=[_spot_name(i) for i in rejected],
+                     observability=observability_report(J, [_param_names()[i] for i in free]),
+                     diagnostics=diag)
 
 
 def _param_names():

@@ -5,7 +5,7 @@ and its isotropic part is degenerate with F. They use instead
 
     V_mm = (G I + [[g1, g2], [g2, -g1]]) M(psi) w,    w = a_xy - a_z u_xy / u_z,  u = s - P,
 
-which is exactly F (I + |D| D_hat D_hat^T) M w (virtual_bench.camera) with
+which is exactly F (I + |D| D_hat D_hat^T) M w (virtual_bench.core.camera) with
 G = F (1 + |D|/2) and g = F |D|/2 (cos 2phi, sin 2phi), phi the angle of D. It is linear in
 (G, g1, g2) and smooth everywhere. `to_internal` / `from_internal` convert, and
 `constants_jacobian` carries a covariance from one to the other.
@@ -16,11 +16,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from virtual_bench.camera import Camera, ccd_rotation_matrix
+from virtual_bench.core.camera import Camera, ccd_rotation_matrix
 
 INTERNAL = ("Px", "Py", "Pz", "ax", "ay", "G", "g1", "g2", "psi")
-#: Names of the nine reported constants in their units (pivot mm, axis mrad, F mm, psi mrad, D).
-CONSTANTS = ("Px", "Py", "Pz", "tx", "ty", "F", "psi", "Dx", "Dy")
 
 
 def to_internal(camera: Camera) -> np.ndarray:
@@ -47,14 +45,8 @@ def from_internal(theta: np.ndarray, *, sensor_code: int, id: str = "BCAM") -> C
                   sensor_code=sensor_code, id=id)
 
 
-def constants_vector(camera: Camera) -> np.ndarray:
-    """(9,) the nine constants in CONSTANTS order and units."""
-    return np.array([*camera.pivot_mm, *camera.axis_mrad, camera.ccd_to_pivot_mm,
-                     camera.ccd_rotation_mrad, *camera.distortion])
-
-
 def constants_jacobian(theta: np.ndarray) -> np.ndarray:
-    """(9, 9) d(constants in CONSTANTS order) / d(internal theta[:9]), analytic.
+    """(9, 9) d(constants in `core.constants` order) / d(internal theta[:9]), analytic.
 
     At D = 0 the direction of D is undefined; there the Dx, Dy rows are set to the
     limit along g1 (a covariance of D there is only indicative).

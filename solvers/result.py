@@ -1,21 +1,32 @@
-"""What every solver returns: the camera, 1-sigma uncertainties, residuals, diagnostics."""
+"""What every solver returns: the camera, its uncertainties, residuals, diagnostics.
+
+Order of calls: a solver builds a `FitResult`; `result.constants()` is the (9,) vector
+(`virtual_bench.core.constants` order), `result.to_json()` the JSON-ready record that a
+session saves and `FitResult.from_json` reads back (nothing is lost: a report can be
+redrawn from it). It computes nothing.
+"""
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from virtual_bench.camera import Camera
-
-from .projection import constants_vector
+from virtual_bench.core import constants as nine
+from virtual_bench.core.atomic import jsonable
+from virtual_bench.core.camera import Camera
 
 
 @dataclass
 class FitResult:
     """One solver's answer.
 
-    camera: the nine constants. sigma: (9,) 1-sigma in CONSTANTS order and units.
+    camera: the nine constants. sigma: (9,) 1-sigma in `core.constants` order and units.
     residuals_um: (2, 4, 4, 2) measured minus model (NaN for rejected spots).
+    covariance: (9, 9) of the constants, where the solver has one.
+    spot_sigma_um: the spot noise per axis the solver's residuals imply.
+    block_offset_mm: (2,) the block's transverse offset the solver found.
+    rejected_spots: names of the spots left out of the fit.
+    observability: the weakest parameter combinations (joint fit).
     diagnostics: solver-specific values (see each solver's docstring).
     """
 
@@ -23,6 +34,11 @@ class FitResult:
     camera: Camera
     sigma: np.ndarray
     residuals_um: np.ndarray
+    covariance: np.ndarray | None = None
+    spot_sigma_um: float | None = None
+    block_offset_mm: np.ndarray | None = None
+    rejected_spots: list[str] = field(default_factory=list)
+    observability: dict | None = None
     diagnostics: dict = field(default_factory=dict)
 
     @property
@@ -31,27 +47,34 @@ class FitResult:
         r = self.residuals_um[np.isfinite(self.residuals_um)]
         return float(np.sqrt(np.mean(r**2))) if r.size else float("nan")
 
-    def sigma_dict(self) -> dict:
-        """sigma keyed as in `fit --json`."""
-        s = self.sigma
-        return {"pivot_mm": s[0:3].tolist(), "axis_mrad": s[3:5].tolist(),
-                "ccd_to_pivot_mm": float(s[5]), "ccd_rotation_mrad": float(s[6]),
-                "distortion": s[7:9].tolist()}
-
     def constants(self) -> np.ndarray:
-        """(9,) the fitted constants in CONSTANTS order."""
-        return constants_vector(self.camera)
+        """(9,) the fitted constants in `core.constants` order."""
+        return self.camera.constants()
 
+    def to_json(self) -> dict:
+        """Everything of the result as JSON-ready data (NaN residuals as null)."""
+        return jsonable({
+            "method": self.method, "id": self.camera.id, "sensor_code": self.camera.sensor_code,
+            "constants": self.camera.constants_json(), "sigma": nine.to_json(self.sigma),
+            "covariance": self.covariance, "residuals_um": self.residuals_um,
+            "spot_sigma_um": self.spot_sigma_um, "block_offset_mm": self.block_offset_mm,
+            "rejected_spots": list(self.rejected_spots), "observability": self.observability,
+            "diagnostics": self.diagnostics})
 
-def constants_table_row(label: str, values: np.ndarray) -> str:
-    """One row of a note-style table: Px Py Pz tx ty F psi, then Dx Dy x 1e3."""
-    v = np.asarray(values, dtype=float)
-    cells = [f"{x:10.4f}" for x in v[:7]] + [f"{x * 1e3:10.4f}" for x in v[7:9]]
-    return f"{label:<12}" + "".join(cells)
-
-
-def constants_table_header() -> str:
-    names = ["Px mm", "Py mm", "Pz mm", "tx mrad", "ty mrad", "F mm", "psi mrad",
-             "Dx e-3", "Dy e-3"]
-    return f"{'':<12}" + "".join(f"{n:>10}" for n in names)
-
+    @classmethod
+    def from_json(cls, d: dict, *, where: str = "fit") -> "FitResult":
+        """The result of `to_json`; ValueError naming `where` and the field if malformed."""
+        try:
+            cam = Camera.from_constants(nine.from_json(d["constants"], where=f"{where}: constants"),
+                                        sensor_code=int(d["sensor_code"]), id=str(d["id"]))
+            res = np.array(d["residuals_um"], dtype=float)  # null -> NaN
+            if res.shape != (2, 4, 4, 2):
+                raise ValueError(f"residuals_um has shape {res.shape}, expected (2, 4, 4, 2)")
+            cov = None if d.get("covariance") is None else np.array(d["covariance"], float)
+            off = None if d.get("block_offset_mm") is None else np.array(d["block_offset_mm"],
+                                                                         float)
+            return cls(str(d["method"]), cam, nine.from_json(d["sigma"], where=f"{where}: sigma"),
+                       res, cov, d.get("spot_sigma_um"), off, list(d.get("rejected_spots", [])),
+                       d.get("observability"), dict(d.get("diagnostics", {})))
+        except (KeyError, TypeError, ValueError) as e:
+            raise ValueError(f"{where}: not a fit result: {e}") from None

@@ -3,7 +3,24 @@ import os
 import numpy as np
 import pytest
 
-SHARED = os.path.join(os.path.dirname(__file__), "..", "..", "shared")
+#: The project's shared folder (real BCAM images): $BCAM_LAB_SHARED, else ../shared beside
+#: the checkout. Its images are read from there, never copied in.
+SHARED = os.environ.get("BCAM_LAB_SHARED") or os.path.join(os.path.dirname(__file__), "..", "..",
+                                                           "shared")
+SAMPLES = os.path.join(SHARED, "data", "lwdaq-sample-images")
+
+
+@pytest.fixture
+def samples():
+    """The folder of the field's real sample images. Absent, a test that needs it is
+    skipped on a developer's machine and fails in CI (.ci/run sets BCAM_LAB_CI=1), so that
+    CI never passes without having run it."""
+    if os.path.isdir(SAMPLES):
+        return SAMPLES
+    why = f"the real sample images are absent ({os.path.abspath(SAMPLES)})"
+    if os.environ.get("BCAM_LAB_CI"):
+        pytest.fail(why + ": CI must run this test (give the folder with BCAM_LAB_SHARED)")
+    pytest.skip(why)
 
 
 @pytest.fixture
@@ -26,11 +43,10 @@ def mitsuba_variant():
 
 
 def ideal_bench(**changes):
-    """The default bench with ideal optics: thin lens, no filter, flat mirrors."""
-    from virtual_bench.bench import default_bench
-    ideal = {"camera__lens__kind": "thin", "camera__filter__present": False,
-             "camera__mirror1__sag_cylindrical_waves": 0.0}
-    return default_bench().with_values(**{**ideal, **changes})
+    """The default bench with ideal optics (thin lens, no filter, flat mirrors), then
+    `changes` (Bench.with_values keywords)."""
+    from virtual_bench.core.bench import default_bench
+    return default_bench().with_ideal_optics().with_values(**changes)
 
 
 import sys  # noqa: E402

@@ -1,8 +1,8 @@
 """Cameras like those of the note's Table 5 and model data for the solver tests."""
 import numpy as np
 
-from virtual_bench.camera import Camera
-from virtual_bench.note_bench import note_cameras
+from virtual_bench.core.camera import Camera
+from virtual_bench.core.note_bench import note_cameras
 
 
 def table5_like_camera(rng) -> Camera:

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from virtual_bench.bench import BenchError, bench_from_toml, default_bench, load_bench
+from virtual_bench.core.bench import BenchError, bench_from_toml, default_bench, load_bench
 
 
 def test_default_bench_is_the_notes_apparatus():
@@ -45,3 +45,17 @@ def test_load_bench_from_file(tmp_path):
     assert b["name"] == "mine" and b["camera.mirror1"]["sag_cylindrical_waves"] == -2.0
     with pytest.raises(BenchError, match="cannot read"):
         load_bench(str(tmp_path / "missing.toml"))
+
+
+def test_flat_mirrors_switch_off_every_figure_field():
+    from virtual_bench.core.bench import FIGURE_FIELDS, SCHEMA
+    for table in ("camera.mirror1", "camera.mirror2"):
+        figure = {k for k in SCHEMA[table] if "waves" in k}
+        assert figure <= set(FIGURE_FIELDS[table]), f"{table}: a figure field not in FIGURE_FIELDS"
+    b = default_bench().with_values(camera__mirror2__sag_spherical_waves=2.0)
+    assert not b.has_flat_mirrors()
+    flat = b.with_flat_mirrors()
+    assert flat.has_flat_mirrors()
+    assert all(flat[t][k] == 0.0 for t in FIGURE_FIELDS for k in FIGURE_FIELDS[t])
+    ideal = b.with_ideal_optics()
+    assert ideal["camera.lens"]["kind"] == "thin" and not ideal["camera.filter"]["present"]

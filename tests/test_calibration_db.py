@@ -2,10 +2,10 @@
 import numpy as np
 import pytest
 
-from virtual_bench.apparatus import Measurements
-from virtual_bench.calibration_db import (CalibrationFileError, calibration_text, load_calibration,
+from virtual_bench.core.apparatus import Measurements
+from virtual_bench.core.database import (CalibrationFileError, calibration_text, load_calibration,
                                           parse_database, read_database, select_calibration)
-from virtual_bench.note_bench import note_apparatus
+from virtual_bench.core.note_bench import note_apparatus
 
 
 def _file(tmp_path, text, name="cal.txt"):
@@ -71,7 +71,7 @@ end.
     (GOOD.replace("device_calibration:", "device_calibraton:"), r"line 9: expected an entry title"),
     (GOOD.replace("operator_name: me", "operator_name: {me", 1), r"line 5: comment '\{' is never closed"),
     (GOOD + "}\n", r"'\}' without an opening"),
-    (GOOD.replace("apparatus_version: 1", "apparatus_version: 2", 1), r"no apparatus_measurement with .*'2'|'1'"),
+    (GOOD.replace("apparatus_version: 1", "apparatus_version: 2", 1), r"no apparatus_measurement with calibration_type 'bcam_camera' and apparatus_version '1'"),
 ])
 def test_malformed(tmp_path, bad, needle):
     p = _file(tmp_path, bad)

@@ -3,8 +3,8 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from virtual_bench.camera import Camera, distort, undistort
-from virtual_bench.sensors import ICX424, TC255P, sensor_for_code
+from virtual_bench.core.camera import Camera, distort, undistort
+from virtual_bench.core.sensors import ICX424, TC255P, sensor_for_code
 
 
 def random_camera(rng, code=None):

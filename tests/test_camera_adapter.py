@@ -7,9 +7,9 @@ import pytest
 
 from conftest import ideal_bench
 from scenes.sensor_model import expose
-from virtual_bench.bench import default_bench
-from virtual_bench.cli import main
-from virtual_bench.images import read_image
+from virtual_bench.core.bench import default_bench
+from virtual_bench.lab.cli import main
+from virtual_bench.core.images import read_image
 
 EXPOSURE = default_bench()["exposure"]
 

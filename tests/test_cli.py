@@ -8,11 +8,10 @@ import sys
 import numpy as np
 import pytest
 
-from solvers.projection import constants_vector
-from virtual_bench.calibration_db import calibration_text
-from virtual_bench.cli import main
-from virtual_bench.note_bench import note_apparatus
-from virtual_bench.synthetic import synthetic_measurements
+from virtual_bench.core.database import calibration_text
+from virtual_bench.lab.cli import main
+from virtual_bench.core.note_bench import note_apparatus
+from virtual_bench.core.synthetic import synthetic_measurements
 
 from solver_data import table5_like_camera
 
@@ -45,7 +44,7 @@ def test_fit_json(capsys, calfile, method):
     assert KEYS <= set(js) and js["method"] == method and js["device_id"] == "B77"
     got = np.array([*js["pivot_mm"], *js["axis_mrad"], js["ccd_to_pivot_mm"],
                     js["ccd_rotation_mrad"], *js["distortion"]])
-    assert np.allclose(got, constants_vector(cam), atol=1e-4)  # the file holds 0.1 nm digits
+    assert np.allclose(got, cam.constants(), atol=1e-4)  # the file holds 0.1 nm digits
     assert set(js["sigma"]) == {"pivot_mm", "axis_mrad", "ccd_to_pivot_mm", "ccd_rotation_mrad",
                                 "distortion"}
     assert js["camera_string"].split()[0] == "B77" and len(js["camera_string"].split()) == 9
@@ -123,7 +122,7 @@ def test_console_script(calfile):
 
 
 def test_spots_command(capsys, tmp_path):
-    from virtual_bench.images import Image, write_daq
+    from virtual_bench.core.images import Image, write_daq
     pix = np.full((30, 40), 10, np.uint8)
     pix[10:13, 5:8] = 90
     pix[20:22, 30:33] = 60
@@ -137,8 +136,8 @@ def test_spots_command(capsys, tmp_path):
     assert np.isclose(js[0][0]["x_um"], 65.0) and np.isclose(js[0][0]["y_um"], 115.0)
     assert "no spot" in err
     code, out, _ = run(capsys, "spots", tmp_path / "a.daq", "--threshold", "20 *")
-    assert out.split()[:7] == ["a.daq", "65.00", "115.00", "9", "90", "0.000", "20"] or \
-        out.split()[:3] == ["a.daq", "65.00", "115.00"]
+    # the field's line: per spot x, y, pixels, peak, accuracy, threshold (hand-computed)
+    assert out == "a.daq 65.00 115.00 9 90 0.000 20 315.00 210.00 6 60 0.000 20\n"
     (tmp_path / "bad.daq").write_bytes(b"\x00\x01")
     code, out, err = run(capsys, "spots", tmp_path / "bad.daq")
     assert code == 2 and out == "" and "bad.daq" in err and err.count("\n") == 1

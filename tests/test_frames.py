@@ -2,7 +2,7 @@
 import numpy as np
 from hypothesis import given, settings, strategies as st
 
-from virtual_bench.frames import BALL_HALF_ANGLE_RAD, Transform, balls_for_frame, mount_frame, small_rotation
+from virtual_bench.core.frames import BALL_HALF_ANGLE_RAD, Transform, balls_for_frame, mount_frame, small_rotation
 
 coord = st.floats(-200, 200, allow_nan=False)
 

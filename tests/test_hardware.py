@@ -10,8 +10,10 @@ from conftest import ideal_bench
 from hardware.lwdaq import LWDAQCamera, LWDAQError, SystemServerClient
 from hardware.positioner import ManualPositioner, OperatorAbort
 from hardware.tcl import ConfigValueError, tcl_word
-from virtual_bench import procedure
-from virtual_bench.session import Session
+from virtual_bench.lab.acquire import acquire
+from virtual_bench.lab.measure import measure
+from virtual_bench.lab.plan import acquisition_plan
+from virtual_bench.lab.session import Session
 
 URL = "lwdaq://127.0.0.1:{port}?driver=127.0.0.1&timeout=5"
 
@@ -64,9 +66,14 @@ def test_faults_each_get_a_clear_error(server, tmp_path):
     closed.close()
     with pytest.raises(LWDAQError, match="connect to the System Server at 127.0.0.1"):
         SystemServerClient("127.0.0.1", port, connect_timeout_s=1).command("x", step="s")
-    cam = LWDAQCamera.from_url(URL.format(port=server.port).replace("timeout=5", "timeout=0.5"))
-    for fault, needle in (("silent", "no answer"), ("garbage", "unexpected answer"),
-                          ("error", "the server says ERROR:")):
+    # a silent server always runs out the answer timeout, so a short one tests it
+    # whatever the load; the other faults answer at once, within the URL's 5 s
+    quick = LWDAQCamera.from_url(URL.format(port=server.port).replace("timeout=5", "timeout=0.3"))
+    server.fault = "silent"
+    with pytest.raises(LWDAQError, match=r"acquire: no answer within 0\.3 s"):
+        quick.client.command("LWDAQ_acquire BCAM", step="acquire", retry=False)
+    cam = LWDAQCamera.from_url(URL.format(port=server.port))
+    for fault, needle in (("garbage", "unexpected answer"), ("error", "the server says ERROR:")):
         server.fault = fault
         with pytest.raises(LWDAQError, match=needle):
             cam.client.command("LWDAQ_acquire BCAM", step="acquire", retry=False)
@@ -89,7 +96,7 @@ def test_faults_each_get_a_clear_error(server, tmp_path):
 def test_session_through_faults_resumes_with_nothing_lost(server, tmp_path):
     from hardware.standin_server import StandInPositioner
     cam = LWDAQCamera.from_url(URL.format(port=server.port))
-    plan = procedure.acquisition_plan()[:6]
+    plan = acquisition_plan()[:6]
     s = Session.open(str(tmp_path / "s"), {"seed": 3}, resume=False)
     calls = []
 
@@ -98,21 +105,22 @@ def test_session_through_faults_resumes_with_nothing_lost(server, tmp_path):
         if len(calls) == 3:
             server.fault = "error"  # the 4th image's first command fails
     with pytest.raises(LWDAQError):
-        procedure.acquire(cam, s, plan, positioner=StandInPositioner(server),
+        acquire(cam, s, plan, positioner=StandInPositioner(server),
                           progress=fail_at_four)
     done = [p.name for p in plan if s.done(p.name)]
     assert done == [p.name for p in plan[:3]]
     stamps = {n: os.stat(os.path.join(s.images, n + ".json")).st_mtime_ns for n in done}
-    assert procedure.acquire(cam, s, plan, positioner=StandInPositioner(server)) == 3
+    assert acquire(cam, s, plan, positioner=StandInPositioner(server)) == 3
     assert all(os.stat(os.path.join(s.images, n + ".json")).st_mtime_ns == t
                for n, t in stamps.items())
-    assert len(procedure.measure(s, plan)) == 6
+    assert len(measure(s, plan)) == 6
 
 
+@pytest.mark.slow
 def test_full_calibration_through_tcp_equals_the_direct_path(server, tmp_path):
     from hardware.simulated import SimulatedCamera
     from hardware.standin_server import StandInPositioner
-    from virtual_bench.virtual_calibration import calibrate_with_camera
+    from virtual_bench.lab.procedure import calibrate_with_camera
     bench = ideal_bench()
     app = bench.apparatus()
     kw = dict(nominal_xy_mm=app.sources_xy_mm)
@@ -123,15 +131,15 @@ def test_full_calibration_through_tcp_equals_the_direct_path(server, tmp_path):
         LWDAQCamera.from_url(URL.format(port=server.port)),
         Session.open(str(tmp_path / "net"), {"seed": 3}, resume=False), app,
         positioner=StandInPositioner(server), **kw)
-    for m in direct["fits"]:
-        assert np.allclose(direct["fits"][m].constants(), net["fits"][m].constants(),
+    for m in direct.fits:
+        assert np.allclose(direct.fits[m].constants(), net.fits[m].constants(),
                            rtol=0, atol=1e-9), m
     # and a replay of the network session gives the same again, offline
     from hardware.replay import ReplayCamera
     again = calibrate_with_camera(ReplayCamera(str(tmp_path / "net")),
                                   Session.open(str(tmp_path / "replay"), {"seed": 3},
                                                resume=False), app, **kw)
-    assert np.allclose(again["fits"]["joint"].constants(), net["fits"]["joint"].constants(),
+    assert np.allclose(again.fits["joint"].constants(), net.fits["joint"].constants(),
                        rtol=0, atol=1e-9)
 
 
@@ -148,17 +156,18 @@ def test_operator_confirms_skips_redoes_and_aborts(capsys):
 def test_skipped_pose_is_left_for_a_resumed_session(tmp_path, mitsuba_variant):
     from hardware.simulated import SimulatedCamera
     cam = SimulatedCamera(ideal_bench(), seed=1, spp=1, source="uniform")
-    plan = [p for p in procedure.acquisition_plan() if p.step == "data"][:8]  # two poses
+    plan = [p for p in acquisition_plan() if p.step == "data"][:8]  # two poses
     s = Session.open(str(tmp_path / "s"), {"seed": 1}, resume=False)
     answers = iter(["s", "c"])
-    procedure.acquire(cam, s, plan, positioner=ManualPositioner(ask=lambda p: next(answers)))
+    acquire(cam, s, plan, positioner=ManualPositioner(ask=lambda p: next(answers)))
     assert [s.done(p.name) for p in plan] == [False] * 4 + [True] * 4
-    procedure.acquire(cam, s, plan, positioner=ManualPositioner(ask=lambda p: "c"))
+    acquire(cam, s, plan, positioner=ManualPositioner(ask=lambda p: "c"))
     assert all(s.done(p.name) for p in plan)
 
 
+@pytest.mark.slow
 def test_calibrate_command_through_the_network(server, tmp_path, capsys):
-    from virtual_bench.cli import main
+    from virtual_bench.lab.cli import main
     out = tmp_path / "run"
     url = URL.format(port=server.port)
     assert main(["calibrate", "--camera", url, "--positioner", "standin", "--out", str(out),

@@ -7,26 +7,21 @@ import pytest
 from hypothesis import given, settings, strategies as st
 from PIL import Image as PILImage
 
-from conftest import SHARED
-from virtual_bench.images import Image, ImageFileError, read_image, write_daq, write_png
-from virtual_bench.source_id import SourceIdentificationError, expected_pattern, identify_sources
-from virtual_bench.spots import find_spots, parse_threshold
-
-SAMPLES = os.path.join(SHARED, "data", "lwdaq-sample-images")
+from virtual_bench.core.images import Image, ImageFileError, read_image, write_daq, write_png
+from virtual_bench.core.source_id import SourceIdentificationError, expected_pattern, identify_sources
+from virtual_bench.core.spots import find_spots, parse_threshold
 
 
-@pytest.mark.skipif(not os.path.isdir(SAMPLES), reason="../shared/data is absent")
-def test_reference_result_on_real_image():
-    a = find_spots(read_image(os.path.join(SAMPLES, "BCAM_tape.daq")), "10 #", num_spots=2)
+def test_reference_result_on_real_image(samples):
+    a = find_spots(read_image(os.path.join(samples, "BCAM_tape.daq")), "10 #", num_spots=2)
     got = " ".join("%.2f %.2f %d %d %.3f %d" % tuple(s.field_values()) for s in a.spots)
     assert got == "2681.66 964.12 2313 72 0.556 62 959.30 883.76 2306 72 0.499 62"
 
 
-@pytest.mark.skipif(not os.path.isdir(SAMPLES), reason="../shared/data is absent")
-def test_every_sample_image_analyses_without_error():
-    for f in sorted(os.listdir(SAMPLES)):
+def test_every_sample_image_analyses_without_error(samples):
+    for f in sorted(os.listdir(samples)):
         if f.endswith(".daq"):
-            a = find_spots(read_image(os.path.join(SAMPLES, f)), "10 #", num_spots=2)
+            a = find_spots(read_image(os.path.join(samples, f)), "10 #", num_spots=2)
             assert a.spots, f
 
 

@@ -6,8 +6,8 @@ from conftest import ideal_bench
 from scenes.optics import Optics
 from scenes.rays import Hole, source_rays
 from scenes.reference import _refract, centroid_um, trace_reference
-from virtual_bench.bench import default_bench
-from virtual_bench.frames import Transform
+from virtual_bench.core.bench import default_bench
+from virtual_bench.core.frames import Transform
 
 
 def hole_for(bench, optics, k, r, s):

@@ -5,10 +5,10 @@ import pytest
 from solvers.analytic import distortion_appendix2, fit_analytic
 from solvers.global_fit import fit_global
 from solvers.joint import fit_joint
-from solvers.projection import constants_vector, from_internal, project, to_internal
-from virtual_bench.apparatus import Measurements, predict_spots
-from virtual_bench.note_bench import note_apparatus, note_cameras
-from virtual_bench.synthetic import synthetic_measurements
+from solvers.projection import from_internal, project, to_internal
+from virtual_bench.core.apparatus import Measurements, predict_spots
+from virtual_bench.core.note_bench import note_apparatus, note_cameras
+from virtual_bench.core.synthetic import synthetic_measurements
 
 from solver_data import table5_like_camera
 
@@ -52,7 +52,7 @@ def test_projection_is_the_camera_model(rng):
                        want_jacobian=False)[0]
         assert np.allclose(pred, cam.image_of(s), atol=1e-9)
         back = from_internal(to_internal(cam), sensor_code=code)
-        assert np.allclose(constants_vector(back), constants_vector(cam), atol=1e-12)
+        assert np.allclose(back.constants(), cam.constants(), atol=1e-12)
 
 
 @pytest.mark.parametrize("fit,tol", [(fit_joint, EXACT), (fit_global, EXACT),
@@ -61,7 +61,7 @@ def test_noise_free_recovery(rng, fit, tol):
     for _ in range(10):
         cam, app, meas, _ = _data(rng)
         res = fit(app, meas)
-        err = np.abs(res.constants() - constants_vector(cam))
+        err = np.abs(res.constants() - cam.constants())
         assert np.all(err < tol), (fit.__name__, err)
 
 
@@ -70,10 +70,11 @@ def test_note_cameras_recovered_exactly_by_all_three():
     for cam in note_cameras():
         meas = Measurements(predict_spots(cam, app, offset_xy_mm=(0.4, -0.3)))
         for fit, tol in ((fit_joint, EXACT), (fit_global, EXACT), (fit_analytic, ANALYTIC_FLOOR)):
-            err = np.abs(fit(app, meas).constants() - constants_vector(cam))
+            err = np.abs(fit(app, meas).constants() - cam.constants())
             assert np.all(err < tol), (cam.id, fit.__name__, err)
 
 
+@pytest.mark.slow
 def test_analytic_and_global_agree_ten_times_better_than_table6(rng):
     for _ in range(10):
         _, app, meas, _ = _data(rng)
@@ -107,7 +108,7 @@ def test_global_averages_cancel_the_block_offset(rng):
                    for k in ("0", "90", "180", "270")) > 0.3
         for k in ("Vertical", "Horizontal", "Average"):
             assert np.allclose(rows[k][0:2], cam.pivot_mm[:2], atol=1e-6), k
-        assert np.allclose(res.diagnostics["block_offset_mm"], offset, atol=1e-6)
+        assert np.allclose(res.block_offset_mm, offset, atol=1e-6)
 
 
 def test_joint_sigma_matches_the_scatter_over_200_trials():
@@ -117,7 +118,7 @@ def test_joint_sigma_matches_the_scatter_over_200_trials():
         noise = rng.uniform(0.1, 1.0)
         cam, app, meas, _ = _data(rng, noise=noise)
         res = fit_joint(app, meas, reject_sigma=None)
-        z.append((res.constants() - constants_vector(cam)) / res.sigma)
+        z.append((res.constants() - cam.constants()) / res.sigma)
     z = np.array(z)  # (200, 9) errors in units of the predicted sigma
     n = len(z)
     assert np.all(np.abs(z.mean(axis=0)) < 3 / np.sqrt(n)), z.mean(axis=0)
@@ -129,10 +130,10 @@ def test_joint_rejects_an_outlier(rng):
     spots = meas.spots_um.copy()
     spots[1, 2, 3] += [40.0, -25.0]
     res = fit_joint(app, Measurements(spots))
-    assert res.diagnostics["n_rejected"] == 1
-    assert res.diagnostics["rejected_spots"] == ["far 180 deg source index 3"]
+    assert len(res.rejected_spots) == 1
+    assert res.rejected_spots == ["far 180 deg source index 3"]
     assert np.all(np.isnan(res.residuals_um[1, 2, 3]))
-    assert np.all(np.abs(res.constants() - constants_vector(cam)) < 5 * res.sigma)
+    assert np.all(np.abs(res.constants() - cam.constants()) < 5 * res.sigma)
 
 
 def test_joint_block_rotation_needs_a_prior_and_is_named_weak(rng):
@@ -140,12 +141,13 @@ def test_joint_block_rotation_needs_a_prior_and_is_named_weak(rng):
     with pytest.raises(ValueError, match="degenerate with psi"):
         fit_joint(app, meas, fit_rotation=True)
     res = fit_joint(app, meas, fit_rotation=True, rotation_prior_mrad=(0.0, 1e3))
-    weakest = res.diagnostics["observability"]["weakest"][0]["combination"]
+    weakest = res.observability["weakest"][0]["combination"]
     assert "psi" in weakest and "block_rot_mrad" in weakest
     tight = fit_joint(app, meas, fit_rotation=True, rotation_prior_mrad=(0.0, 0.01))
     assert abs(tight.diagnostics["block_rotation_mrad"]) < 0.05
 
 
+@pytest.mark.slow
 def test_analytic_and_global_sigma_match_their_scatter_over_100_trials():
     # 100 trials: the standard deviation of z is known to ~7 %, so 20 % is a 3-sigma bound
     rng = np.random.default_rng(11)
@@ -154,7 +156,7 @@ def test_analytic_and_global_sigma_match_their_scatter_over_100_trials():
         cam, app, meas, _ = _data(rng, noise=rng.uniform(0.1, 1.0))
         for name, fit in (("analytic", fit_analytic), ("global", fit_global)):
             res = fit(app, meas)
-            z[name].append((res.constants() - constants_vector(cam)) / res.sigma)
+            z[name].append((res.constants() - cam.constants()) / res.sigma)
     for name, v in z.items():
         v = np.array(v)
         assert np.all(np.abs(v.mean(axis=0)) < 3 / np.sqrt(len(v))), (name, v.mean(axis=0))

@@ -1,13 +1,16 @@
 """Mitsuba renders of the virtual bench against the truth (skipped where Mitsuba's LLVM
 variant cannot run, with the reason)."""
+import os
+
 import numpy as np
+import pytest
 
 from conftest import ideal_bench
 from scenes.rays import gradient_radiance, source_rays
 from scenes.reference import centroid_um, trace_reference
-from virtual_bench.apparatus import ORIENTATIONS_DEG
-from virtual_bench.bench import default_bench
-from virtual_bench.spots import find_spots
+from virtual_bench.core.apparatus import ORIENTATIONS_DEG
+from virtual_bench.core.bench import default_bench
+from virtual_bench.core.spots import find_spots
 
 SEEDS = range(1, 7)
 
@@ -26,11 +29,20 @@ def binned(spot, pitch):
     return pixel_centroid_um(spot.electrons, spot.roi, pitch)
 
 
-def within_noise(samples, exact, k=3.0):
-    """|mean - exact| <= k sigma per coordinate, sigma the samples' spread over seeds."""
+#: What binning the light into pixels may move a centroid for a small spot, beyond the
+#: rays' noise: the centroid of pixel-integrated light weights each point by its pixel's
+#: centre, not by itself; for a sharp-edged spot ~5 px across this shifts it by up to
+#: ~1e-3 px (measured 0.0045 um at 270 deg far, 6 seeds x 2^16 rays, 6 standard errors).
+PIXELIZATION_UM = 0.01
+
+
+def within_noise(samples, exact, k=3.0, floor_um=0.0):
+    """|mean - exact| <= k standard errors of the mean (the samples' spread over seeds /
+    sqrt(n)) + floor_um, per coordinate; returns (ok, error of the mean, its standard
+    error)."""
     s = np.asarray(samples)
-    err, sig = np.abs(s.mean(axis=0) - exact), s.std(axis=0, ddof=1)
-    return bool(np.all(err <= k * sig)), err, sig
+    err, se = np.abs(s.mean(axis=0) - exact), s.std(axis=0, ddof=1) / np.sqrt(len(s))
+    return bool(np.all(err <= k * se + floor_um)), err, se
 
 
 def test_ideal_optics_spot_matches_the_exact_constants(mitsuba_variant):
@@ -45,8 +57,9 @@ def test_ideal_optics_spot_matches_the_exact_constants(mitsuba_variant):
             pix.append(binned(sp, R.optics.sensor.pitch_um))
             a = find_spots(img, "10 #")
             field.append([a.spots[0].x_um, a.spots[0].y_um])
-        for name, samples in (("fast", fast), ("pixels", pix), ("field", field)):
-            ok, err, sig = within_noise(samples, exact)
+        for name, samples, floor in (("fast", fast, 0.0), ("pixels", pix, PIXELIZATION_UM),
+                                     ("field", field, PIXELIZATION_UM)):
+            ok, err, sig = within_noise(samples, exact, floor_um=floor)
             assert ok, f"{name} centroid at {o} deg {r}: error {err} um, noise {sig} um"
         assert np.all(np.std(fast, axis=0) < 0.05)  # the render is precise enough to test
 
@@ -119,6 +132,7 @@ def test_cylindrical_mirror_gives_the_distortion_its_sag_predicts(mitsuba_varian
     assert abs(bx / ax - 1) < 0.1 * expected
 
 
+@pytest.mark.slow
 def test_source_model_led_offset_moves_the_spot(mitsuba_variant):
     base = default_bench()
     centred = renderer(base)
@@ -159,8 +173,9 @@ def test_backward_ccd_sensor_matches_the_exact_constants_and_the_forward_flux(mi
     cam = R.optics.ideal_camera()
     exact = cam.image_of(mount_point(R, 90, "far", 8))
     spots = [R.spot(90, "far", 8, n_rays=2 ** 16 * 4, seed=s) for s in range(1, 5)]
-    ok, err, sig = within_noise([s.centroid_um for s in spots], exact)
-    assert ok and np.all(sig < 0.3), (err, sig)
+    ok, err, sig = within_noise([s.centroid_um for s in spots], exact,
+                                floor_um=PIXELIZATION_UM)  # a pixel centroid
+    assert ok and np.all(sig < 0.15), (err, sig)
     fwd = R.trace(R.hole(90, "far", 8), n_rays=2 ** 15, seed=1)
     assert abs(np.mean([s.flux for s in spots]) / fwd["w"].sum() - 1) < 5e-3
 
@@ -176,3 +191,30 @@ def test_icx424_camera_renders_on_its_own_pixel_grid(mitsuba_variant):
     assert np.abs(sp.centroid_um - exact).max() < 0.05
     a = find_spots(img, "10 #")
     assert np.hypot(a.spots[0].x_um - exact[0], a.spots[0].y_um - exact[1]) < 1.0
+
+
+@pytest.mark.slow
+def test_scalar_variant_fallback_traces_like_the_reference(mitsuba_variant, tmp_path):
+    """Without libLLVM the forward tracer runs Mitsuba's scalar_rgb variant, a ray at a
+    time (a variant is set once per process, so this runs in a child process)."""
+    import json
+    import subprocess
+    import sys
+    code = (
+        "import json, numpy as np\n"
+        "from scenes.render import BenchRenderer\n"
+        "from scenes.rays import source_rays\n"
+        "from scenes.reference import centroid_um, trace_reference\n"
+        "from virtual_bench.core.bench import default_bench\n"
+        "R = BenchRenderer(default_bench(), source='uniform')\n"
+        "rays = source_rays(R.optics, R.hole(90, 'far', 7), n_rays=2 ** 12, seed=4)\n"
+        "m, ref = R._scene.trace(rays), trace_reference(R.optics, rays)\n"
+        "print(json.dumps({'variant': R.variant, 'd': (centroid_um(m) - centroid_um(ref))"
+        ".tolist(), 'ok': [int(m['ok'].sum()), int(ref['ok'].sum())]}))\n")
+    env = dict(os.environ, BCAM_LAB_VARIANT="scalar_rgb")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         env=env, timeout=300)
+    assert out.returncode == 0, out.stderr
+    r = json.loads(out.stdout)
+    assert r["variant"] == "scalar_rgb" and r["ok"][0] == r["ok"][1] > 1000
+    assert np.all(np.abs(r["d"]) < 0.01), r  # float32 against float64: same rays, same hits

@@ -6,9 +6,11 @@ import numpy as np
 import pytest
 
 from conftest import ideal_bench
-from virtual_bench import procedure
-from virtual_bench.session import Session, SessionError
-from virtual_bench.virtual_calibration import ErrorSources, run_calibration
+from virtual_bench.lab.acquire import acquire
+from virtual_bench.lab.measure import measure
+from virtual_bench.lab.plan import acquisition_plan
+from virtual_bench.lab.session import Session, SessionError
+from virtual_bench.lab.calibration import ErrorSources, run_calibration
 
 SPP = 4
 
@@ -18,27 +20,28 @@ def constants(js):
                      js["ccd_rotation_mrad"], *js["distortion"]])
 
 
+@pytest.mark.slow
 def test_spot_noise_only_recovers_the_exact_constants_within_their_sigma(tmp_path,
                                                                          mitsuba_variant):
     r = run_calibration(ideal_bench(), out_dir=str(tmp_path / "s"), seed=5, spp=SPP,
                         errors=ErrorSources.only("spot_noise"))
-    truth = constants(r["truth"]["camera"])
-    for m in ("analytic", "global", "joint"):
-        js = r["methods"][m]
+    truth = constants(r.truth["camera"])
+    for m, js in r.methods_json().items():
         z = (constants(js) - truth) / constants(js["sigma"])
         assert np.all(np.abs(z) < 4), (m, z)
-    for name, d in r["freiburg"].items():
-        p = d["predicted_joint"]
-        assert d["joint"]["sagitta_rms_urad"] < 3 * p["sagitta_rms_urad"], (name, d["joint"], p)
-        assert d["joint"]["absolute_rms_urad"] < 3 * p["absolute_rms_urad"], (name, d["joint"], p)
-        assert d["joint"]["n_sagittas"] >= 8
-    assert 0 < r["rotation_bias_sigma_mrad"] < 0.5  # the granite bar measured something
+    for name, t in r.freiburg.items():
+        p, e = t.predicted_joint, t.methods["joint"]
+        assert e.sagitta_rms_urad < 3 * p.sagitta_rms_urad, (name, e, p)
+        assert e.absolute_rms_urad < 3 * p.absolute_rms_urad, (name, e, p)
+        assert e.n_sagittas >= 8
+    assert 0 < r.calibration.rotation_bias_sigma_mrad < 0.5  # the granite bar measured something
 
 
 class Interrupt(Exception):
     pass
 
 
+@pytest.mark.slow
 def test_resume_loses_nothing_and_repeats_nothing(tmp_path, mitsuba_variant):
     out = str(tmp_path / "s")
     bench = ideal_bench()
@@ -57,8 +60,8 @@ def test_resume_loses_nothing_and_repeats_nothing(tmp_path, mitsuba_variant):
                         errors=ErrorSources.only(None))
     r = run_calibration(bench, out_dir=out, seed=2, spp=SPP, freiburg=False, resume=True,
                         errors=ErrorSources.only(None))
-    plan = procedure.acquisition_plan()
-    assert r["images_taken"] == len(plan) - 10  # the ten taken before are not taken again
+    plan = acquisition_plan()
+    assert r.calibration.taken == len(plan) - 10  # the ten taken before are not taken again
     assert all(os.stat(os.path.join(out, "images", n + ".json")).st_mtime_ns == t
                for n, t in first.items())
     with pytest.raises(SessionError, match="another seed"):
@@ -69,24 +72,25 @@ def test_resume_loses_nothing_and_repeats_nothing(tmp_path, mitsuba_variant):
 def test_corrupt_or_missing_image_is_named(tmp_path, mitsuba_variant):
     from hardware.simulated import SimulatedCamera
     s = Session.open(str(tmp_path / "s"), {"seed": 1}, resume=False)
-    plan = procedure.acquisition_plan()[:3]
-    procedure.acquire(SimulatedCamera(ideal_bench(), seed=1, spp=1, source="uniform"), s, plan)
+    plan = acquisition_plan()[:3]
+    acquire(SimulatedCamera(ideal_bench(), seed=1, spp=1, source="uniform"), s, plan)
     daq = os.path.join(s.images, plan[1].name + ".daq")
     with open(daq, "r+b") as f:
         f.truncate(500)
     with pytest.raises(SessionError, match=plan[1].name + ".daq"):
-        procedure.measure(s, plan)
+        measure(s, plan)
     os.remove(daq)
     with pytest.raises(SessionError, match=plan[1].name):
-        procedure.measure(s, plan)
+        measure(s, plan)
     with open(os.path.join(s.images, plan[2].name + ".json"), "w") as f:
         f.write("{not json")
     with pytest.raises(SessionError, match="corrupt sidecar"):
         s.load(plan[2].name)
 
 
+@pytest.mark.slow
 def test_calibrate_command_json(tmp_path, capsys, mitsuba_variant):
-    from virtual_bench.cli import main
+    from virtual_bench.lab.cli import main
     bench = tmp_path / "ideal.toml"
     bench.write_text('[camera.lens]\nkind = "thin"\n[camera.filter]\npresent = false\n'
                      '[camera.mirror1]\nsag_cylindrical_waves = 0.0\n')
@@ -103,6 +107,16 @@ def test_calibrate_command_json(tmp_path, capsys, mitsuba_variant):
     for f in ("report.md", "constants.json", "calibration.txt", "cameras.txt", "bench.json",
               "session.json", "figures/residuals.png", "figures/constants.png"):
         assert (out / f).is_file(), f
+    # the report is drawn from the folder alone: `bcam-lab report` redraws the same one
+    first = (out / "report.md").read_bytes()
+    (out / "report.md").unlink()
+    for f in (out / "figures").iterdir():
+        f.unlink()
+    assert main(["report", str(out)]) == 0
+    capsys.readouterr()
+    assert (out / "report.md").read_bytes() == first
+    assert {f.name for f in (out / "figures").iterdir()} >= {"residuals.png", "constants.png",
+                                                             "spot_image.png"}
     # the session's database file is the field's format: bcam-lab fit reads it
     assert main(["fit", str(out / "calibration.txt"), "--json"]) == 0
     fit = json.loads(capsys.readouterr().out)

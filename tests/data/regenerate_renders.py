@@ -17,10 +17,10 @@ sys.path.insert(0, os.path.join(HERE, ".."))
 
 from conftest import ideal_bench  # noqa: E402
 from scenes.render import BenchRenderer  # noqa: E402
-from virtual_bench.atomic import write_text_atomic  # noqa: E402
-from virtual_bench.bench import default_bench  # noqa: E402
-from virtual_bench.images import write_daq  # noqa: E402
-from virtual_bench.spots import find_spots  # noqa: E402
+from virtual_bench.core.atomic import write_text_atomic  # noqa: E402
+from virtual_bench.core.bench import default_bench  # noqa: E402
+from virtual_bench.core.images import write_daq  # noqa: E402
+from virtual_bench.core.spots import find_spots  # noqa: E402
 
 CASES = {"ideal_o000_near_s5": ("ideal", 0, "near", 5),
          "default_o090_far_s7": ("default", 90, "far", 7)}

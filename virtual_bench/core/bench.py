@@ -1,7 +1,7 @@
 """The bench description: a BCAM's optics, the roll cage, the source block, the exposure.
 
 Order of calls: `load_bench(path)` (or `default_bench()`, the note's apparatus, read from
-the packaged `default_bench.toml`) -> `Bench`; `bench.apparatus()` gives the true
+the packaged `core/default_bench.toml`) -> `Bench`; `bench.apparatus()` gives the true
 `Apparatus` of the roll cage and block; `bench.to_dict()` is what sidecars record.
 Every dimension has its unit in its name (mm, mrad, deg, nm, waves at `wavelength_nm`).
 This module validates and holds numbers; it builds no geometry (see `scenes.optics`).
@@ -17,6 +17,7 @@ import numpy as np
 
 from .apparatus import Apparatus
 from .note_bench import note_apparatus
+from .sensors import sensor_by_name
 
 LENS_KINDS = ("thick", "thin")
 
@@ -56,6 +57,15 @@ SCHEMA: dict[str, dict[str, tuple]] = {
                  "read_noise_electrons": (float, None), "bits": (int, None)},
 }
 SCHEMA["camera.mirror2"] = SCHEMA["camera.mirror1"]
+#: The fields that give a surface its figure, and their value for a perfect surface:
+#: `Bench.with_flat_mirrors` sets every one of them, so a new figure field added here is
+#: switched off wherever the lab asks for flat mirrors.
+FIGURE_FIELDS: dict[str, dict[str, object]] = {
+    f"camera.mirror{k}": {"sag_spherical_waves": 0.0, "sag_cylindrical_waves": 0.0}
+    for k in (1, 2)}
+#: What makes the optics ideal beyond flat mirrors: a thin lens and no IR filter plate.
+IDEAL_OPTICS: dict[str, dict[str, object]] = {"camera.lens": {"kind": "thin"},
+                                              "camera.filter": {"present": False}}
 POSITIVE = {"wavelength_nm", "focal_length_mm", "radius_front_mm", "radius_back_mm",
             "centre_thickness_mm", "index", "clear_radius_mm", "thickness_mm", "radius_mm",
             "diameter_mm", "mirror1_distance_mm", "mirror_separation_mm", "ccd_path_mm",
@@ -105,6 +115,26 @@ class Bench:
             node[key] = value
         return bench_from_dict(data, source=f"{self.source} (modified)")
 
+    def with_tables(self, changes: dict[str, dict]) -> "Bench":
+        """A new validated bench with {table: {key: value}} changes, e.g.
+        `{"camera.lens": {"kind": "thin"}}`."""
+        return self.with_values(**{f"{t.replace('.', '__')}__{k}": v
+                                   for t, fields in changes.items() for k, v in fields.items()})
+
+    def with_flat_mirrors(self) -> "Bench":
+        """The same bench with perfect mirrors: every field of FIGURE_FIELDS at its flat
+        value."""
+        return self.with_tables(FIGURE_FIELDS)
+
+    def with_ideal_optics(self) -> "Bench":
+        """The same bench with ideal optics (thin lens, no filter plate, flat mirrors): the
+        camera whose nine constants `scenes.optics.Optics.ideal_camera` gives exactly."""
+        return self.with_flat_mirrors().with_tables(IDEAL_OPTICS)
+
+    def has_flat_mirrors(self) -> bool:
+        """True when every figure field is at its flat value."""
+        return all(self[t][k] == v for t, f in FIGURE_FIELDS.items() for k, v in f.items())
+
     def apparatus(self) -> Apparatus:
         """The true apparatus: balls of the four mounts, ranges, block (SPEC 3)."""
         rc, sb = self.data["roll_cage"], self.data["source_block"]
@@ -120,8 +150,8 @@ class Bench:
 
 
 def default_bench() -> Bench:
-    """The note's bench (`virtual_bench/default_bench.toml`)."""
-    text = resources.files("virtual_bench").joinpath("default_bench.toml").read_text()
+    """The note's bench (`virtual_bench/core/default_bench.toml`)."""
+    text = resources.files("virtual_bench.core").joinpath("default_bench.toml").read_text()
     return bench_from_toml(text, source="default_bench.toml")
 
 
@@ -212,7 +242,6 @@ def _check_relations(d, source):
     if lens["kind"] not in LENS_KINDS:
         raise BenchError(f"{source}: camera.lens.kind = {lens['kind']!r}: expected one of "
                          + ", ".join(LENS_KINDS))
-    from .sensors import sensor_by_name
     try:
         sensor_by_name(d["camera"]["sensor"])
     except ValueError as e:

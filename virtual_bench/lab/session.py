@@ -15,8 +15,8 @@ import os
 
 import numpy as np
 
-from .atomic import write_text_atomic
-from .images import Image, ImageFileError, read_image, write_daq, write_png
+from virtual_bench.core.atomic import write_json_atomic, write_text_atomic
+from virtual_bench.core.images import Image, ImageFileError, read_image, write_daq, write_png
 
 HEADER = "session.json"
 
@@ -109,5 +109,5 @@ class Session:
     def write_json(self, name: str, data) -> str:
         """A result file of the session (atomic); returns its path."""
         path = os.path.join(self.root, name)
-        write_text_atomic(path, json.dumps(data, indent=1) + "\n")
+        write_json_atomic(path, data)
         return path

@@ -240,7 +240,7 @@ def format_entry(title: str, fields: dict[str, str], data, *, per_line: int = 8,
 
 
 def write_atomic(path: str | os.PathLike, text: str) -> None:
-    """Write text to path atomically (see virtual_bench.atomic)."""
+    """Write text to path atomically (see virtual_bench.core.atomic)."""
     write_text_atomic(path, text)
 
 

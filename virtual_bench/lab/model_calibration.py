@@ -1,7 +1,7 @@
 """`bcam-lab calibrate` for now: a virtual calibration of a note camera on the default bench.
 
 Order of calls: `run_model_calibration(out_dir, seed=..., camera_id=...)` draws the 64
-numbers from the nine-constant model (virtual_bench.synthetic), writes them and the
+numbers from the nine-constant model (virtual_bench.core.synthetic), writes them and the
 apparatus as a database file in the field's format, fits them with all three solvers and
 writes each result (JSON, camera string) beside the truth, every file atomically.
 
@@ -15,12 +15,13 @@ import json
 import os
 
 import numpy as np
-from solvers.projection import constants_vector
 
-from .calibration_db import calibration_text, load_calibration, write_atomic
-from .fitting import METHODS, result_json, run_method
-from .note_bench import note_apparatus, note_cameras
-from .synthetic import synthetic_measurements
+from virtual_bench.core import constants as nine
+from virtual_bench.core.database import calibration_text, load_calibration, write_atomic
+from virtual_bench.core.note_bench import note_apparatus, note_cameras
+from virtual_bench.core.synthetic import synthetic_measurements
+
+from .fit import METHODS, result_json, run_method
 
 
 def run_model_calibration(out_dir: str, *, seed: int = 1, camera_id: str = "41",
@@ -44,9 +45,9 @@ def run_model_calibration(out_dir: str, *, seed: int = 1, camera_id: str = "41",
                                       calibration_time=f"seed {seed}"))
     write_atomic(os.path.join(out_dir, "truth.json"), json.dumps(truth, indent=1))
     apparatus, meas, _, _ = load_calibration(db)  # fit what was written, as a user would
-    summary = {"seed": seed, "source": "nine-constant model (no rendering yet)",
+    summary = {"seed": seed, "source": "nine-constant model with Gaussian spot noise",
                "truth": truth, "methods": {}}
-    true_vec = constants_vector(truth_cam)
+    true_vec = truth_cam.constants()
     for m in METHODS:
         res = run_method(m, apparatus, meas, device_id=truth_cam.id)
         js = result_json(res, truth_cam.id)
@@ -61,22 +62,13 @@ def run_model_calibration(out_dir: str, *, seed: int = 1, camera_id: str = "41",
 
 def summary_text(summary: dict) -> str:
     """Constants, sigma and error against the truth for each method, one block each."""
-    names = ["Px mm", "Py mm", "Pz mm", "tx mrad", "ty mrad", "F mm", "psi mrad", "Dx e-3",
-             "Dy e-3"]
-    scale = np.array([1.0] * 7 + [1e3, 1e3])  # D printed x 1e3, as the note does
+    kw = {"label_width": 10, "width": 12, "decimals": 5}
     lines = [f"virtual calibration of {summary['truth']['camera_string'].split()[0]} "
              f"(seed {summary['seed']}, {summary['source']}, spot noise "
-             f"{summary['truth']['spot_sigma_um']} um)"]
-    lines.append(f"{'':10}" + "".join(f"{n:>12}" for n in names))
-    t = summary["truth"]["camera"]
-    true = [*t["pivot_mm"], *t["axis_mrad"], t["ccd_to_pivot_mm"], t["ccd_rotation_mrad"],
-            *t["distortion"]]
-    lines.append(f"{'truth':10}" + "".join(f"{v:12.5f}" for v in np.array(true) * scale))
+             f"{summary['truth']['spot_sigma_um']} um)",
+             nine.table_header(label_width=10, width=12),
+             nine.table_row("truth", nine.from_json(summary["truth"]["camera"]), **kw)]
     for m, js in summary["methods"].items():
-        s = js["sigma"]
-        sig = [*s["pivot_mm"], *s["axis_mrad"], s["ccd_to_pivot_mm"], s["ccd_rotation_mrad"],
-               *s["distortion"]]
-        err = np.array(js["error_vs_truth"]) * scale
-        lines.append(f"{m + ' err':10}" + "".join(f"{v:12.5f}" for v in err))
-        lines.append(f"{m + ' sig':10}" + "".join(f"{v:12.5f}" for v in np.array(sig) * scale))
+        lines.append(nine.table_row(m + " err", js["error_vs_truth"], **kw))
+        lines.append(nine.table_row(m + " sig", nine.from_json(js["sigma"]), **kw))
     return "\n".join(lines)

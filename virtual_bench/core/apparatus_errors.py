@@ -1,12 +1,12 @@
-"""What the apparatus's own errors do to the constants: Monte Carlo over its stated specs.
+"""The apparatus's own errors, as stated specs, and draws of an apparatus at those specs.
 
 Order of calls: `ApparatusSpec(...)` (the lab's stated CMM accuracy and repeatability,
 the mount's seating repeatability, the block calibration's and the rotation bias's
-uncertainty) -> `apparatus_sigma(method, apparatus, measurements, spec, rng=...)` -> the
-standard deviation (9,) of the method's constants over `n` apparatus measurements drawn
-about the one used. A solver's covariance holds only what the 64 spot positions say; this
-adds what the ball and block measurements leave open, from the specs, never from the
-truth. It does not fit anything new: it refits the same measurements.
+uncertainty) -> `cmm_measured(balls, spec, rng)` (the balls as a CMM reports them),
+`seated(balls, spec, rng)` (the frames a seated camera truly has) and
+`draw_apparatus(apparatus, spec, rng)` (one apparatus measurement drawn about the one
+used: the Monte Carlo of `virtual_bench.lab.uncertainty`). The simulation and the sigma
+Monte Carlo use the same draws in the same order. This module fits nothing.
 """
 from __future__ import annotations
 
@@ -14,8 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .apparatus import Apparatus, Measurements
-from .fitting import run_method
+from .apparatus import Apparatus
 from .frames import Transform, mount_frame, small_rotation
 
 
@@ -60,7 +59,9 @@ def seated(balls_global: np.ndarray, spec: ApparatusSpec, rng) -> np.ndarray:
     return balls
 
 
-def _draw(app: Apparatus, spec: ApparatusSpec, rng) -> Apparatus:
+def draw_apparatus(app: Apparatus, spec: ApparatusSpec, rng) -> Apparatus:
+    """One apparatus drawn about `app` at `spec`: CMM, seating, block positions and scale,
+    rotation bias (in that order of draws)."""
     balls = seated(cmm_measured(app.balls_global, spec, rng), spec, rng)
     xy = app.sources_xy_mm
     c = xy.mean(axis=0)
@@ -69,14 +70,3 @@ def _draw(app: Apparatus, spec: ApparatusSpec, rng) -> Apparatus:
     return Apparatus(balls_global=balls, ranges_z_mm=app.ranges_z_mm, sources_xy_mm=xy,
                      source_rotation_mrad=app.source_rotation_mrad
                      + rng.normal(0, spec.rotation_mrad), source_ids=app.source_ids)
-
-
-def apparatus_sigma(method: str, apparatus: Apparatus, measurements: Measurements,
-                    spec: ApparatusSpec, *, rng: np.random.Generator, n: int = 16) -> np.ndarray:
-    """Std (9,) of method's constants over n apparatus draws about `apparatus`."""
-    if spec.is_zero():
-        return np.zeros(9)
-    kw = {"uncertainty": "scatter"} if method == "analytic" else {}
-    out = [run_method(method, _draw(apparatus, spec, rng), measurements, **kw).constants()
-           for _ in range(n)]
-    return np.std(out, axis=0, ddof=1)

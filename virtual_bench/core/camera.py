@@ -13,6 +13,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from .constants import as_vector, to_json
 from .sensors import Sensor, sensor_for_code
 
 
@@ -186,9 +187,18 @@ class Camera:
         """A copy with some constants changed."""
         return replace(self, **changes)
 
-    def constants(self) -> dict:
-        """The nine constants as plain numbers, keyed as in `fit --json`."""
-        return {"pivot_mm": self.pivot_mm.tolist(), "axis_mrad": self.axis_mrad.tolist(),
-                "ccd_to_pivot_mm": float(self.ccd_to_pivot_mm),
-                "ccd_rotation_mrad": float(self.ccd_rotation_mrad),
-                "distortion": self.distortion.tolist()}
+    def constants(self) -> np.ndarray:
+        """(9,) the nine constants in `core.constants.NAMES` order and units."""
+        return np.array([*self.pivot_mm, *self.axis_mrad, self.ccd_to_pivot_mm,
+                         self.ccd_rotation_mrad, *self.distortion])
+
+    def constants_json(self) -> dict:
+        """The nine constants keyed as in every JSON file of the lab (`core.constants`)."""
+        return to_json(self.constants())
+
+    @classmethod
+    def from_constants(cls, v, *, sensor_code: int = 1, id: str = "BCAM") -> "Camera":
+        """The camera of a constants vector v: (9,) in `core.constants.NAMES` order."""
+        v = as_vector(v)
+        return cls(pivot_mm=v[0:3], axis_mrad=v[3:5], ccd_to_pivot_mm=v[5],
+                   ccd_rotation_mrad=v[6], distortion=v[7:9], sensor_code=sensor_code, id=id)

@@ -262,7 +262,9 @@ def _censored_fit(sub, bg, sat, r0, c0, p, xy0, ell) -> np.ndarray:
     Saturated pixels are censored, not fitted: they only push the model up to at least
     the saturation value. The Gaussian is a shape model, so the centre is unbiased for a
     symmetric spot of any profile; it does not model blooming along CCD columns."""
-    from scipy.optimize import least_squares  # deferred: ~0.25 s to import
+    # deferred: scipy.optimize takes ~0.25 s to import, which `bcam-lab spots` pays only
+    # for a saturated spot
+    from scipy.optimize import least_squares
     jj, ii = np.mgrid[0:sub.shape[0], 0:sub.shape[1]]
     x, y = (ii + c0 + 0.5) * p, (jj + r0 + 0.5) * p  # (h, w) um
     v = sub.astype(float).ravel()

@@ -1,9 +1,10 @@
 """`bcam-lab`: thin command-line wrappers over the library.
 
-Commands: fit, compare, image, bearing, spots, render, calibrate, acquire,
-calibrate-model. Bad input exits with code 2 and one
-line on stderr, and writes nothing. Heavy imports (scipy, the solvers) happen inside the
-commands that need them, so `image` and `bearing` answer fast.
+Commands: fit, compare, image, bearing, spots, render, calibrate, report, acquire,
+calibrate-model. Bad input exits with code 2 and one line on stderr, and writes nothing.
+Start-up time is the reason for every import inside a command here: the lab (solvers,
+scenes, hardware, matplotlib) is imported by the commands that need it, so that `image`
+and `bearing` answer fast.
 """
 from __future__ import annotations
 
@@ -13,6 +14,8 @@ import os
 import sys
 
 import numpy as np
+
+from solvers import METHODS
 
 
 class UsageError(Exception):
@@ -26,7 +29,7 @@ class _Parser(argparse.ArgumentParser):
 
 def _camera_arg(text: str):
     """A camera from a camera string or from a constants JSON file (fit --json)."""
-    from .camera import Camera
+    from virtual_bench.core.camera import Camera
     if os.path.isfile(text):
         try:
             with open(text, encoding="utf-8") as f:
@@ -82,7 +85,7 @@ def cmd_bearing(a) -> int:
 
 
 def _load(a):
-    from .calibration_db import CalibrationFileError, load_calibration
+    from virtual_bench.core.database import CalibrationFileError, load_calibration
     try:
         app, meas, _, dev = load_calibration(a.file, device_id=a.device_id)
     except CalibrationFileError as e:
@@ -91,7 +94,7 @@ def _load(a):
 
 
 def cmd_fit(a) -> int:
-    from .fitting import result_json, result_table, run_method
+    from .fit import result_json, result_table, run_method
     app, meas, dev_id = _load(a)
     opts = {"appendix2": True} if a.method == "analytic" and not a.json else {}
     res = run_method(a.method, app, meas, sensor_code=a.sensor_code, device_id=dev_id, **opts)
@@ -105,7 +108,7 @@ def cmd_fit(a) -> int:
 
 
 def cmd_compare(a) -> int:
-    from .fitting import compare_table, run_method
+    from .fit import compare_table, run_method
     app, meas, dev_id = _load(a)
     an = run_method("analytic", app, meas, sensor_code=a.sensor_code, device_id=dev_id)
     gl = run_method("global", app, meas, sensor_code=a.sensor_code, device_id=dev_id)
@@ -115,14 +118,15 @@ def cmd_compare(a) -> int:
 
 
 def cmd_calibrate(a) -> int:
-    from .calibration_job import job_json, run_job
+    from scenes.render_backend import RenderBackendError
+
+    from .job import job_json, run_job
     from .session import SessionError
     bench = _bench(a)
     if a.camera != "simulated":
         return _calibrate_camera(a, bench)
     from tqdm import tqdm
     bar = tqdm(desc="images", unit="img", disable=a.json or not sys.stderr.isatty())
-    from .render_backend import RenderBackendError
     try:
         job = run_job(bench, out_dir=a.out, seed=a.seed, resume=a.resume, budget=not a.quick,
                       repeat=not a.quick, spp=a.spp, progress=lambda shot: bar.update(1),
@@ -141,6 +145,17 @@ def cmd_calibrate(a) -> int:
     return 0
 
 
+def cmd_report(a) -> int:
+    from .report import write_report
+    from .results import ResultsError, load_job
+    try:
+        path = write_report(a.session, load_job(a.session))
+    except ResultsError as e:
+        raise UsageError(str(e)) from None
+    print(f"wrote {path} and its figures from the session {a.session}")
+    return 0
+
+
 def _open(a, bench):
     from .cameras import open_camera, open_positioner
     try:
@@ -152,11 +167,12 @@ def _open(a, bench):
 
 def _calibrate_camera(a, bench) -> int:
     """calibrate with a real (LWDAQ) or replayed camera."""
+    from hardware.adapter import OperatorAbort
     from hardware.lwdaq import LWDAQError
-    from hardware.positioner import OperatorAbort
     from hardware.replay import ReplayError
-    from .calibration_db import load_calibration
-    from .calibration_job import job_json, run_camera_job
+    from virtual_bench.core.database import load_calibration
+
+    from .job import job_json, run_camera_job
     from .session import SessionError
     camera, kind, positioner = _open(a, bench)
     if a.apparatus:
@@ -181,8 +197,9 @@ def _calibrate_camera(a, bench) -> int:
 def cmd_acquire(a) -> int:
     from hardware.lwdaq import LWDAQError
     from hardware.replay import ReplayError
-    from .bench import default_bench
-    from .procedure import spot_of
+    from virtual_bench.core.bench import default_bench
+
+    from .measure import spot_of
     from .session import write_image_files
     camera, kind, positioner = _open(a, default_bench())
     try:
@@ -214,8 +231,8 @@ def cmd_calibrate_model(a) -> int:
 
 
 def cmd_spots(a) -> int:
-    from .images import ImageFileError, read_image
-    from .spots import find_spots, parse_threshold
+    from virtual_bench.core.images import ImageFileError, read_image
+    from virtual_bench.core.spots import find_spots, parse_threshold
     try:
         thr = parse_threshold(a.threshold)
     except ValueError as e:
@@ -245,7 +262,7 @@ def cmd_spots(a) -> int:
 
 def _bench(a):
     """The --bench file (or the default bench), and --spp checked; UsageError otherwise."""
-    from .bench import BenchError, default_bench, load_bench
+    from virtual_bench.core.bench import BenchError, default_bench, load_bench
     try:
         bench = load_bench(a.bench) if a.bench else default_bench()
     except BenchError as e:
@@ -256,6 +273,8 @@ def _bench(a):
 
 
 def cmd_render(a) -> int:
+    from scenes.render_backend import RenderBackendError
+
     from .render_files import render_to_folder
     bench = _bench(a)
     try:
@@ -267,7 +286,6 @@ def cmd_render(a) -> int:
     if bad or not ids:
         raise UsageError(f"--sources {a.sources!r}: expected ids among "
                          f"{','.join(map(str, valid))}")
-    from .render_backend import RenderBackendError
     try:
         truth = render_to_folder(bench, orientation_deg=a.orientation, range_name=a.range,
                                  source_ids=ids, spp=a.spp, seed=a.seed, out_dir=a.out,
@@ -297,7 +315,6 @@ def _sensor_code(text: str) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from .fitting import METHODS
     p = _Parser(prog="bcam-lab", description="The virtual BCAM calibration lab.")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
     f = sub.add_parser("fit", help="fit the constants of a calibration database file")
@@ -365,6 +382,9 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--source", choices=("model", "uniform"), default="model")
     v.add_argument("--json", action="store_true")
     v.set_defaults(run=cmd_calibrate)
+    rp = sub.add_parser("report", help="redraw report.md and its figures from a session")
+    rp.add_argument("session", help="a session folder written by bcam-lab calibrate")
+    rp.set_defaults(run=cmd_report)
     q = sub.add_parser("acquire", help="take one image with a camera")
     q.add_argument("--camera", default="simulated")
     q.add_argument("--positioner", choices=("manual", "none", "standin"))

@@ -30,6 +30,6 @@ def synthetic_measurements(camera: Camera, apparatus: Apparatus, *, seed: int,
     spots = predict_spots(camera, apparatus, offset_xy_mm=offset)
     spots = spots + rng.normal(0.0, spot_sigma_um, spots.shape)
     truth = {"seed": int(seed), "spot_sigma_um": float(spot_sigma_um),
-             "block_offset_mm": offset.tolist(), "camera": camera.constants(),
+             "block_offset_mm": offset.tolist(), "camera": camera.constants_json(),
              "camera_string": camera.to_string(with_distortion=True)}
     return Measurements(spots), truth

@@ -9,11 +9,13 @@ file raises `ImageFileError` naming the file and what is wrong.
 """
 from __future__ import annotations
 
+import io
 import os
 import struct
 from dataclasses import dataclass, field
 
 import numpy as np
+from PIL import Image as PILImage, UnidentifiedImageError
 
 from .atomic import write_bytes_atomic
 
@@ -110,7 +112,6 @@ def read_image(path: str | os.PathLike, *, pitch_um: float | None = None) -> Ima
 
 
 def _pillow(path: str) -> Image:
-    from PIL import Image as PILImage, UnidentifiedImageError
     try:
         with PILImage.open(path) as im:
             im.load()
@@ -154,9 +155,6 @@ def write_daq(image: Image, path: str | os.PathLike) -> None:
 def write_png(image: Image, path: str | os.PathLike) -> None:
     """Write an image as 8- or 16-bit greyscale PNG, atomically (its 16-bit twin
     `pixels16` when it has one)."""
-    import io
-
-    from PIL import Image as PILImage
     buf = io.BytesIO()
     p = image.pixels if image.pixels16 is None else image.pixels16
     im = PILImage.fromarray(p) if p.dtype == np.uint8 else \

@@ -15,8 +15,14 @@ import os
 
 import numpy as np
 
-from .atomic import write_text_atomic
-from .bench import Bench
+from virtual_bench.core.atomic import write_text_atomic
+from virtual_bench.core.bench import Bench
+
+from hardware.simulated import SimulatedCamera
+from scenes.pupil import entrance_pupil_mount, radiance_centroid_mm
+from scenes.rays import source_rays
+from scenes.reference import centroid_um, trace_reference
+
 from .session import write_image_files
 
 TRUTH_RAYS = 2 ** 18
@@ -35,12 +41,9 @@ def render_to_folder(bench: Bench, *, orientation_deg: int, range_name: str,
                      source_ids, spp: int, seed: int, out_dir: str, tracer: str = "mitsuba",
                      source: str = "model", progress=None) -> dict:
     """Render one image per source into out_dir; returns (and writes) the truth."""
-    from hardware.simulated import SimulatedCamera
-    from scenes.reference import centroid_um, trace_reference
     os.makedirs(out_dir, exist_ok=True)
     camera = SimulatedCamera(bench, seed=seed, spp=spp, tracer=tracer, source=source)
     renderer = camera.renderer
-    from scenes.pupil import entrance_pupil_mount, radiance_centroid_mm
     pupil = entrance_pupil_mount(renderer.optics)
     light = radiance_centroid_mm(renderer.radiance, renderer.hole_radius_mm)
     try:
@@ -50,7 +53,7 @@ def render_to_folder(bench: Bench, *, orientation_deg: int, range_name: str,
     truth = {"bench": bench.to_dict(), "orientation_deg": orientation_deg,
              "range": range_name, "seed": seed, "spp": spp, "tracer": tracer,
              "camera": camera.describe(),
-             "ideal_camera": ideal.constants() if ideal else None,
+             "ideal_camera": ideal.constants_json() if ideal else None,
              "ideal_camera_string": ideal.to_string(with_distortion=True) if ideal else None,
              "ideal_camera_note": None if ideal else why,
              "entrance_pupil_mount_mm": pupil.tolist(),
@@ -62,7 +65,6 @@ def render_to_folder(bench: Bench, *, orientation_deg: int, range_name: str,
         write_image_files(img, out_dir, stem)
         spot = img.metadata["spots"][0]
         hole = renderer.hole(orientation_deg, range_name, sid)
-        from scenes.rays import source_rays
         ref = trace_reference(renderer.optics, source_rays(
             renderer.optics, hole, renderer.radiance, n_rays=TRUTH_RAYS, seed=seed))
         entry = {"image": stem, "p_source_global_mm": spot["p_source_global_mm"],

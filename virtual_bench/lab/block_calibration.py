@@ -11,10 +11,32 @@ is taken as nominal: its error goes straight into the block positions, as in the
 """
 from __future__ import annotations
 
+from dataclasses import asdict, dataclass
+
 import numpy as np
 
-from .apparatus import Apparatus
-from .camera import Camera
+from virtual_bench.core.apparatus import Apparatus
+from virtual_bench.core.camera import Camera
+
+from .plan import Shot
+
+
+@dataclass(frozen=True)
+class Magnifications:
+    """The image's scale along CCD x (stage at 0 degrees) and y (at 90 degrees), um per mm
+    of stage travel, signed, with their 1-sigma from the scatter about the line."""
+
+    m_x_um_per_mm: float
+    sigma_x_um_per_mm: float
+    m_y_um_per_mm: float
+    sigma_y_um_per_mm: float
+
+    def to_json(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_json(cls, d: dict) -> "Magnifications":
+        return cls(**{k: float(d[k]) for k in cls.__dataclass_fields__})
 
 
 def _line(x, y):
@@ -27,18 +49,19 @@ def _line(x, y):
     return float(coef[1]), float(np.sqrt(cov[1, 1]))
 
 
-def magnifications(spots: dict, plan) -> dict:
+def magnifications(spots: dict, plan: list[Shot]) -> Magnifications:
     """Image um per stage mm along CCD x (0 degrees) and y (90 degrees), signed."""
-    out = {}
-    for o, axis, key in ((0, 0, "x"), (90, 1, "y")):
+    out = []
+    for o, axis in ((0, 0), (90, 1)):
         shots = [s for s in plan if s.step == "stage" and s.orientation_deg == o]
         x = np.array([s.stage_mm[0] for s in shots])
         v = np.array([spots[s.name][axis] for s in shots])
-        out[f"m_{key}_um_per_mm"], out[f"sigma_{key}_um_per_mm"] = _line(x, v)
-    return out
+        out += _line(x, v)
+    return Magnifications(*out)
 
 
-def block_positions(spots: dict, plan, mags: dict, apparatus: Apparatus, *,
+def block_positions(spots: dict, plan: list[Shot], mags: Magnifications,
+                    apparatus: Apparatus, *,
                     nominal_centre_xy_mm) -> np.ndarray:
     """Global x, y (4, 2) mm of the block's sources from their images at 0 degrees.
 
@@ -51,8 +74,8 @@ def block_positions(spots: dict, plan, mags: dict, apparatus: Apparatus, *,
     # image y follows mount y: the mount-y component of global y at 0 deg and of
     # global x at 90 deg
     k = (R0.T @ [0.0, 1.0, 0.0])[1] / (R90.T @ [1.0, 0.0, 0.0])[1]
-    m_y0 = mags["m_y_um_per_mm"] * k
-    rel = (xy - xy.mean(axis=0)) / np.array([mags["m_x_um_per_mm"], m_y0])
+    m_y0 = mags.m_y_um_per_mm * k
+    rel = (xy - xy.mean(axis=0)) / np.array([mags.m_x_um_per_mm, m_y0])
     return rel + np.asarray(nominal_centre_xy_mm, float)
 
 
@@ -74,14 +97,14 @@ def track_fit(points_um: np.ndarray) -> tuple[float, float]:
     return float(np.arctan2(d[1], d[0]) * 1e3), float(sigma * 1e3)
 
 
-def granite_track(spots: dict, plan) -> tuple[np.ndarray, np.ndarray]:
+def granite_track(spots: dict, plan: list[Shot]) -> tuple[np.ndarray, np.ndarray]:
     """Stage x (n,) mm and spots (n, 2) um of the granite-bar shots."""
     shots = [s for s in plan if s.step == "granite"]
     return (np.array([s.stage_mm[0] for s in shots]),
             np.array([spots[s.name] for s in shots]))
 
 
-def predicted_track_mrad(camera: Camera, apparatus: Apparatus, plan) -> float:
+def predicted_track_mrad(camera: Camera, apparatus: Apparatus, plan: list[Shot]) -> float:
     """The track angle the camera's constants predict for the granite shots (the bar
     runs along global x, the source starting where the first block source is)."""
     shots = [s for s in plan if s.step == "granite"]

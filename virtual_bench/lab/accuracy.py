@@ -1,4 +1,4 @@
-"""Accuracy tests like Freiburg's (note 5.2), on a calibrated virtual camera.
+"""The accuracy tests: Freiburg's (note 5.2), on a calibrated virtual camera.
 
 Order of calls: `freiburg_setups()` -> the two setups (sources placed in the camera's
 mount frame, relative to its true pivot); `observe(renderer, setup, ...)` renders every
@@ -7,7 +7,7 @@ sagitta angles (between a nearer and a farther source) and absolute bearings of 
 calibrated camera against the truth: the directions from the true pivot (the entrance
 pupil, from the geometry) to the true light centroids. `predicted(camera, covariance,
 obs, spot_sigma_um)` propagates the constants' covariance and the spot noise into the
-RMS figures these tests should show.
+RMS figures these tests should show. A new accuracy test is a new setup here.
 
 4.4 m setup: middle station at 2.2 m in 3 positions, its source turned on a 6 mm circle
 in 12 steps (36 sagittas, the note had 34), far station at 4.4 m. 16 m setup: stations at
@@ -16,11 +16,69 @@ nearer stations and the far one.
 """
 from __future__ import annotations
 
+from dataclasses import asdict, dataclass
+
 import numpy as np
 
-from .camera import Camera
+from virtual_bench.core.camera import Camera
+from virtual_bench.core.images import Image
+from virtual_bench.core.spots import find_spots
+
+from scenes.rays import Hole
+from scenes.render import BenchRenderer
+from scenes.sensor_model import expose
+
+from .measure import THRESHOLD
 
 SETUP_NAMES = ("freiburg_4m", "freiburg_16m")
+
+
+@dataclass(frozen=True)
+class BearingErrors:
+    """One calibrated camera's errors in one setup: RMS over both axes of the sagittas
+    and of the absolute bearings (urad), their counts, each error (n, 2) urad and the
+    source ranges (m)."""
+
+    sagitta_rms_urad: float
+    absolute_rms_urad: float
+    n_sagittas: int
+    n_bearings: int
+    sagitta_errors_urad: list
+    absolute_errors_urad: list
+    ranges_m: list
+
+    def to_json(self) -> dict:
+        return asdict(self)
+
+
+@dataclass(frozen=True)
+class PredictedErrors:
+    """The RMS errors (urad) a covariance and a spot noise predict, to first order."""
+
+    sagitta_rms_urad: float
+    absolute_rms_urad: float
+
+    def to_json(self) -> dict:
+        return asdict(self)
+
+
+@dataclass(frozen=True)
+class AccuracyTest:
+    """One setup of the accuracy tests: each method's errors and the joint fit's
+    prediction. `to_json` is the record constants.json and the report keep."""
+
+    setup: str
+    methods: dict  # method name -> BearingErrors
+    predicted_joint: PredictedErrors
+
+    def to_json(self) -> dict:
+        return {**{m: e.to_json() for m, e in self.methods.items()},
+                "predicted_joint": self.predicted_joint.to_json()}
+
+    @classmethod
+    def from_json(cls, setup: str, d: dict) -> "AccuracyTest":
+        return cls(setup, {m: BearingErrors(**v) for m, v in d.items() if m != "predicted_joint"},
+                   PredictedErrors(**d["predicted_joint"]))
 
 
 def freiburg_setups() -> dict:
@@ -40,14 +98,11 @@ def freiburg_setups() -> dict:
     return {"freiburg_4m": pairs4, "freiburg_16m": pairs16}
 
 
-def observe(renderer, pairs, *, pivot_mount_mm, n_rays: int, seed: int, noisy: bool,
-            light_offset_mm=(0.0, 0.0)) -> dict:
+def observe(renderer: BenchRenderer, pairs, *, pivot_mount_mm, n_rays: int, seed: int,
+            noisy: bool, light_offset_mm=(0.0, 0.0)) -> dict:
     """Render each distinct source of pairs; {"points": (n, 3) mount mm of the true light
     centroids, "spots": (n, 2) um, "pairs": (m, 2) indices}. noisy: the field's analysis
     of the exposed image; otherwise the noise-free fast centroid."""
-    from scenes.rays import Hole
-    from .spots import find_spots
-    from .images import Image
     pts, index = [], {}
     pair_idx = []
     for near, far in pairs:
@@ -67,12 +122,11 @@ def observe(renderer, pairs, *, pivot_mount_mm, n_rays: int, seed: int, noisy: b
                                renderer.hole_radius_mm)
         sp = renderer.spot_of_hole(hole, n_rays=n_rays, seed=seed + i, pixels=noisy)
         if noisy:
-            from scenes.sensor_model import expose
             full, bounds = renderer.full_frame([sp])
             counts, _ = expose(full, renderer.bench["exposure"],
                                rng=np.random.default_rng([seed, i, 2]))
             a = find_spots(Image(counts, pitch_um=renderer.optics.sensor.pitch_um,
-                                 bounds=bounds), "10 #")
+                                 bounds=bounds), THRESHOLD)
             spots[i] = [a.spots[0].x_um, a.spots[0].y_um]
         else:
             spots[i] = sp.centroid_um
@@ -87,7 +141,7 @@ def _angles(camera: Camera, spots_um: np.ndarray) -> np.ndarray:
     return d[:, :2] / d[:, 2:3]
 
 
-def evaluate(camera: Camera, obs: dict, truth_pivot_mm) -> dict:
+def evaluate(camera: Camera, obs: dict, truth_pivot_mm) -> BearingErrors:
     """Sagitta and absolute bearing errors (urad) of camera against the truth."""
     meas = _angles(camera, obs["spots"])
     v = obs["points"] - np.asarray(truth_pivot_mm)
@@ -95,25 +149,17 @@ def evaluate(camera: Camera, obs: dict, truth_pivot_mm) -> dict:
     i, j = obs["pairs"][:, 0], obs["pairs"][:, 1]
     sag_err = (meas[i] - meas[j]) - (true[i] - true[j])  # (m, 2) rad
     abs_err = meas - true
-    return {"sagitta_rms_urad": float(np.sqrt(np.mean(sag_err ** 2)) * 1e6),
-            "absolute_rms_urad": float(np.sqrt(np.mean(abs_err ** 2)) * 1e6),
-            "n_sagittas": int(len(i)), "n_bearings": int(len(meas)),
-            "sagitta_errors_urad": (sag_err * 1e6).tolist(),
-            "absolute_errors_urad": (abs_err * 1e6).tolist(),
-            "ranges_m": (v[:, 2] / 1000).tolist()}
+    return BearingErrors(float(np.sqrt(np.mean(sag_err ** 2)) * 1e6),
+                         float(np.sqrt(np.mean(abs_err ** 2)) * 1e6), int(len(i)),
+                         int(len(meas)), (sag_err * 1e6).tolist(), (abs_err * 1e6).tolist(),
+                         (v[:, 2] / 1000).tolist())
 
 
-def _with_constants(camera: Camera, v: np.ndarray) -> Camera:
-    return Camera(pivot_mm=v[0:3], axis_mrad=v[3:5], ccd_to_pivot_mm=v[5],
-                  ccd_rotation_mrad=v[6], distortion=v[7:9], sensor_code=camera.sensor_code,
-                  id=camera.id)
-
-
-def predicted(camera: Camera, covariance, obs: dict, *, spot_sigma_um: float) -> dict:
+def predicted(camera: Camera, covariance, obs: dict, *, spot_sigma_um: float
+              ) -> PredictedErrors:
     """RMS sagitta and absolute errors (urad) that the constants' covariance (9, 9) and
     a spot noise of spot_sigma_um per axis predict (first order)."""
-    from solvers.projection import constants_vector
-    v0 = constants_vector(camera)
+    v0 = camera.constants()
     steps = np.array([1e-3, 1e-3, 1e-2, 1e-2, 1e-2, 1e-3, 1e-2, 1e-5, 1e-5])
     base = _angles(camera, obs["spots"])
     i, j = obs["pairs"][:, 0], obs["pairs"][:, 1]
@@ -121,12 +167,13 @@ def predicted(camera: Camera, covariance, obs: dict, *, spot_sigma_um: float) ->
     for k in range(9):
         v = v0.copy()
         v[k] += steps[k]
-        J.append((_angles(_with_constants(camera, v), obs["spots"]) - base) / steps[k])
+        moved = Camera.from_constants(v, sensor_code=camera.sensor_code, id=camera.id)
+        J.append((_angles(moved, obs["spots"]) - base) / steps[k])
     J = np.stack(J, axis=-1)  # (n, 2, 9)
     C = np.asarray(covariance, float)
     js = J[i] - J[j]
     var_abs = np.einsum("nak,kl,nal->na", J, C, J)
     var_sag = np.einsum("nak,kl,nal->na", js, C, js)
     spot = (spot_sigma_um * 1e-3 / camera.ccd_to_pivot_mm) ** 2  # rad^2 per axis
-    return {"sagitta_rms_urad": float(np.sqrt(np.mean(var_sag) + 2 * spot) * 1e6),
-            "absolute_rms_urad": float(np.sqrt(np.mean(var_abs) + spot) * 1e6)}
+    return PredictedErrors(float(np.sqrt(np.mean(var_sag) + 2 * spot) * 1e6),
+                           float(np.sqrt(np.mean(var_abs) + spot) * 1e6))

@@ -3,7 +3,7 @@
 Order of calls: `find_libllvm()` -> path or None; `probe_variant(name)` runs the variant in
 a child process (a wrong libLLVM aborts the process, so it is never tried in-process);
 `choose_variant()` picks the first that works and says why, which the set-up script prints
-(`python -m virtual_bench.render_backend`). It does not import Mitsuba itself.
+(`python -m scenes.render_backend`). It does not import Mitsuba itself.
 """
 from __future__ import annotations
 
@@ -73,14 +73,15 @@ def choose_variant(preferred=PREFERRED) -> tuple[str | None, list[str]]:
         msgs.append(msg)
         if ok:
             if not v.startswith("llvm"):
-                msgs.append(f"falling back to {v}: renders will be ~40x slower")
+                msgs.append(f"falling back to {v}: the forward tracer renders one ray at a "
+                            "time (about 30 times slower); the backward tracer refuses")
             return v, msgs
     return None, msgs
 
 
 def main() -> int:
     try:
-        import mitsuba  # noqa: F401
+        import mitsuba  # noqa: F401  (only to tell whether it is installed)
     except ImportError:
         print("render backend: Mitsuba is not installed (pip install '.[render]')")
         return 1

@@ -7,6 +7,15 @@ examples only; "none": nobody moves anything, e.g. for a replay).
 """
 from __future__ import annotations
 
+from urllib.parse import urlparse
+
+from hardware.adapter import CameraAdapter, Positioner
+from hardware.lwdaq import LWDAQCamera
+from hardware.positioner import ManualPositioner
+from hardware.replay import ReplayCamera
+from hardware.simulated import SimulatedCamera
+from hardware.standin_server import StandInNetworkPositioner
+
 KINDS = ("simulated", "lwdaq", "replay")
 POSITIONERS = ("manual", "none", "standin")
 
@@ -23,20 +32,17 @@ def camera_kind(spec: str) -> str:
                      "replay:DIR")
 
 
-def open_camera(spec: str, bench, *, seed: int, spp: int):
+def open_camera(spec: str, bench, *, seed: int, spp: int) -> tuple[CameraAdapter, str]:
     """The camera adapter of spec (see the module docstring) and its kind."""
     kind = camera_kind(spec)
     if kind == "simulated":
-        from hardware.simulated import SimulatedCamera
         return SimulatedCamera(bench, seed=seed, spp=spp), kind
     if kind == "lwdaq":
-        from hardware.lwdaq import LWDAQCamera
         return LWDAQCamera.from_url(spec), kind
-    from hardware.replay import ReplayCamera
     return ReplayCamera(spec[len("replay:"):]), kind
 
 
-def open_positioner(name: str | None, spec: str):
+def open_positioner(name: str | None, spec: str) -> Positioner | None:
     """The positioner `name` (default: manual for lwdaq, none otherwise)."""
     kind = camera_kind(spec)
     name = name or ("manual" if kind == "lwdaq" else "none")
@@ -45,12 +51,8 @@ def open_positioner(name: str | None, spec: str):
     if name == "none":
         return None
     if name == "manual":
-        from hardware.positioner import ManualPositioner
         return ManualPositioner()
     if kind != "lwdaq":
         raise ValueError("--positioner standin: needs an lwdaq:// camera (the stand-in server)")
-    from urllib.parse import urlparse
-
-    from hardware.standin_server import StandInNetworkPositioner
     u = urlparse(spec)
     return StandInNetworkPositioner(u.hostname, u.port or 1090)

@@ -1,0 +1,61 @@
+"""Atomic file writes: a temporary file in the target's folder, fsync, then rename, so a
+reader never sees a half-written file and an interrupted write leaves the old one.
+
+Order of calls: `write_bytes_atomic`, `write_text_atomic` or `write_json_atomic(path,
+data)` (through `jsonable`, which turns numpy values and NaN into plain JSON).
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+
+import numpy as np
+
+
+def write_bytes_atomic(path: str | os.PathLike, data: bytes) -> None:
+    """Write data to path atomically."""
+    path = os.fspath(path)
+    folder = os.path.dirname(os.path.abspath(path))
+    fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp-", suffix=os.path.basename(path))
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; give the file normal modes
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def write_text_atomic(path: str | os.PathLike, text: str) -> None:
+    """Write UTF-8 text to path atomically."""
+    write_bytes_atomic(path, text.encode("utf-8"))
+
+
+def jsonable(obj):
+    """obj with numpy arrays and scalars turned into lists and numbers, tuples into lists
+    and non-finite floats into None (JSON has no NaN), recursively through dicts and lists.
+    Objects it does not know are returned as they are (json.dumps then refuses them)."""
+    if isinstance(obj, dict):
+        return {str(k): jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return jsonable(obj.tolist())
+    if isinstance(obj, np.generic):
+        return jsonable(obj.item())
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
+def write_json_atomic(path: str | os.PathLike, data) -> None:
+    """Write data (through `jsonable`) as indented JSON, atomically."""
+    write_text_atomic(path, json.dumps(jsonable(data), indent=1) + "\n")

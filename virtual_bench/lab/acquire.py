@@ -1,0 +1,42 @@
+"""Taking an acquisition plan with any camera: each image written as it comes.
+
+Order of calls: `acquire(camera, session, plan, positioner=...)` takes every shot of the
+plan (`lab.plan`) that the session (`lab.session`) lacks, asks the positioner for each new
+pose first, and records each image with its spot (`lab.measure.spot_of`) before the next
+is taken. The camera is any `hardware.adapter.CameraAdapter`, reaching here as an object.
+It analyses nothing beyond the one spot it records with each image.
+"""
+from __future__ import annotations
+
+from .measure import spot_of
+from .plan import Shot
+from .session import Session
+
+
+def acquire(camera, session: Session, plan: list[Shot], *, positioner=None,
+            progress=None) -> int:
+    """Take every shot of plan that the session lacks; returns how many were taken.
+    Each image is written (with its spot) before the next is taken. With a positioner
+    (hardware.positioner), each new pose is asked for first; a skipped pose's shots are
+    left for a resumed session."""
+    taken = 0
+    pose, skip = None, False
+    for index, shot in enumerate(plan):
+        here = (shot.orientation_deg, shot.range_name, shot.stage_mm)
+        if positioner is not None and not session.done(shot.name) and here != pose:
+            pose = here
+            skip = positioner.move_to(orientation_deg=shot.orientation_deg,
+                                      range_name=shot.range_name,
+                                      stage_mm=shot.stage_mm) == "skip"
+        if skip and here == pose:
+            continue
+        if not session.done(shot.name):
+            img = camera.take_image(orientation_deg=shot.orientation_deg,
+                                    range_name=shot.range_name, source_ids=[shot.source_id],
+                                    stage_mm=shot.stage_mm)
+            img.metadata["shot"] = {**shot.to_json(), "index": index}
+            session.record(shot.name, img, spot_of(img))
+            taken += 1
+        if progress:
+            progress(shot)
+    return taken

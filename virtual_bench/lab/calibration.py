@@ -1,0 +1,144 @@
+"""One virtual calibration of the bench's camera, as the note calibrated real ones, with
+its truth.
+
+Order of calls: `run_calibration(bench, out_dir=..., seed=..., errors=ErrorSources())`:
+1. the truth: where the camera sits in each mount (the roll cage's balls, moved by the
+   camera's seating error), the light centroids of the sources, the entrance pupil;
+2. the procedure with the simulated camera (`lab.procedure`): acquisition, spots, the
+   block calibration (the stage's scale error included), the rotation bias, every
+   solver, with the measured apparatus: the CMM's balls with their errors;
+3. Freiburg's accuracy tests (`lab.accuracy`) of each method's camera, and their
+   prediction.
+Returns a `results.CalibrationRun`, saved in the session (`results.save_run`). Which
+errors the virtual apparatus has is `ErrorSources`; a new error source is a field there.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from virtual_bench.core.apparatus import Apparatus
+from virtual_bench.core.apparatus_errors import ApparatusSpec, cmm_measured, seated
+from virtual_bench.core.bench import Bench
+
+from hardware.simulated import SimulatedCamera
+from scenes.pupil import entrance_pupil_mount, radiance_centroid_mm
+from scenes.render import BenchRenderer
+
+from .accuracy import AccuracyTest, evaluate, freiburg_setups, observe, predicted
+from .procedure import calibrate_with_camera
+from .results import Calibration, CalibrationRun, save_run
+from .session import Session
+
+#: The errors the virtual apparatus really has: drawn at the stated specs (the note's CMM
+#: read as 3-D RMS, a kinematic mount repeating to ~0.1 um, the stage good to 0.02 %).
+SPEC = ApparatusSpec()
+
+
+@dataclass(frozen=True)
+class ErrorSources:
+    """Which errors a virtual calibration has (all on: the note's situation)."""
+
+    spot_noise: bool = True         # sensor noise and the field's analysis; off: true centroids
+    cmm: bool = True                # the CMM's ball measurements
+    block_calibration: bool = True  # the stage's scale and the measured block positions
+    placement: bool = True          # the camera's seating on the balls of each mount
+    mirror_figure: bool = True      # the bench's mirror sags; off: flat mirrors
+
+    @classmethod
+    def only(cls, name: str | None) -> "ErrorSources":
+        """All off but `name` (None: all off)."""
+        names = [f for f in cls.__dataclass_fields__]
+        if name is not None and name not in names:
+            raise ValueError(f"error source {name!r}: expected one of {', '.join(names)}")
+        return cls(**{f: f == name for f in names})
+
+
+def true_apparatus(bench: Bench, rng, errors: ErrorSources) -> tuple[Apparatus, Apparatus]:
+    """(the frames the camera truly has, as an Apparatus; the CMM's measured balls)."""
+    app = bench.apparatus()
+    balls_true = seated(app.balls_global, SPEC, rng) if errors.placement \
+        else app.balls_global.copy()
+    cmm = cmm_measured(app.balls_global, SPEC, rng) if errors.cmm else app.balls_global.copy()
+    kw = dict(ranges_z_mm=app.ranges_z_mm, sources_xy_mm=app.sources_xy_mm,
+              source_rotation_mrad=app.source_rotation_mrad, source_ids=app.source_ids)
+    return Apparatus(balls_global=balls_true, **kw), Apparatus(balls_global=cmm, **kw)
+
+
+def _spec_for(errors: ErrorSources) -> ApparatusSpec:
+    """The stated specs of the error sources that are on (the others are perfect)."""
+    return ApparatusSpec(
+        cmm_accuracy_mm=SPEC.cmm_accuracy_mm * errors.cmm,
+        cmm_repeatability_mm=SPEC.cmm_repeatability_mm * errors.cmm,
+        seating_mm=SPEC.seating_mm * errors.placement,
+        seating_mrad=SPEC.seating_mrad * errors.placement,
+        block_position_mm=SPEC.block_position_mm * errors.block_calibration,
+        block_scale=SPEC.block_scale * errors.block_calibration)
+
+
+def _truth(bench: Bench, renderer: BenchRenderer, eps: float) -> dict:
+    """The truth of a simulated calibration, from the geometry (scenes.pupil)."""
+    light = radiance_centroid_mm(renderer.radiance, renderer.hole_radius_mm)
+    true_xy = renderer.p_sources_global[0, :, :2] + light  # the light's centroids, global
+    truth = {"entrance_pupil_mount_mm": entrance_pupil_mount(renderer.optics).tolist(),
+             "stage_scale_error": float(eps), "light_centroid_offset_mm": light.tolist(),
+             "sources_xy_true_mm": true_xy.tolist(),
+             "block_rotation_mrad": bench["source_block"]["rotation_mrad"]}
+    try:
+        truth["camera"] = renderer.optics.ideal_camera().constants_json()
+    except ValueError as e:
+        truth["camera"], truth["camera_note"] = None, str(e)
+    return truth
+
+
+def _freiburg(renderer: BenchRenderer, cal: Calibration, truth: dict, *, seed: int,
+              noisy: bool) -> dict[str, AccuracyTest]:
+    """Both Freiburg setups for every method, and the joint fit's prediction."""
+    pupil = np.array(truth["entrance_pupil_mount_mm"])
+    joint = cal.fits["joint"]
+    sigma = joint.spot_sigma_um if noisy else 0.0
+    out = {}
+    for name, pairs in freiburg_setups().items():
+        obs = observe(renderer, pairs, pivot_mount_mm=pupil, n_rays=2 ** 16, seed=seed,
+                      noisy=noisy, light_offset_mm=truth["light_centroid_offset_mm"])
+        out[name] = AccuracyTest(
+            name, {m: evaluate(f.camera, obs, pupil) for m, f in cal.fits.items()},
+            predicted(joint.camera, joint.covariance, obs, spot_sigma_um=sigma))
+    return out
+
+
+def run_calibration(bench: Bench, *, out_dir: str, seed: int, errors: ErrorSources =
+                    ErrorSources(), spp: int = 16, resume: bool = False, freiburg: bool = True,
+                    rotation_bias_mrad: float | None = None, tracer: str = "mitsuba",
+                    source: str = "model", progress=None) -> CalibrationRun:
+    """The whole virtual calibration (module docstring), saved in out_dir. tracer, source:
+    as for scenes.render.BenchRenderer (reference + uniform runs without Mitsuba)."""
+    timings = {}
+    t0 = time.perf_counter()
+    rng = np.random.default_rng([seed, 2000])
+    bench = bench if errors.mirror_figure else bench.with_flat_mirrors()
+    app_true, app_cmm = true_apparatus(bench, rng, errors)
+    eps = rng.normal(0, SPEC.block_scale) if errors.block_calibration else 0.0
+    camera = SimulatedCamera(bench, seed=seed, spp=spp, apparatus=app_true,
+                             stage_scale=1 + eps, tracer=tracer, source=source)
+    truth = _truth(bench, camera.renderer, eps)
+    timings["setup_s"] = time.perf_counter() - t0
+    header = {"bench": bench.to_dict(), "seed": seed, "camera_kind": "simulated",
+              "errors": asdict(errors), "spp": spp, "tracer": tracer, "source": source}
+    session = Session.open(out_dir, header, resume=resume)
+    cal = calibrate_with_camera(
+        camera, session, app_cmm, nominal_xy_mm=bench["source_block"]["sources_xy_global_mm"],
+        spec=_spec_for(errors), rng=np.random.default_rng([seed, 99]),
+        true_xy_mm=None if errors.block_calibration else truth["sources_xy_true_mm"],
+        spot_source="field" if errors.spot_noise else "render",
+        rotation_bias_mrad=rotation_bias_mrad, progress=progress, timings=timings)
+    run = CalibrationRun(seed=seed, device_id=bench["camera"]["id"], calibration=cal,
+                         truth=truth, errors=asdict(errors), spp=spp, timings_s=timings)
+    if freiburg:
+        t0 = time.perf_counter()
+        run.freiburg = _freiburg(camera.renderer, cal, truth, seed=seed, noisy=errors.spot_noise)
+        timings["freiburg_s"] = time.perf_counter() - t0
+    save_run(out_dir, run)
+    return run

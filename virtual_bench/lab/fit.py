@@ -1,0 +1,79 @@
+"""The solvers by name, and the tables and JSON of their results.
+
+Order of calls: `run_method(name, apparatus, measurements, ...)` -> solvers.FitResult;
+`result_json(result, device_id)` for `fit --json` and constants.json; `result_table(result)`
+for the note-style table; `compare_table(analytic, global)` for the note's Table 6. A new
+solver goes in `solvers/` (named in `solvers.METHODS`) and is mapped here, in SOLVERS. It
+computes no uncertainty beyond the solver's own (see `lab.uncertainty`).
+"""
+from __future__ import annotations
+
+from virtual_bench.core import constants as nine
+from virtual_bench.core.apparatus import Apparatus, Measurements
+
+from solvers import METHODS
+from solvers.analytic import fit_analytic
+from solvers.global_fit import fit_global
+from solvers.joint import fit_joint
+from solvers.result import FitResult
+
+SOLVERS = dict(zip(METHODS, (fit_analytic, fit_global, fit_joint)))
+
+
+def run_method(method: str, apparatus: Apparatus, measurements: Measurements, *,
+               sensor_code: int = 1, device_id: str = "BCAM", **options) -> FitResult:
+    """Run one solver by name (options go to it). Raises ValueError listing the names."""
+    if method not in SOLVERS:
+        raise ValueError(f"unknown method {method!r}: expected one of {', '.join(METHODS)}")
+    return SOLVERS[method](apparatus, measurements, sensor_code=sensor_code,
+                           device_id=device_id, **options)
+
+
+def result_json(result: FitResult, device_id: str) -> dict:
+    """The `fit --json` object of one result."""
+    c = result.camera
+    out = {"method": result.method, "device_id": device_id, **c.constants_json(),
+           "sigma": nine.to_json(result.sigma), "rms_residual_um": result.rms_residual_um,
+           "camera_string": c.to_string(), "sensor_code": c.sensor_code}
+    if result.method == "joint":
+        out["n_rejected"] = len(result.rejected_spots)
+        out["rejected_spots"] = list(result.rejected_spots)
+    if result.block_offset_mm is not None:
+        out["block_offset_mm"] = [float(v) for v in result.block_offset_mm]
+    if result.observability is not None:
+        out["observability"] = result.observability
+    return out
+
+
+def result_table(result: FitResult) -> str:
+    """A table like the note's: for `global` every orientation row, else one row + sigma."""
+    lines = [f"method: {result.method}   rms residual {result.rms_residual_um:.4f} um",
+             nine.table_header()]
+    rows = result.diagnostics.get("rows")
+    if rows:
+        lines += [nine.table_row(k, v) for k, v in rows.items()]
+    else:
+        lines.append(nine.table_row("constants", result.constants()))
+    lines.append(nine.table_row("sigma", result.sigma))
+    if result.method == "joint":
+        lines.append(f"rejected spots: {len(result.rejected_spots)} {result.rejected_spots}")
+    if result.block_offset_mm is not None:
+        off = result.block_offset_mm
+        lines.append(f"block offset: {off[0]:.4f} {off[1]:.4f} mm")
+    if "appendix2_distortion" in result.diagnostics:
+        lines.append("Appendix II D x 1e3 per orientation: " + "; ".join(
+            f"{d[0] * 1e3:.4f} {d[1] * 1e3:.4f}"
+            for d in result.diagnostics["appendix2_distortion"]))
+    obs = result.observability
+    if obs:
+        lines.append(f"observability: condition {obs['condition_number']:.3g}; weakest: "
+                     + "; ".join(w["combination"] for w in obs["weakest"]))
+    return "\n".join(lines)
+
+
+def compare_table(analytic: FitResult, global_: FitResult) -> str:
+    """Analytic minus global for each constant (the note's Table 6)."""
+    return "\n".join([nine.table_header(),
+                      nine.table_row("analytic", analytic.constants()),
+                      nine.table_row("global", global_.constants()),
+                      nine.table_row("difference", analytic.constants() - global_.constants())])

@@ -1,0 +1,65 @@
+"""The spots of a session's images: the field's analysis of each, and the 64 numbers.
+
+Order of calls: `spot_of(image)` measures one image's brightest spot with the field's
+analysis (`core.spots`, threshold `THRESHOLD`); `measure(session, plan)` reads every image
+of the plan back from the session and measures it again -> {shot name: (x_um, y_um)};
+`data_spots(spots, plan, source_ids)` picks the data step's 64 numbers out of them.
+It fits nothing.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from virtual_bench.core.apparatus import ORIENTATIONS_DEG, RANGE_NAMES
+from virtual_bench.core.spots import find_spots
+
+from .plan import Shot
+from .session import Session, SessionError
+
+THRESHOLD = "10 #"
+
+
+def spot_of(image, *, threshold: str = THRESHOLD) -> dict:
+    """The brightest spot of image by the field's analysis, as a plain dict (x_um, y_um,
+    the field's other numbers, the lab's sigma and the warnings); None fields if none."""
+    a = find_spots(image, threshold, num_spots=1)
+    if not a.spots:
+        return {"x_um": None, "y_um": None, "warnings": a.warnings}
+    s = a.spots[0]
+    return {"x_um": s.x_um, "y_um": s.y_um, "num_pixels": s.num_pixels, "peak": s.peak,
+            "accuracy_um": s.accuracy_um, "threshold": s.threshold, "sigma_um": s.sigma_um,
+            "warnings": a.warnings}
+
+
+SPOT_SOURCES = ("field", "render")
+
+
+def measure(session: Session, plan: list[Shot], *, threshold: str = THRESHOLD,
+            source: str = "field") -> dict:
+    """{shot name: (x_um, y_um)} measured again from the session's image files (source
+    "field"), or the renderer's noise-free centroid of the light from each sidecar
+    ("render": the simulated camera's truth, for studies with the spot noise off)."""
+    if source not in SPOT_SOURCES:
+        raise ValueError(f"spot source {source!r}: expected one of {', '.join(SPOT_SOURCES)}")
+    out = {}
+    for shot in plan:
+        img, meta = session.load(shot.name)
+        if source == "render":
+            out[shot.name] = tuple(meta["spots"][0]["centroid_um"])
+            continue
+        s = spot_of(img, threshold=threshold)
+        if s["x_um"] is None:
+            raise SessionError(f"session image {shot.name}: no spot: {'; '.join(s['warnings'])}")
+        out[shot.name] = (s["x_um"], s["y_um"])
+    return out
+
+
+def data_spots(spots: dict, plan: list[Shot], source_ids) -> np.ndarray:
+    """The 64 numbers (2, 4, 4, 2) um of the data step, [range, orientation, source, xy]."""
+    ids = [int(i) for i in source_ids]
+    out = np.full((2, 4, 4, 2), np.nan)
+    for shot in plan:
+        if shot.step == "data":
+            out[RANGE_NAMES.index(shot.range_name), ORIENTATIONS_DEG.index(shot.orientation_deg),
+                ids.index(shot.source_id)] = spots[shot.name]
+    return out

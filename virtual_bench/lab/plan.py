@@ -1,0 +1,57 @@
+"""The note's procedure as an acquisition plan: every image of one calibration, in order.
+
+Order of calls: `acquisition_plan(source_ids)` -> the list of `Shot`s in the note's order:
+the source block calibration (4.1.1: one source on a micrometer stage at the near range,
+21 positions 0.5 mm apart at 0 and 90 degrees, then the block's four sources), the granite
+bar (4.1.2: a source slid along a horizontal line at the far range), and the data (4.2:
+near range 0/90/180/270, then far, four sources each, one lit source per image). The next
+arrows are `lab.acquire` (take the plan with a camera) and `lab.measure` (its spots).
+A new step of the procedure is a new kind of Shot here. Nothing is taken or measured here.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from virtual_bench.core.apparatus import ORIENTATIONS_DEG, RANGE_NAMES
+
+STAGE_STEPS, STAGE_STEP_MM = 21, 0.5
+# the granite bar: the first source slid from -30 to +12 mm along global x at the far range,
+# a track across most of the CCD of the default bench (its spot starts left of centre)
+GRANITE_POSITIONS, GRANITE_FROM_MM, GRANITE_TO_MM = 15, -30.0, 12.0
+
+
+@dataclass(frozen=True)
+class Shot:
+    """One planned image: which step, pose, lit source and stage position (global mm)."""
+
+    name: str
+    step: str  # "stage", "block", "granite" or "data"
+    orientation_deg: int
+    range_name: str
+    source_id: int
+    stage_mm: tuple[float, float] = (0.0, 0.0)
+
+    def to_json(self) -> dict:
+        """The shot as recorded in each image's sidecar and in the session's plan."""
+        return {"name": self.name, "step": self.step, "stage_mm": list(self.stage_mm),
+                "orientation_deg": self.orientation_deg, "range": self.range_name,
+                "source_id": self.source_id}
+
+
+def acquisition_plan(source_ids=(5, 6, 7, 8)) -> list[Shot]:
+    """Every image of one calibration, in the order they are taken (module docstring)."""
+    ids = [int(i) for i in source_ids]
+    first = ids[0]
+    plan = []
+    for o in (0, 90):
+        for i in range(STAGE_STEPS):
+            x = (i - (STAGE_STEPS - 1) / 2) * STAGE_STEP_MM
+            plan.append(Shot(f"stage_o{o:03d}_i{i:02d}", "stage", o, "near", first, (x, 0.0)))
+    plan += [Shot(f"block_o000_s{s}", "block", 0, "near", s) for s in ids]
+    for i in range(GRANITE_POSITIONS):
+        x = GRANITE_FROM_MM + i * (GRANITE_TO_MM - GRANITE_FROM_MM) / (GRANITE_POSITIONS - 1)
+        plan.append(Shot(f"granite_i{i:02d}", "granite", 0, "far", first, (x, 0.0)))
+    for r in RANGE_NAMES:
+        for o in ORIENTATIONS_DEG:
+            plan += [Shot(f"data_{r}_o{o:03d}_s{s}", "data", o, r, s) for s in ids]
+    return plan

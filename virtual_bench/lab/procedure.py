@@ -1,0 +1,98 @@
+"""The calibration procedure with any camera: plan -> acquire -> measure -> block
+calibration -> fits -> uncertainty, every arrow kept in a `results.Calibration`.
+
+Order of calls: `calibrate_with_camera(camera, session, apparatus_cmm, nominal_xy_mm=...)`:
+1. the plan (`lab.plan`), without the granite bar when a rotation bias is given;
+2. acquisition (`lab.acquire`), each image written to the session as it is taken;
+3. the spots (`lab.measure`), measured again from the session's files;
+4. the block calibration (`lab.block_calibration`): magnifications, source positions;
+5. the rotation bias by the note's method: joint fits at two trial rotations and the
+   granite bar's track;
+6. every solver (`lab.fit`) with that apparatus, and what the apparatus's stated errors
+   add to each method's sigma (`lab.uncertainty`).
+The camera reaches here as an object (`hardware.adapter.CameraAdapter`). There is no truth
+here: `lab.calibration` adds it for the virtual bench.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+
+import numpy as np
+
+from virtual_bench.core.apparatus import Apparatus, Measurements
+from virtual_bench.core.apparatus_errors import ApparatusSpec
+
+from . import block_calibration as bc
+from .acquire import acquire
+from .fit import METHODS, run_method
+from .measure import data_spots, measure
+from .plan import acquisition_plan
+from .results import Calibration
+from .session import Session
+from .uncertainty import add_apparatus_sigma
+
+
+def with_sources(app: Apparatus, xy, rotation_mrad: float) -> Apparatus:
+    """The apparatus with the block's sources at xy (4, 2) mm, turned by rotation_mrad."""
+    return Apparatus(balls_global=app.balls_global, ranges_z_mm=app.ranges_z_mm,
+                     sources_xy_mm=np.asarray(xy, float), source_rotation_mrad=rotation_mrad,
+                     source_ids=app.source_ids)
+
+
+def rotation_bias(spots: dict, plan, apparatus_cmm: Apparatus, xy, meas: Measurements
+                  ) -> tuple[float, float, float]:
+    """(measured track mrad, block rotation mrad, its sigma) by the bias method: the
+    rotation that makes the joint fit's predicted granite track match the measured one
+    (solved from fits at 0 and 1 mrad; psi follows the rotation linearly)."""
+    _, track = bc.granite_track(spots, plan)
+    measured, track_sigma = bc.track_fit(track)
+    pred = []
+    for rho in (0.0, 1.0):
+        cam = run_method("joint", with_sources(apparatus_cmm, xy, rho), meas).camera
+        pred.append(bc.predicted_track_mrad(cam, with_sources(apparatus_cmm, xy, rho), plan))
+    slope = pred[1] - pred[0]
+    return measured, (measured - pred[0]) / slope, track_sigma / abs(slope)
+
+
+def calibrate_with_camera(camera, session: Session, apparatus_cmm: Apparatus, *,
+                          nominal_xy_mm, true_xy_mm=None, spot_source: str = "field",
+                          rotation_bias_mrad: float | None = None, progress=None,
+                          positioner=None, spec: ApparatusSpec | None = None,
+                          rng: np.random.Generator | None = None,
+                          timings: dict | None = None) -> Calibration:
+    """The procedure (module docstring). true_xy_mm replaces the block calibration; a
+    given rotation_bias_mrad (from an earlier calibration, as the note applied its
+    granite-bar result to all later ones) replaces the granite bar, which is not taken.
+    spec: the apparatus's stated errors (default: the note's CMM, a kinematic mount, the
+    block calibration); each method's sigma then adds what they leave open, and the
+    rotation bias's own sigma. timings (a dict) receives the seconds of each stage."""
+    timings = {} if timings is None else timings
+    plan = acquisition_plan(apparatus_cmm.source_ids)
+    if rotation_bias_mrad is not None:
+        plan = [s for s in plan if s.step != "granite"]
+    t0 = time.perf_counter()
+    taken = acquire(camera, session, plan, progress=progress, positioner=positioner)
+    timings["acquisition_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    spots = measure(session, plan, source=spot_source)
+    timings["spot_analysis_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    mags = bc.magnifications(spots, plan)
+    xy = bc.block_positions(spots, plan, mags, apparatus_cmm, nominal_centre_xy_mm=np.mean(
+        nominal_xy_mm, axis=0)) if true_xy_mm is None else np.asarray(true_xy_mm, float)
+    meas = Measurements(data_spots(spots, plan, apparatus_cmm.source_ids))
+    measured_track, rho, rho_sigma = None, rotation_bias_mrad, 0.0
+    if rotation_bias_mrad is None:
+        measured_track, rho, rho_sigma = rotation_bias(spots, plan, apparatus_cmm, xy, meas)
+    apparatus = with_sources(apparatus_cmm, xy, rho)
+    timings["block_calibration_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    fits = {m: run_method(m, apparatus, meas) for m in METHODS}
+    spec = replace(spec if spec is not None else ApparatusSpec(), rotation_mrad=rho_sigma)
+    for f in fits.values():  # without an rng, each method draws the same apparatus
+        add_apparatus_sigma(f, apparatus, meas, spec, rho_sigma,
+                            rng if rng is not None else np.random.default_rng(0))
+    timings["fits_s"] = time.perf_counter() - t0
+    return Calibration(plan, spots, taken, mags, xy, float(rho), float(rho_sigma),
+                       measured_track, apparatus, meas, fits)

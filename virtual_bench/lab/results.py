@@ -1,0 +1,202 @@
+"""The values of the arrows, typed: a calibration, a run with its truth, a job; saved to and
+loaded from a session folder, so that a report can be redrawn from the folder alone.
+
+Order of calls: `lab.calibration` builds a `Calibration` (plan -> spots -> measurements ->
+fits) and a `CalibrationRun` (the calibration with its truth, accuracy tests and timings);
+`lab.job` a `Job` (the run, its repeat and its error budget). `save_run(folder, run)` writes
+calibration.json (every arrow: plan, spots, apparatus, measurements, each fit with its
+covariance and residuals) and constants.json (the public result); `load_run(folder)` and
+`load_job(folder)` read them back. Nothing here computes a result.
+"""
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from virtual_bench.core.apparatus import Apparatus, Measurements
+from virtual_bench.core.atomic import write_json_atomic
+
+from solvers.result import FitResult
+
+from .accuracy import AccuracyTest
+from .block_calibration import Magnifications
+from .fit import result_json
+from .plan import Shot
+
+CALIBRATION_FILE, CONSTANTS_FILE, JOB_FILE = "calibration.json", "constants.json", "job.json"
+
+
+class ResultsError(ValueError):
+    """A session folder whose result files are missing or malformed; names the file."""
+
+
+@dataclass
+class Calibration:
+    """The procedure's arrows for one camera, from the plan to the fits.
+
+    spots: {shot name: (x_um, y_um)} of every shot; block_xy_mm: (4, 2) the sources as the
+    block calibration placed them (or the truth where that step was off); apparatus: what
+    the fits were given (the CMM's balls, the block, the rotation bias)."""
+
+    plan: list[Shot]
+    spots: dict[str, tuple[float, float]]
+    taken: int
+    magnifications: Magnifications
+    block_xy_mm: np.ndarray
+    rotation_bias_mrad: float
+    rotation_bias_sigma_mrad: float
+    granite_track_mrad: float | None
+    apparatus: Apparatus
+    measurements: Measurements
+    fits: dict[str, FitResult]
+
+    def to_json(self) -> dict:
+        return {"plan": [s.to_json() for s in self.plan],
+                "spots": {k: list(v) for k, v in self.spots.items()}, "taken": self.taken,
+                "magnifications": self.magnifications.to_json(),
+                "block_xy_mm": np.asarray(self.block_xy_mm).tolist(),
+                "rotation_bias_mrad": self.rotation_bias_mrad,
+                "rotation_bias_sigma_mrad": self.rotation_bias_sigma_mrad,
+                "granite_track_mrad": self.granite_track_mrad,
+                "apparatus": {"numbers": self.apparatus.to_numbers().tolist(),
+                              "source_ids": list(self.apparatus.source_ids)},
+                "measurements_um": self.measurements.to_numbers().tolist(),
+                "fits": {m: f.to_json() for m, f in self.fits.items()}}
+
+    @classmethod
+    def from_json(cls, d: dict) -> "Calibration":
+        plan = [Shot(s["name"], s["step"], int(s["orientation_deg"]), s["range"],
+                     int(s["source_id"]), tuple(s["stage_mm"])) for s in d["plan"]]
+        app = Apparatus.from_numbers(d["apparatus"]["numbers"])
+        app = Apparatus(balls_global=app.balls_global, ranges_z_mm=app.ranges_z_mm,
+                        sources_xy_mm=app.sources_xy_mm, axis_direction=app.axis_direction,
+                        source_rotation_mrad=app.source_rotation_mrad,
+                        source_ids=tuple(d["apparatus"]["source_ids"]))
+        return cls(plan, {k: tuple(v) for k, v in d["spots"].items()}, int(d["taken"]),
+                   Magnifications.from_json(d["magnifications"]),
+                   np.array(d["block_xy_mm"], float), float(d["rotation_bias_mrad"]),
+                   float(d["rotation_bias_sigma_mrad"]), d["granite_track_mrad"], app,
+                   Measurements.from_numbers(d["measurements_um"]),
+                   {m: FitResult.from_json(f, where=f"fit {m}") for m, f in d["fits"].items()})
+
+
+@dataclass
+class CalibrationRun:
+    """One calibration with what surrounds it: the seed, the error sources that were on
+    (None for a real camera), the truth (empty for a real camera), the accuracy tests
+    (virtual bench only) and the time per stage."""
+
+    seed: int
+    device_id: str
+    calibration: Calibration
+    truth: dict
+    errors: dict | None = None
+    spp: int | None = None
+    camera: dict | None = None
+    freiburg: dict[str, AccuracyTest] | None = None
+    timings_s: dict = field(default_factory=dict)
+
+    def methods_json(self) -> dict:
+        """Each method's public result (`fit --json` form, with its covariance)."""
+        out = {}
+        for m, f in self.calibration.fits.items():
+            out[m] = result_json(f, self.device_id)
+            if f.covariance is not None:
+                out[m]["covariance"] = f.covariance.tolist()
+        return out
+
+    def constants_json(self) -> dict:
+        """constants.json: the public result of the run."""
+        cal = self.calibration
+        out = {"seed": self.seed}
+        if self.errors is not None:
+            out["errors"], out["spp"] = self.errors, self.spp
+        if self.camera is not None:
+            out["camera"] = self.camera
+        out.update({"truth": self.truth, "magnifications": cal.magnifications.to_json(),
+                    "block_xy_mm": np.asarray(cal.block_xy_mm).tolist(),
+                    "rotation_bias_mrad": cal.rotation_bias_mrad,
+                    "rotation_bias_sigma_mrad": cal.rotation_bias_sigma_mrad,
+                    "images_taken": cal.taken, "methods": self.methods_json()})
+        if self.freiburg is not None:
+            out["freiburg"] = {k: v.to_json() for k, v in self.freiburg.items()}
+        if self.timings_s:
+            out["timings_s"] = self.timings_s
+        return out
+
+
+@dataclass
+class Job:
+    """The main job: the run, and (virtual bench) its repeat and error budget.
+
+    repeatability: {method: (9,) second calibration minus first}; budget: {row label:
+    {setup: {"sagitta_rms_urad", "absolute_rms_urad"}}} of the joint fit."""
+
+    seed: int
+    camera_id: str
+    bench_name: str
+    kind: str
+    main: CalibrationRun
+    repeatability: dict | None = None
+    budget: dict | None = None
+    timings_s: dict = field(default_factory=dict)
+
+    def to_json(self) -> dict:
+        """job.json: what the report needs beyond the main run's own files."""
+        return {"seed": self.seed, "camera_id": self.camera_id, "bench_name": self.bench_name,
+                "kind": self.kind, "repeatability": self.repeatability, "budget": self.budget,
+                "timings_s": self.timings_s}
+
+
+def save_run(folder: str, run: CalibrationRun) -> None:
+    """calibration.json and constants.json of a run in folder (each atomically)."""
+    write_json_atomic(os.path.join(folder, CALIBRATION_FILE),
+                      {"device_id": run.device_id, **run.calibration.to_json()})
+    write_json_atomic(os.path.join(folder, CONSTANTS_FILE), run.constants_json())
+
+
+def _read(folder: str, name: str) -> dict:
+    path = os.path.join(folder, name)
+    try:
+        with open(path, encoding="utf-8") as f:
+            return json.load(f)
+    except FileNotFoundError:
+        raise ResultsError(f"{path}: missing: is {folder} a finished calibration "
+                           "session?") from None
+    except (OSError, ValueError) as e:
+        raise ResultsError(f"{path}: unreadable: {e}") from None
+
+
+def load_run(folder: str) -> CalibrationRun:
+    """The run saved in folder by `save_run`."""
+    c, cal = _read(folder, CONSTANTS_FILE), _read(folder, CALIBRATION_FILE)
+    try:
+        calibration = Calibration.from_json(cal)
+        fr = c.get("freiburg")
+        return CalibrationRun(
+            seed=int(c["seed"]), device_id=str(cal["device_id"]),
+            calibration=calibration, truth=c["truth"], errors=c.get("errors"),
+            spp=c.get("spp"), camera=c.get("camera"),
+            freiburg=None if fr is None else {k: AccuracyTest.from_json(k, v)
+                                              for k, v in fr.items()},
+            timings_s=c.get("timings_s", {}))
+    except (KeyError, TypeError, ValueError) as e:
+        raise ResultsError(f"{folder}: malformed result files: {e}") from None
+
+
+def save_job(folder: str, job: Job) -> None:
+    """job.json in folder (the main run's files are written by `save_run`)."""
+    write_json_atomic(os.path.join(folder, JOB_FILE), job.to_json())
+
+
+def load_job(folder: str) -> Job:
+    """The job saved in folder: job.json and the main run's files."""
+    j = _read(folder, JOB_FILE)
+    try:
+        return Job(int(j["seed"]), j["camera_id"], j["bench_name"], j["kind"], load_run(folder),
+                   j.get("repeatability"), j.get("budget"), j.get("timings_s", {}))
+    except (KeyError, TypeError, ValueError) as e:
+        raise ResultsError(f"{os.path.join(folder, JOB_FILE)}: malformed: {e}") from None
