@@ -74,8 +74,12 @@ class StandInServer:
                     if answer is not None:
                         self.wfile.write((answer + "\n").encode("latin-1"))
 
-        socketserver.ThreadingTCPServer.allow_reuse_address = True
-        self._tcp = socketserver.ThreadingTCPServer(("127.0.0.1", port), Handler)
+        class TCP(socketserver.ThreadingTCPServer):
+            allow_reuse_address = True
+            daemon_threads = True  # a client that never closes does not hold stop()
+            block_on_close = False
+
+        self._tcp = TCP(("127.0.0.1", port), Handler)
         self.port = self._tcp.server_address[1]
         self._thread = threading.Thread(target=self._tcp.serve_forever, daemon=True)
 

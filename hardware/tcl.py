@@ -17,7 +17,8 @@ PATTERNS = {
     "name": r"[A-Za-z_][A-Za-z0-9_]{0,63}",
     "ints": r"-?\d{1,9}( -?\d{1,9}){0,31}",  # a space-separated list of integers
     "path": r"[A-Za-z0-9_./-]{1,200}",
-    "threshold": r"-?\d{1,6}(\.\d{1,6})?( ?[*%#$&@])?( \d{1,6} [<>e]| \d?\.\d{1,6} e)*",
+    # the field's 't [symbol] [N [>|<]] [max eccentricity]' (core.thresholds)
+    "threshold": r"-?\d{1,6}(\.\d{1,6})?( ?[*%#$&@])?( \d{1,6}( [<>])?)?( \d{1,3}(\.\d{1,6})?)?",
 }
 
 

@@ -128,18 +128,27 @@ def test_spots_command(capsys, tmp_path):
     pix[20:22, 30:33] = 60
     write_daq(Image(pix), tmp_path / "a.daq")
     write_daq(Image(np.full((30, 40), 10, np.uint8)), tmp_path / "empty.daq")
+    code, out, err = run(capsys, "spots", tmp_path / "a.daq")
+    assert code == 2 and "40 x 30 pixels" in err and "--sensor" in err
     code, out, err = run(capsys, "spots", tmp_path / "a.daq", tmp_path / "empty.daq",
-                         "--threshold", "20 *", "--json")
+                         "--threshold", "20 *", "--json", "--sensor", "TC255P")
     js = json.loads(out)
     assert code == 0 and len(js) == 2 and len(js[0]) == 2 and js[1] == []
     assert set(js[0][0]) == {"x_um", "y_um", "num_pixels", "peak", "accuracy_um", "threshold"}
     assert np.isclose(js[0][0]["x_um"], 65.0) and np.isclose(js[0][0]["y_um"], 115.0)
     assert "no spot" in err
-    code, out, _ = run(capsys, "spots", tmp_path / "a.daq", "--threshold", "20 *")
+    code, out, _ = run(capsys, "spots", tmp_path / "a.daq", "--threshold", "20 *",
+                       "--sensor", "TC255P")
     # the field's line: per spot x, y, pixels, peak, accuracy, threshold (hand-computed)
     assert out == "a.daq 65.00 115.00 9 90 0.000 20 315.00 210.00 6 60 0.000 20\n"
+    code, out, _ = run(capsys, "spots", tmp_path / "a.daq", "--threshold", "20 *",
+                       "--sensor", "ICX424", "--num-spots", "3")
+    # 7.4 um pixels: x = 6.5 * 7.4, y = 11.5 * 7.4; the third spot is missing
+    assert out == ("a.daq 48.10 85.10 9 90 0.000 20 233.10 155.40 6 60 0.000 20 "
+                   "-1.00 -1.00 0 0 -1.000 0\n")
     (tmp_path / "bad.daq").write_bytes(b"\x00\x01")
-    code, out, err = run(capsys, "spots", tmp_path / "bad.daq")
+    code, out, err = run(capsys, "spots", tmp_path / "bad.daq", "--sensor", "TC255P")
     assert code == 2 and out == "" and "bad.daq" in err and err.count("\n") == 1
-    code, _, err = run(capsys, "spots", tmp_path / "a.daq", "--threshold", "5 ?")
+    code, _, err = run(capsys, "spots", tmp_path / "a.daq", "--threshold", "5 ?",
+                       "--sensor", "TC255P")
     assert code == 2 and "--threshold" in err

@@ -85,9 +85,9 @@ def test_faults_each_get_a_clear_error(server, tmp_path):
         cam.client.command("LWDAQ_acquire BCAM", step="acquire", retry=False)
     import hardware.standin_server as sis
     real = sis.daq_bytes
-    sis.daq_bytes = lambda image: real(image)[:700]  # a truncated image file
+    sis.daq_bytes = lambda image, **kw: b"\x00\x05"  # a damaged image file
     try:
-        with pytest.raises(LWDAQError, match="fetch the image file: .*truncated"):
+        with pytest.raises(LWDAQError, match="fetch the image file: .*too short"):
             cam.take_image(orientation_deg=0, range_name="near", source_ids=[5])
     finally:
         sis.daq_bytes = real

@@ -7,9 +7,10 @@ import pytest
 from hypothesis import given, settings, strategies as st
 from PIL import Image as PILImage
 
-from virtual_bench.core.images import Image, ImageFileError, read_image, write_daq, write_png
+from virtual_bench.core.images import (Image, ImageFileError, daq_bytes, read_image, write_daq,
+                                       write_png)
 from virtual_bench.core.source_id import SourceIdentificationError, expected_pattern, identify_sources
-from virtual_bench.core.spots import find_spots, parse_threshold
+from virtual_bench.core.spots import MISSING_SPOT, Threshold, field_line, find_spots, parse_threshold
 
 
 def test_reference_result_on_real_image(samples):
@@ -75,26 +76,37 @@ def test_ranking_by_net_brightness_and_pixel_filter():
     img[5:7, 7:10] = 60  # six pixels: net 6 * 50 = 300
     a = find_spots(small(img), "10 *", num_spots=2)
     assert [s.num_pixels for s in a.spots] == [6, 1]
-    a = find_spots(small(img), "10 * 1 >", num_spots=2)  # more than one pixel
-    assert [s.num_pixels for s in a.spots] == [6]
+    # the field's "N >": at least N pixels ("1 >" keeps both), "N <": at most N
+    assert [s.num_pixels for s in find_spots(small(img), "10 * 1 >", num_spots=2).spots] == [6, 1]
+    assert [s.num_pixels for s in find_spots(small(img), "10 * 6 >", num_spots=2).spots] == [6]
+    assert [s.num_pixels for s in find_spots(small(img), "10 * 6 <", num_spots=2).spots] == [6, 1]
+    assert [s.num_pixels for s in find_spots(small(img), "10 * 5 <", num_spots=2).spots] == [1]
+    assert [s.num_pixels for s in find_spots(small(img), "10 * 2", num_spots=2).spots] == [6]
 
 
-def test_eccentricity_filter():
+def line_and_blob():
     img = np.full((10, 14), 10)
-    img[3, 2:12] = 80  # a line
-    img[6:9, 3:6] = 60  # a blob
-    a = find_spots(small(img), "20 *", num_spots=2, max_eccentricity=0.9)
-    assert len(a.spots) == 1 and a.spots[0].num_pixels == 9
+    img[3, 2:12] = 80  # a line: 10 x 1 pixels, axis ratio infinite
+    img[6:9, 3:6] = 60  # a 3 x 3 blob: axis ratio 1
+    return small(img)
 
 
-def test_eccentricity_filter_in_threshold_string():
-    img = np.full((10, 14), 10)
-    img[3, 2:12] = 80
-    img[6:9, 3:6] = 60
-    assert parse_threshold("20 * 2 > 0.9 e").max_eccentricity == 0.9
-    a = find_spots(small(img), "20 * 0.9 e", num_spots=2)
+def test_the_fields_eccentricity_in_the_threshold_string():
+    assert parse_threshold("10 # 5 > 2.0") == Threshold(10, "#", 5, None, 2.0)
+    assert parse_threshold("10 & 3 > 1.4") == Threshold(10, "&", 3, None, 1.4)
+    assert parse_threshold("10 # 4 < 1.5") == Threshold(10, "#", None, 4, 1.5)
+    assert parse_threshold("10#") == Threshold(10, "#")
+    assert parse_threshold("10 # 0 > 0.5").max_eccentricity is None  # below 1: no limit
+    a = find_spots(line_and_blob(), "20 * 1 > 2.0", num_spots=2)
+    assert [s.num_pixels for s in a.spots] == [9]
+    assert len(find_spots(line_and_blob(), "20 *", num_spots=2).spots) == 2
+
+
+def test_the_labs_ellipse_filter_is_an_option_not_a_token():
+    a = find_spots(line_and_blob(), "20 *", num_spots=2, max_ellipse_eccentricity=0.9)
     assert len(a.spots) == 1 and a.spots[0].num_pixels == 9
-    assert len(find_spots(small(img), "20 *", num_spots=2).spots) == 2
+    with pytest.raises(ValueError, match="max_ellipse_eccentricity, not a token"):
+        parse_threshold("20 * 0.9 e")
 
 
 def test_saturation_aware_centroid_recovers_a_clipped_spot():
@@ -152,7 +164,6 @@ def test_background_subtracted_centroid_and_ellipse():
 @pytest.mark.parametrize("bad,needle", [
     (b"", "empty file"), (b"\x00\x05", "too short"),
     (struct.pack(">6h", 0, 343, 1, 0, 1, 343) + b"\0" * 400, "j_max 0"),
-    (struct.pack(">6h", 243, 343, 1, 0, 243, 343) + b"\0" * 1000, "truncated"),
     (struct.pack(">6h", 9, 19, 1, 0, 12, 19) + b"\0" * 188, "bounds"),
     (struct.pack(">6h", 9, 19, 0, 0, 9, 19) + b"\0" * 188, "row 0 is the header"),
 ])
@@ -160,7 +171,7 @@ def test_malformed_daq(tmp_path, bad, needle):
     p = tmp_path / "bad.daq"
     p.write_bytes(bad)
     with pytest.raises(ImageFileError, match=needle) as e:
-        read_image(p)
+        read_image(p, sensor="TC255P")
     assert str(p) in str(e.value)
 
 
@@ -175,18 +186,66 @@ def test_round_trips(tmp_path, rng):
     pix = rng.integers(0, 256, (30, 40)).astype(np.uint8)
     im = Image(pix, bounds=(2, 3, 25, 35), results="spots 1 2 3")
     write_daq(im, tmp_path / "a.daq")
-    back = read_image(tmp_path / "a.daq")
+    back = read_image(tmp_path / "a.daq", sensor="TC255P")
     assert back.bounds == (2, 3, 25, 35) and back.results == "spots 1 2 3"
-    assert np.array_equal(back.pixels[1:], pix[1:])
-    write_png(im, tmp_path / "a.png")
-    assert np.array_equal(read_image(tmp_path / "a.png").pixels, pix)
+    assert np.array_equal(back.pixels[1:], pix[1:]) and back.pitch_um == 10.0
+    write_png(im, tmp_path / "a.png")  # an 8-bit PNG carries the header in row 0
+    got = read_image(tmp_path / "a.png", sensor="ICX424")
+    assert np.array_equal(got.pixels[1:], pix[1:]) and got.bounds == (2, 3, 25, 35)
+    assert got.pitch_um == 7.4 and got.results == "spots 1 2 3"
     p16 = rng.integers(0, 65536, (30, 40)).astype(np.uint16)
     write_png(Image(p16), tmp_path / "b.png")
-    got = read_image(tmp_path / "b.png")
+    got = read_image(tmp_path / "b.png", sensor="TC255P")
     assert got.pixels.dtype == np.uint16 and np.array_equal(got.pixels, p16)
     for ext in ("gif", "tiff"):
         PILImage.fromarray(pix).save(tmp_path / f"c.{ext}")
-        assert np.array_equal(read_image(tmp_path / f"c.{ext}").pixels, pix)
+        assert np.array_equal(read_image(tmp_path / f"c.{ext}", sensor="TC255P").pixels, pix)
+
+
+def test_the_sensor_follows_from_the_image_size(tmp_path):
+    """344 x 244 is a TC255P (10 um), 700 x 520 an ICX424 (7.4 um); another size is
+    refused unless the sensor is named. Without a header an image gets the driver's
+    bounds: TC255P left 20, top 1, right 343, bottom 243 (SPEC 4)."""
+    for (rows, cols), pitch, name, bounds in (((244, 344), 10.0, "TC255P", (1, 20, 243, 343)),
+                                              ((520, 700), 7.4, "ICX424", (1, 20, 519, 699))):
+        PILImage.fromarray(np.full((rows, cols), 9, np.uint8)).save(tmp_path / "s.gif")
+        got = read_image(tmp_path / "s.gif")
+        assert (got.pitch_um, got.sensor, got.bounds) == (pitch, name, bounds)
+    PILImage.fromarray(np.full((100, 120), 9, np.uint8)).save(tmp_path / "odd.gif")
+    with pytest.raises(ImageFileError, match=r"odd.gif: 120 x 100 pixels .*--sensor"):
+        read_image(tmp_path / "odd.gif")
+    assert read_image(tmp_path / "odd.gif", sensor="ICX424").pitch_um == 7.4
+
+
+def test_a_short_daq_file_is_filled_with_zeros(tmp_path):
+    """The field drops a .daq file's trailing zero bytes; its reader fills them in."""
+    pix = np.zeros((244, 344), np.uint8)
+    pix[100, 200] = 77  # the last non-zero byte: 100 * 344 + 200 + 1 bytes are kept
+    img = Image(pix, bounds=(1, 20, 243, 343))
+    data = daq_bytes(img, short=True)
+    assert len(data) == 100 * 344 + 201
+    (tmp_path / "short.daq").write_bytes(data)
+    got = read_image(tmp_path / "short.daq")
+    assert got.pixels.shape == (244, 344) and got.pixels[100, 200] == 77
+    assert np.array_equal(got.pixels[1:], pix[1:]) and got.bounds == (1, 20, 243, 343)
+    header_only = struct.pack(">6h", 243, 343, 1, 20, 243, 343)
+    (tmp_path / "dark.daq").write_bytes(header_only)  # an all-zero image, written short
+    assert read_image(tmp_path / "dark.daq").pixels[1:].max() == 0
+
+
+def test_row0_header_of_a_gif_or_png_is_read_when_consistent(tmp_path):
+    """Row 0 of a field's GIF holds the .daq header: bytes 0-11 j_max i_max top left
+    bottom right (big-endian int16), then the results string. Written out here."""
+    pix = np.full((244, 344), 30, np.uint8)
+    pix[0] = 0
+    pix[0, :12] = np.frombuffer(struct.pack(">6h", 243, 343, 5, 40, 200, 300), np.uint8)
+    pix[0, 12:15] = np.frombuffer(b"abc", np.uint8)
+    PILImage.fromarray(pix).save(tmp_path / "h.gif")
+    got = read_image(tmp_path / "h.gif")
+    assert got.bounds == (5, 40, 200, 300) and got.results == "abc"
+    pix[0, :12] = np.frombuffer(struct.pack(">6h", 99, 343, 5, 40, 200, 300), np.uint8)
+    PILImage.fromarray(pix).save(tmp_path / "bad.gif")  # j_max does not match: ignored
+    assert read_image(tmp_path / "bad.gif").bounds == (1, 20, 243, 343)
 
 
 @settings(max_examples=150, deadline=None)
@@ -204,8 +263,8 @@ def test_any_image_any_threshold(rows, cols, seed, sym, t):
 
 
 def test_bad_threshold_strings():
-    for bad in ("", "abc #", "10 ?", "10 # 5"):
-        with pytest.raises(ValueError):
+    for bad in ("", "abc #", "10 ?", "10 # 5 >> 2", "10 # > 5", "10 # 5 > 2 3", "10 # #"):
+        with pytest.raises(ValueError, match="expected the field's"):
             parse_threshold(bad)
 
 

@@ -7,7 +7,8 @@ order of the data flow: `frames` (transforms, the mount frame of three balls),
 numbers), `apparatus_errors` (the apparatus's stated errors and their draws), `bench` (the
 bench description, with `default_bench.toml`), `note_bench` (the note's apparatus and
 cameras), `database` (the field's calibration database files), `images` (the field's
-.daq and PNG/GIF/TIFF), `spots` (the field's spot analysis), `source_id` (which spot is
+.daq and PNG/GIF/TIFF), `thresholds` (the field's threshold strings), `spots` (the
+field's spot analysis), `source_id` (which spot is
 which source), `synthetic` (model data), `atomic` (atomic writes, JSON).
 
 The names below are the flat public API (`from virtual_bench.core import Camera`), loaded on
@@ -30,10 +31,11 @@ _API = {
     "read_image": "images", "write_daq": "images", "write_png": "images",
     "note_apparatus": "note_bench", "note_cameras": "note_bench", "ICX424": "sensors",
     "SENSORS": "sensors", "TC255P": "sensors", "Sensor": "sensors",
-    "sensor_by_name": "sensors", "sensor_for_code": "sensors",
+    "sensor_by_name": "sensors", "sensor_for_code": "sensors", "sensor_for_size": "sensors",
     "SourceIdentificationError": "source_id", "identify_sources": "source_id",
     "Spot": "spots", "Threshold": "spots", "find_spots": "spots",
-    "parse_threshold": "spots", "synthetic_measurements": "synthetic"}
+    "parse_threshold": "spots", "field_line": "spots",
+    "synthetic_measurements": "synthetic"}
 __all__ = sorted(_API)
 
 

@@ -1,11 +1,19 @@
 """BCAM images: the field's .daq files, and 8/16-bit PNG, GIF, TIFF (SPEC 4).
 
-Order of calls: `read_image(path)` -> `Image`; `write_daq(image, path)` and
-`write_png(image, path)` write one (atomically). An Image carries its pixels, pitch,
-analysis bounds and metadata. In a .daq file row 0 is the header (six big-endian 16-bit
-integers j_max, i_max, top, left, bottom, right, then a NUL-terminated results string
-from byte 12) and is never analysed. Bounds are inclusive pixel indices. Every malformed
-file raises `ImageFileError` naming the file and what is wrong.
+Order of calls: `read_image(path, sensor=None)` -> `Image`; `write_daq(image, path)` and
+`write_png(image, path)` write one (atomically). An Image carries its pixels, sensor,
+pitch, analysis bounds and metadata. In a .daq file row 0 is the header (six big-endian
+16-bit integers j_max, i_max, top, left, bottom, right, then a NUL-terminated results
+string from byte 12) and is never analysed. Bounds are inclusive pixel indices.
+
+As the field's software does: a short .daq file (trailing zero bytes dropped, as the field
+writes them) is filled with zeros up to the header's size; an 8-bit PNG, GIF or TIFF whose
+row 0 holds a header consistent with the image gives its bounds and results string (and
+this lab's 8-bit PNGs carry one); the sensor, and so the pixel pitch, follows from the image
+size (344 x 244 TC255P 10 um, 700 x 520 ICX424 7.4 um), and an image of any other size is
+refused unless the caller names the sensor. An image without a header gets its sensor's
+driver bounds (`core.sensors`). Every malformed file raises `ImageFileError` naming the
+file and what is wrong. It analyses nothing (see `core.spots`).
 """
 from __future__ import annotations
 
@@ -18,6 +26,9 @@ import numpy as np
 from PIL import Image as PILImage, UnidentifiedImageError
 
 from .atomic import write_bytes_atomic
+from .sensors import Sensor, sensor_by_name, sensor_for_size, unknown_size_message
+
+HEADER_BYTES = 12  # j_max, i_max, top, left, bottom, right: big-endian int16
 
 
 class ImageFileError(ValueError):
@@ -38,6 +49,7 @@ class Image:
     #: (rows, columns) uint16: the same exposure digitised at 16 bits, when a camera (the
     #: simulated one) has it; `write_png` writes it instead of the pixels.
     pixels16: np.ndarray | None = None
+    sensor: str | None = None
 
     def __post_init__(self):
         p = np.asarray(self.pixels)
@@ -62,38 +74,86 @@ class Image:
         return self.pixels[t:b + 1, l:r + 1]
 
 
-def _daq(path: str, data: bytes) -> Image:
-    if len(data) < 12:
-        raise ImageFileError(f"{path}: {len(data)} bytes, too short for the .daq header (12)")
-    j_max, i_max, top, left, bottom, right = struct.unpack(">6h", data[:12])
+def _header(data: bytes) -> tuple[int, ...]:
+    """The six header numbers j_max, i_max, top, left, bottom, right of data[:12]."""
+    return struct.unpack(">6h", data[:HEADER_BYTES])
+
+
+def _daq(path: str, data: bytes) -> tuple[np.ndarray, tuple, str]:
+    """(pixels (rows, columns) uint8, bounds, results) of .daq content; a short file is
+    filled with zeros up to the header's size, as the field's reader does."""
+    if len(data) < HEADER_BYTES:
+        raise ImageFileError(f"{path}: {len(data)} bytes, too short for the .daq header "
+                             f"({HEADER_BYTES})")
+    j_max, i_max, top, left, bottom, right = _header(data)
     if j_max < 1 or i_max < 0:
         raise ImageFileError(f"{path}: header gives j_max {j_max}, i_max {i_max}: expected "
                              "j_max >= 1 and i_max >= 0")
-    n = (j_max + 1) * (i_max + 1)
-    if i_max + 1 < 13:
+    if i_max + 1 < HEADER_BYTES + 1:
         raise ImageFileError(f"{path}: width {i_max + 1} cannot hold the 12-byte header")
-    if len(data) < n:
-        raise ImageFileError(f"{path}: {len(data)} bytes, expected {n} for "
-                             f"{i_max + 1} x {j_max + 1} pixels (file truncated?)")
-    pix = np.frombuffer(data[:n], dtype=np.uint8).reshape(j_max + 1, i_max + 1).copy()
-    results = data[12:i_max + 1].split(b"\0")[0].decode("latin-1")
-    return Image(pix, bounds=(top, left, bottom, right), results=results,
-                 name=path, metadata={"format": "daq"})
+    n = (j_max + 1) * (i_max + 1)
+    full = data[:n].ljust(n, b"\0")  # the field drops trailing zero bytes
+    pix = np.frombuffer(full, dtype=np.uint8).reshape(j_max + 1, i_max + 1).copy()
+    results = data[HEADER_BYTES:i_max + 1].split(b"\0")[0].decode("latin-1")
+    return pix, (top, left, bottom, right), results
 
 
-def image_from_daq_bytes(data: bytes, name: str) -> Image:
+def _row0_header(pix: np.ndarray) -> tuple[tuple, str] | None:
+    """(bounds, results) of the .daq header in row 0 of an 8-bit image, when its numbers
+    are consistent with the image (size and bounds inside it); None otherwise."""
+    rows, cols = pix.shape
+    if pix.dtype != np.uint8 or cols < HEADER_BYTES + 1:
+        return None
+    row0 = pix[0].tobytes()
+    j_max, i_max, top, left, bottom, right = _header(row0)
+    if (j_max, i_max) != (rows - 1, cols - 1):
+        return None
+    if not (1 <= top <= bottom < rows and 0 <= left <= right < cols):
+        return None
+    return (top, left, bottom, right), row0[HEADER_BYTES:].split(b"\0")[0].decode("latin-1")
+
+
+def _sensor_of(name: str, pix: np.ndarray, sensor: Sensor | str | None,
+               pitch_um: float | None) -> tuple[Sensor | None, float]:
+    """The image's sensor and pitch: as the caller said, or from the size."""
+    rows, cols = pix.shape
+    if sensor is not None:
+        s = sensor if isinstance(sensor, Sensor) else sensor_by_name(sensor)
+        return s, float(pitch_um) if pitch_um is not None else s.pitch_um
+    s = sensor_for_size(cols, rows)
+    if s is None and pitch_um is None:
+        raise ImageFileError(f"{name}: {unknown_size_message(cols, rows)}")
+    return s, float(pitch_um) if pitch_um is not None else s.pitch_um
+
+
+def _image(name: str, pix: np.ndarray, bounds, results: str, fmt: str,
+           sensor: Sensor | str | None, pitch_um: float | None) -> Image:
+    s, pitch = _sensor_of(name, pix, sensor, pitch_um)
+    if bounds is None:  # no header: a real acquisition's bounds are the driver's
+        same = s is not None and pix.shape == (s.rows, s.columns)
+        bounds = s.driver_bounds if same else None
+    return Image(pix, pitch_um=pitch, bounds=bounds, results=results, name=name,
+                 metadata={"format": fmt}, sensor=s.name if s is not None else None)
+
+
+def image_from_daq_bytes(data: bytes, name: str, *, sensor: Sensor | str | None = None,
+                         pitch_um: float | None = None) -> Image:
     """The Image held by .daq file content (e.g. fetched over a network); errors name
-    `name` as they would a file."""
+    `name` as they would a file. Sensor and pitch as for `read_image`."""
     if not data:
         raise ImageFileError(f"{name}: empty .daq data")
-    return _daq(name, data)
+    pix, bounds, results = _daq(name, data)
+    return _image(name, pix, bounds, results, "daq", sensor, pitch_um)
 
 
-def read_image(path: str | os.PathLike, *, pitch_um: float | None = None) -> Image:
-    """Read a .daq, PNG (8/16-bit), GIF or TIFF file. pitch_um defaults to 10 (TC255P).
+def read_image(path: str | os.PathLike, *, sensor: Sensor | str | None = None,
+               pitch_um: float | None = None) -> Image:
+    """Read a .daq, PNG (8/16-bit), GIF or TIFF file (see the module docstring).
 
-    Non-.daq files have no header row in the file: row 0 of their pixels is kept but,
-    as for .daq, never analysed."""
+    sensor (a Sensor or its name): the sensor that took the image, needed only when the
+    size is not a known sensor's; pitch_um overrides the pitch (a session's sidecar).
+    Non-.daq files without a header in row 0 keep their row 0 pixels but, as for .daq,
+    never analyse them."""
     path = os.fspath(path)
     try:
         with open(path, "rb") as f:
@@ -103,15 +163,17 @@ def read_image(path: str | os.PathLike, *, pitch_um: float | None = None) -> Ima
     if not data:
         raise ImageFileError(f"{path}: empty file")
     if path.lower().endswith(".daq"):
-        img = _daq(path, data)
-    else:
-        img = _pillow(path)
-    if pitch_um is not None:
-        img.pitch_um = float(pitch_um)
+        pix, bounds, results = _daq(path, data)
+        return _image(path, pix, bounds, results, "daq", sensor, pitch_um)
+    pix, fmt = _pillow(path)
+    head = _row0_header(pix)
+    bounds, results = head if head is not None else (None, "")
+    img = _image(path, pix, bounds, results, fmt, sensor, pitch_um)
+    img.metadata["row0_header"] = head is not None
     return img
 
 
-def _pillow(path: str) -> Image:
+def _pillow(path: str) -> tuple[np.ndarray, str]:
     try:
         with PILImage.open(path) as im:
             im.load()
@@ -129,11 +191,16 @@ def _pillow(path: str) -> Image:
         if isinstance(e, ImageFileError):
             raise
         raise ImageFileError(f"{path}: damaged image file: {e}") from None
-    return Image(arr, name=path, metadata={"format": fmt})
+    if arr.ndim != 2 or arr.shape[0] < 2:
+        raise ImageFileError(f"{path}: {arr.shape} pixels: expected a greyscale image of "
+                             "at least 2 rows")
+    return arr, fmt
 
 
-def daq_bytes(image: Image) -> bytes:
-    """The .daq file content of an 8-bit image (the header overwrites row 0)."""
+def daq_bytes(image: Image, *, short: bool = False) -> bytes:
+    """The .daq file content of an 8-bit image (the header overwrites row 0); short:
+    without its trailing zero bytes, as the field writes it (never shorter than the
+    header)."""
     if image.pixels.dtype != np.uint8:
         raise ImageFileError(f"{image.name}: .daq holds 8-bit pixels, got {image.pixels.dtype}")
     rows, cols = image.pixels.shape
@@ -144,7 +211,8 @@ def daq_bytes(image: Image) -> bytes:
     res = image.results.encode("latin-1", "replace")[: cols - 13] + b"\0"
     row0 = (head + res).ljust(cols, b"\0")
     pix[0] = np.frombuffer(row0, dtype=np.uint8)
-    return pix.tobytes()
+    data = pix.tobytes()
+    return data.rstrip(b"\0").ljust(HEADER_BYTES, b"\0") if short else data
 
 
 def write_daq(image: Image, path: str | os.PathLike) -> None:
@@ -154,9 +222,12 @@ def write_daq(image: Image, path: str | os.PathLike) -> None:
 
 def write_png(image: Image, path: str | os.PathLike) -> None:
     """Write an image as 8- or 16-bit greyscale PNG, atomically (its 16-bit twin
-    `pixels16` when it has one)."""
+    `pixels16` when it has one). An 8-bit PNG carries the .daq header in row 0, as the
+    field's do; a 16-bit one has none."""
     buf = io.BytesIO()
     p = image.pixels if image.pixels16 is None else image.pixels16
+    if p.dtype == np.uint8 and p.shape[1] > HEADER_BYTES:
+        p = np.frombuffer(daq_bytes(image), np.uint8).reshape(p.shape)
     im = PILImage.fromarray(p) if p.dtype == np.uint8 else \
         PILImage.fromarray(p.astype(np.uint16))
     im.save(buf, format="PNG")

@@ -1,92 +1,41 @@
 """Spot analysis with the field's definitions (SPEC 4), and what the field's software lacks.
 
-Order of calls: `parse_threshold("10 #")` -> Threshold; `find_spots(image, threshold,
-num_spots=2)` -> list of Spot, brightest first, plus `analysis.warnings` for the hard
-cases. Definitions (the field's): the threshold is computed over the analysis bounds and
-rounded to an integer; spots are 8-connected groups of pixels strictly above it, ranked by
-net brightness (the sum of value - threshold over the spot); the centroid weights every
+Order of calls: `parse_threshold("10 #")` -> Threshold (`core.thresholds`: the field's
+syntax, statistics and rounding); `find_spots(image, threshold, num_spots=2)` -> Analysis:
+the spots, brightest first, and warnings for the hard cases; `field_line(name, analysis,
+num_spots)` -> the field's text line. Definitions (the field's): the threshold is computed
+over the analysis bounds; spots are 8-connected groups of pixels strictly above it, ranked
+by net brightness (the sum of value - threshold over the spot); the centroid weights every
 pixel of the spot's bounding box that is above threshold by (value - threshold);
 positions in um with pixel centres at (i + 0.5) pitch, i counted from the image's left
 edge, j from its top row (SPEC 2.2); `accuracy_um` is the centroid's shift when the
 threshold is lowered by one count, over the same box.
 
-Beyond the field's software, each Spot also carries a background-subtracted centroid,
-a saturation count, second moments with the ellipse they define (axes, angle,
-eccentricity) and a photon/read-noise centroid uncertainty estimate.
+Beyond the field's software, each Spot also carries whether it touches the analysis
+bounds (then its centroid is biased and the lab's fits leave it out), a
+background-subtracted centroid, a saturation count with a saturation-aware centroid,
+second moments with the ellipse they define (axes, angle, eccentricity, axis ratio) and a
+photon/read-noise centroid uncertainty estimate. The lab's extra filter, the ellipse's
+eccentricity, is the keyword `max_ellipse_eccentricity`, never a token of the string.
 """
 from __future__ import annotations
 
-import re
 from dataclasses import dataclass, field
 
 import numpy as np
 from scipy import ndimage
 
 from .images import Image
+from .thresholds import SYMBOLS, Threshold, parse_threshold, sampling_risk
 
-SYMBOLS = {"*": "absolute", "%": "min + t% of (max - min)", "#": "average + t% of (max - average)",
-           "$": "average + t", "&": "median + t", "@": "min + t"}
+__all__ = ["SYMBOLS", "Threshold", "parse_threshold", "Spot", "Analysis", "find_spots",
+           "field_line", "MISSING_SPOT"]
+
 EIGHT = np.ones((3, 3), dtype=bool)
-
-
-@dataclass(frozen=True)
-class Threshold:
-    """A parsed threshold string: value t, symbol, optional pixel-count and eccentricity
-    filters."""
-
-    t: float
-    symbol: str = "*"
-    min_pixels: int | None = None  # keep spots with more pixels than this ("N >")
-    max_pixels: int | None = None  # keep spots with fewer pixels than this ("N <")
-    max_eccentricity: float | None = None  # keep spots no more eccentric ("E e")
-
-    def level(self, roi: np.ndarray) -> int:
-        """The integer threshold over the analysis area roi."""
-        v = roi.astype(float)
-        mn, mx, av = v.min(), v.max(), v.mean()
-        t = self.t
-        raw = {"*": t, "%": mn + t / 100 * (mx - mn), "#": av + t / 100 * (mx - av),
-               "$": av + t, "&": float(np.median(v)) + t, "@": mn + t}[self.symbol]
-        return int(np.floor(raw + 0.5))
-
-
-def parse_threshold(text: str) -> Threshold:
-    """Parse `t [symbol] [N >] [N <] [E e]`; no symbol means absolute (`*`).
-
-    `N >` keeps spots of more than N pixels, `N <` spots of fewer than N, `E e` spots whose
-    moment ellipse has eccentricity sqrt(1 - (minor/major)^2) of at most E (0 <= E <= 1).
-
-    Raises ValueError naming the token and listing the valid symbols."""
-    tokens = str(text).split()
-    if not tokens:
-        raise ValueError("threshold string is empty: expected 't [symbol]', e.g. '10 #'")
-    m = re.fullmatch(r"([-+]?[0-9.]+(?:[eE][-+]?\d+)?)([*%#$&@]?)", tokens[0])
-    if not m:
-        raise ValueError(f"threshold value {tokens[0]!r} is not a number")
-    t, sym = float(m.group(1)), m.group(2) or "*"
-    rest = tokens[1:]
-    if rest and rest[0] in SYMBOLS:
-        sym, rest = rest[0], rest[1:]
-    mn = mx = ecc = None
-    while rest:
-        ok = len(rest) >= 2 and rest[1] in ("<", ">", "e")
-        if ok and rest[1] == "e":
-            ok = re.fullmatch(r"[0-9.]+", rest[0]) is not None and float(rest[0]) <= 1
-        elif ok:
-            ok = re.fullmatch(r"\d+", rest[0]) is not None
-        if not ok:
-            valid = " ".join(SYMBOLS)
-            raise ValueError(f"threshold string {text!r}: unexpected {' '.join(rest)!r}; "
-                             f"expected a symbol ({valid}) then optional 'N >' or 'N <' "
-                             "pixel-count filters and an 'E e' eccentricity filter, 0<=E<=1")
-        if rest[1] == ">":
-            mn = int(rest[0])
-        elif rest[1] == "<":
-            mx = int(rest[0])
-        else:
-            ecc = float(rest[0])
-        rest = rest[2:]
-    return Threshold(t, sym, mn, mx, ecc)
+#: The field's six numbers for a spot that was not found. SPEC does not give the field's
+#: placeholder; this lab writes x -1, y -1, 0 pixels, peak 0, accuracy -1, threshold 0
+#: (no real spot has a negative position, accuracy or zero pixels).
+MISSING_SPOT = (-1.0, -1.0, 0, 0, -1.0, 0)
 
 
 @dataclass
@@ -109,6 +58,7 @@ class Spot:
     ellipse: dict = field(default_factory=dict)
     sigma_um: float = float("nan")  # estimated 1-sigma of x and y from pixel noise
     flags: list = field(default_factory=list)
+    touches_bounds: bool = False  # its box reaches the analysis bounds: centroid biased
 
     def field_values(self) -> list:
         """x, y, number of pixels, peak, accuracy, threshold (the field's order)."""
@@ -124,6 +74,15 @@ class Analysis:
     warnings: list = field(default_factory=list)
 
 
+def field_line(name: str, analysis: Analysis, num_spots: int) -> str:
+    """The field's text line: the image name, then x y pixels peak accuracy threshold for
+    each of num_spots spots (`MISSING_SPOT` for one not found), as `%.2f %.2f %d %d %.3f
+    %d`."""
+    cells = [tuple(s.field_values()) for s in analysis.spots[:num_spots]]
+    cells += [MISSING_SPOT] * (num_spots - len(cells))
+    return " ".join([name] + ["%.2f %.2f %d %d %.3f %d" % c for c in cells])
+
+
 def _centroid(v, T, top, left, pitch):
     w = np.clip(v - T, 0, None)
     s = w.sum()
@@ -136,28 +95,29 @@ def _centroid(v, T, top, left, pitch):
 
 
 def find_spots(image: Image, threshold: Threshold | str, *, num_spots: int = 1,
-               max_eccentricity: float | None = None, saturation: int | None = None,
+               max_ellipse_eccentricity: float | None = None, saturation: int | None = None,
                read_noise_counts: float = 1.0, gain_e_per_count: float = 1.0) -> Analysis:
     """The num_spots brightest spots of image within its bounds (see the module docstring).
 
-    max_eccentricity (default: the threshold's `E e` filter) drops spots whose moment
-    ellipse is more eccentric; a dropped spot does not count towards num_spots. saturation is
-    the pixel value of saturation (default: the type's maximum). read_noise_counts and
-    gain_e_per_count feed only the `sigma_um` estimate. It does not split touching spots:
-    it warns about them.
+    The threshold string's pixel limits and eccentricity (the field's) drop spots before
+    they count towards num_spots; so does max_ellipse_eccentricity, this lab's filter on
+    the moment ellipse's eccentricity (0..1). saturation is the pixel value of saturation
+    (default: the type's maximum). read_noise_counts and gain_e_per_count feed only the
+    `sigma_um` estimate. It does not split touching spots: it warns about them.
     """
     if isinstance(threshold, str):
         threshold = parse_threshold(threshold)
     if num_spots < 1:
         raise ValueError(f"num_spots must be >= 1, got {num_spots}")
-    if max_eccentricity is None:
-        max_eccentricity = threshold.max_eccentricity
-    top, left, bottom, right = image.bounds
-    roi = image.roi.astype(float)
-    T = threshold.level(roi)
+    if max_ellipse_eccentricity is not None and not 0 <= max_ellipse_eccentricity <= 1:
+        raise ValueError(f"max_ellipse_eccentricity must be in 0..1, got "
+                         f"{max_ellipse_eccentricity}")
+    roi_int = image.roi
+    roi = roi_int.astype(float)
+    T = threshold.level(roi_int)
     sat = saturation if saturation is not None else np.iinfo(image.pixels.dtype).max
     lab, n = ndimage.label(roi > T, structure=EIGHT)
-    warnings = []
+    warnings = _sampling_warnings(roi_int, threshold)
     if n == 0:
         warnings.append(f"no spot: no pixel above threshold {T}")
         return Analysis([], T, warnings)
@@ -166,9 +126,9 @@ def find_spots(image: Image, threshold: Threshold | str, *, num_spots: int = 1,
     net = ndimage.sum_labels(roi - T, lab, idx)
     keep = np.ones(n, bool)
     if threshold.min_pixels is not None:
-        keep &= sizes > threshold.min_pixels
+        keep &= sizes >= threshold.min_pixels
     if threshold.max_pixels is not None:
-        keep &= sizes < threshold.max_pixels
+        keep &= sizes <= threshold.max_pixels
     boxes = ndimage.find_objects(lab)
     spots = []
     for k in np.argsort(-net, kind="stable"):
@@ -177,7 +137,7 @@ def find_spots(image: Image, threshold: Threshold | str, *, num_spots: int = 1,
         sp = _measure(image, roi, lab, k + 1, boxes[k], T, sat, read_noise_counts,
                       gain_e_per_count)
         sp.num_pixels, sp.net_brightness = int(sizes[k]), float(net[k])
-        if max_eccentricity is not None and sp.ellipse.get("eccentricity", 0) > max_eccentricity:
+        if not _shape_ok(sp, threshold, max_ellipse_eccentricity):
             continue
         spots.append(sp)
         if len(spots) == num_spots:
@@ -194,6 +154,26 @@ def find_spots(image: Image, threshold: Threshold | str, *, num_spots: int = 1,
     return Analysis(spots, T, warnings)
 
 
+def _shape_ok(sp: Spot, threshold: Threshold, max_ellipse_ecc: float | None) -> bool:
+    """The field's eccentricity limit (axis ratio) and the lab's (ellipse eccentricity)."""
+    if threshold.max_eccentricity is not None and \
+            sp.ellipse.get("axis_ratio", 1.0) > threshold.max_eccentricity:
+        return False
+    return max_ellipse_ecc is None or sp.ellipse.get("eccentricity", 0.0) <= max_ellipse_ecc
+
+
+def _sampling_warnings(roi: np.ndarray, threshold: Threshold) -> list[str]:
+    """A warning where the field's 10,000-pixel estimate of the background would round
+    to another integer with a probability above 1 %."""
+    p, other = sampling_risk(roi, threshold)
+    if p <= 0.01:
+        return []
+    what = "median" if threshold.symbol == "&" else "average"
+    return [f"the field estimates the {what} from 10,000 random pixels: with probability "
+            f"{p:.2f} it rounds to {other}, not {threshold.background(roi)}, and its "
+            "threshold differs from this one by a count"]
+
+
 def _measure(image, roi, lab, label, box, T, sat, read_noise, gain) -> Spot:
     top, left, bottom, right = image.bounds
     sub = roi[box]
@@ -203,8 +183,9 @@ def _measure(image, roi, lab, label, box, T, sat, read_noise, gain) -> Spot:
     xy_lo, _ = _centroid(sub, T - 1, r0, c0, p)
     mine = lab[box] == label
     flags = []
-    if box[0].start == 0 or box[1].start == 0 or box[0].stop == roi.shape[0] \
-            or box[1].stop == roi.shape[1]:
+    touches = box[0].start == 0 or box[1].start == 0 or box[0].stop == roi.shape[0] \
+        or box[1].stop == roi.shape[1]
+    if touches:
         flags.append("touches the analysis bounds: centroid biased")
     others = (lab[box] > 0) & ~mine
     if np.any(others):
@@ -232,12 +213,15 @@ def _measure(image, roi, lab, label, box, T, sat, read_noise, gain) -> Spot:
                 float(np.hypot(*(xy_lo - xy))), int(T),
                 bbox=(r0, c0, r0 + sub.shape[0] - 1, c0 + sub.shape[1] - 1),
                 x_bg_um=float(xy_bg[0]), y_bg_um=float(xy_bg[1]), saturated_pixels=nsat,
-                x_sat_um=float(xy_sat[0]), y_sat_um=float(xy_sat[1]), ellipse=ell, sigma_um=float(np.hypot(sx, sy) / np.sqrt(2)), flags=flags)
+                x_sat_um=float(xy_sat[0]), y_sat_um=float(xy_sat[1]), ellipse=ell,
+                sigma_um=float(np.hypot(sx, sy) / np.sqrt(2)), flags=flags,
+                touches_bounds=bool(touches))
 
 
 def _ellipse(sub, T, r0, c0, p) -> dict:
-    """Axes (um, 1-sigma), angle (rad, from image x towards y) and eccentricity of the
-    (value - threshold)-weighted second moments."""
+    """Axes (um, 1-sigma), angle (rad, from image x towards y), eccentricity
+    sqrt(1 - (minor/major)^2) and axis ratio major/minor (the field's eccentricity, as
+    this lab reads it) of the (value - threshold)-weighted second moments."""
     w = np.clip(sub - T, 0, None)
     s = w.sum()
     if s <= 0:
@@ -252,8 +236,10 @@ def _ellipse(sub, T, r0, c0, p) -> dict:
     ev = np.clip(ev, 0, None)
     major, minor = np.sqrt(ev[1]), np.sqrt(ev[0])
     ecc = float(np.sqrt(1 - (minor / major) ** 2)) if major > 0 else 0.0
+    ratio = float(major / minor) if minor > 0 else (float("inf") if major > 0 else 1.0)
     return {"major_um": float(major), "minor_um": float(minor),
-            "angle_rad": float(np.arctan2(vec[1, 1], vec[0, 1])), "eccentricity": ecc}
+            "angle_rad": float(np.arctan2(vec[1, 1], vec[0, 1])), "eccentricity": ecc,
+            "axis_ratio": ratio}
 
 
 def _censored_fit(sub, bg, sat, r0, c0, p, xy0, ell) -> np.ndarray:

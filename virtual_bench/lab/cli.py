@@ -232,17 +232,22 @@ def cmd_calibrate_model(a) -> int:
 
 def cmd_spots(a) -> int:
     from virtual_bench.core.images import ImageFileError, read_image
-    from virtual_bench.core.spots import find_spots, parse_threshold
+    from virtual_bench.core.spots import field_line, find_spots, parse_threshold
     try:
         thr = parse_threshold(a.threshold)
     except ValueError as e:
         raise UsageError(f"--threshold: {e}") from None
     if a.num_spots < 1:
         raise UsageError(f"--num-spots must be >= 1, got {a.num_spots}")
+    ecc = a.max_ellipse_eccentricity
+    if ecc is not None and not 0 <= ecc <= 1:
+        raise UsageError(f"--max-ellipse-eccentricity must be in 0..1, got {ecc}")
     results = []
     for path in a.images:
         try:
-            results.append(find_spots(read_image(path), thr, num_spots=a.num_spots))
+            img = read_image(path, sensor=a.sensor)
+            results.append(find_spots(img, thr, num_spots=a.num_spots,
+                                      max_ellipse_eccentricity=ecc))
         except ImageFileError as e:
             raise UsageError(str(e)) from None
     if a.json:
@@ -251,9 +256,7 @@ def cmd_spots(a) -> int:
                           for r in results]))
     else:
         for path, r in zip(a.images, results):
-            cells = " ".join("%.2f %.2f %d %d %.3f %d" % tuple(s.field_values())
-                             for s in r.spots)
-            print(f"{os.path.basename(path)} {cells}".rstrip())
+            print(field_line(os.path.basename(path), r, a.num_spots))
     for path, r in zip(a.images, results):
         for w in r.warnings:
             print(f"bcam-lab: warning: {path}: {w}", file=sys.stderr)
@@ -344,8 +347,15 @@ def build_parser() -> argparse.ArgumentParser:
     b.set_defaults(run=cmd_bearing)
     sp = sub.add_parser("spots", help="the spots of BCAM images, as the field measures them")
     sp.add_argument("images", nargs="+")
-    sp.add_argument("--threshold", default="10 #")
+    sp.add_argument("--threshold", default="10 #",
+                    help="the field's 't [symbol] [N >|<] [max eccentricity]' (default '10 #')")
     sp.add_argument("--num-spots", type=int, default=2)
+    sp.add_argument("--sensor", choices=("TC255P", "ICX424"),
+                    help="the sensor, for an image whose size is not a known sensor's "
+                         "(344 x 244 is a TC255P, 700 x 520 an ICX424)")
+    sp.add_argument("--max-ellipse-eccentricity", type=float,
+                    help="this lab's filter: drop spots whose moment ellipse's "
+                         "eccentricity (0..1) is larger")
     sp.add_argument("--json", action="store_true")
     sp.set_defaults(run=cmd_spots)
     r = sub.add_parser("render", help="render spot images of the virtual bench (Mitsuba)")

@@ -10,6 +10,7 @@ missing was interrupted and is taken again.
 """
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 
@@ -23,7 +24,8 @@ HEADER = "session.json"
 
 def write_image_files(image: Image, folder: str, stem: str, **extra) -> list[str]:
     """stem.daq (8-bit images only), stem.png, then stem.json: the sidecar (the image's
-    metadata, bounds, pitch, files and `extra`), each atomically. Returns the paths."""
+    metadata, bounds, pitch, files with their SHA-256 and `extra`), each atomically.
+    Returns the paths."""
     paths = []
     if image.pixels.dtype == np.uint8:
         paths.append(os.path.join(folder, stem + ".daq"))
@@ -31,10 +33,16 @@ def write_image_files(image: Image, folder: str, stem: str, **extra) -> list[str
     paths.append(os.path.join(folder, stem + ".png"))
     write_png(image, paths[-1])
     side = dict(image.metadata, bounds=list(image.bounds), pitch_um=image.pitch_um,
-                files=[os.path.basename(p) for p in paths], **extra)
+                files=[os.path.basename(p) for p in paths],
+                sha256={os.path.basename(p): _sha256(p) for p in paths}, **extra)
     paths.append(os.path.join(folder, stem + ".json"))
     write_text_atomic(paths[-1], json.dumps(side, indent=1) + "\n")
     return paths
+
+
+def _sha256(path: str) -> str:
+    with open(path, "rb") as f:
+        return hashlib.sha256(f.read()).hexdigest()
 
 
 class SessionError(RuntimeError):
@@ -97,6 +105,10 @@ class Session:
         except ValueError as e:
             raise SessionError(f"{side}: corrupt sidecar of image {name}: {e}") from None
         path = daq if os.path.basename(daq) in meta.get("files", []) else png
+        want = meta.get("sha256", {}).get(os.path.basename(path))
+        if want is not None and os.path.exists(path) and _sha256(path) != want:
+            raise SessionError(f"{path}: its content differs from what was written (SHA-256 "
+                               f"in {side}): truncated or changed since it was taken")
         try:
             img = read_image(path, pitch_um=meta.get("pitch_um"))
         except ImageFileError as e:
