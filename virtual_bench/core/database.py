@@ -1,20 +1,34 @@
-"""The field's calibration database files (SPEC 4): read, select, write.
+"""The field's calibration database files (SPEC 4): read, select, write, append.
 
 Order of calls: `read_database(path)` -> list of `Entry`; `select_calibration(entries,
-device_id=...)` -> (apparatus entry, device entry); `apparatus_from_entry` and
-`measurements_from_entry` turn them into model objects; `load_calibration(path)` does all
-of it. `format_entry` and `calibration_text` format entries; `write_atomic` writes them.
+device_id=..., calibration_type=..., time=...)` -> (apparatus entry, device entry);
+`apparatus_from_entry` and `measurements_from_entry` turn them into model objects;
+`load_calibration(path, ...)` does all of it. `calibration_text(...)` formats the two
+entries of one calibration as the field writes them; `append_entries(path, text)` adds them
+to a database file (created if absent) without touching its other entries, atomically.
 
-An entry: its title (`device_calibration:` or `apparatus_measurement:`), then fields
-`name: value` in a fixed order, `data:`, whitespace-separated numbers, `end.` on a line of
-its own. Comments in curly brackets anywhere (nested brackets allowed). Every error is a
-`CalibrationFileError` naming the file, the entry, and the field or number that is wrong.
+Reading, as the field's Tcl tools do: an entry is its title (`device_calibration:` or
+`apparatus_measurement:`), then fields `label: value` found by label in any order, `data:`,
+whitespace-separated numbers, `end.` on a line of its own; comments in curly brackets
+anywhere (nested allowed). An apparatus entry's time is `measurement_time` (what the field
+writes) or `calibration_time` (an older form). A field this lab does not know, a value of
+more than one word and a missing time or operator are warnings (`entry.warnings`); a
+missing device_id, calibration_type or apparatus_version is an error.
+
+Writing, as the field's writer does: exactly its labels in its order (device calibration
+`device_id calibration_type apparatus_version calibration_time operator_name`; apparatus
+measurement `calibration_type apparatus_version measurement_time operator_name`), every
+value one word (the field's compiled reader takes word pairs in that order and ignores the
+labels). Times are UNIX seconds, an integer (one word, what Tcl's `clock seconds` gives,
+and ordered as numbers); provenance goes in a `{comment}` line before the entry. Every error
+is a `CalibrationFileError` naming the file, the entry, and the field or number that is
+wrong. It fits nothing.
 """
 from __future__ import annotations
 
 import os
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -23,11 +37,15 @@ from .atomic import write_text_atomic
 
 DEVICE = "device_calibration"
 APPARATUS = "apparatus_measurement"
+#: The field's labels, in the order its writer writes them.
 FIELDS = {
     DEVICE: ("device_id", "calibration_type", "apparatus_version", "calibration_time",
              "operator_name"),
-    APPARATUS: ("calibration_type", "apparatus_version", "calibration_time", "operator_name"),
+    APPARATUS: ("calibration_type", "apparatus_version", "measurement_time", "operator_name"),
 }
+REQUIRED = {DEVICE: ("device_id", "calibration_type", "apparatus_version"),
+            APPARATUS: ("calibration_type", "apparatus_version")}
+TIME_LABELS = {DEVICE: ("calibration_time",), APPARATUS: ("measurement_time", "calibration_time")}
 COUNTS = {DEVICE: 64, APPARATUS: 48}
 
 
@@ -37,7 +55,8 @@ class CalibrationFileError(ValueError):
 
 @dataclass
 class Entry:
-    """One database entry: title, fields in file order, data numbers, where it was."""
+    """One database entry: title, fields in file order, data numbers, where it was, and
+    the warnings its reading raised."""
 
     title: str
     fields: dict[str, str]
@@ -45,11 +64,28 @@ class Entry:
     line: int = 0
     index: int = 0
     path: str = "<memory>"
+    warnings: list[str] = field(default_factory=list)
 
     def where(self) -> str:
         name = self.fields.get("device_id")
         label = f"{self.title} {name!r}" if name else self.title
         return f"{self.path}: entry {self.index + 1} ({label}, line {self.line})"
+
+    @property
+    def time(self) -> str | None:
+        """The entry's time word (either label of an apparatus entry), or None."""
+        for label in TIME_LABELS[self.title]:
+            if label in self.fields:
+                return self.fields[label]
+        return None
+
+    @property
+    def time_s(self) -> float | None:
+        """The time as UNIX seconds where it is a number, else None."""
+        try:
+            return float(self.time)
+        except (TypeError, ValueError):
+            return None
 
 
 def _strip_comments(text: str, path: str) -> str:
@@ -76,6 +112,7 @@ def _strip_comments(text: str, path: str) -> str:
 
 
 _TITLE = re.compile(r"^(device_calibration|apparatus_measurement):$")
+_FIELD = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*):(.*)$")
 
 
 def parse_database(text: str, path: str = "<memory>") -> list[Entry]:
@@ -95,13 +132,35 @@ def parse_database(text: str, path: str = "<memory>") -> list[Entry]:
                 f"'apparatus_measurement:', got {s[:40]!r}")
         entry = Entry(m.group(1), {}, np.empty(0), line=i, index=len(entries), path=path)
         i = _parse_body(entry, lines, i)
+        _check_fields(entry)
         entries.append(entry)
     return entries
 
 
+def _parse_field(entry: Entry, s: str, i: int) -> bool:
+    """Record one `label: value` line; True when it was `data:` (the rest is numbers)."""
+    m = _FIELD.match(s)
+    if not m:
+        raise CalibrationFileError(f"{entry.where()}: line {i}: expected a field 'label: "
+                                   f"value' or 'data:', got {s[:40]!r}")
+    label, value = m.group(1), m.group(2).strip()
+    if label == "data":
+        return True
+    if label in entry.fields:
+        raise CalibrationFileError(f"{entry.where()}: line {i}: field {label!r} appears twice")
+    known = FIELDS[entry.title] + TIME_LABELS[entry.title]
+    if label not in known:
+        entry.warnings.append(f"{entry.where()}: line {i}: unknown field {label!r} ignored "
+                              f"(the field's are {', '.join(FIELDS[entry.title])})")
+    elif len(value.split()) != 1:
+        entry.warnings.append(f"{entry.where()}: line {i}: field {label!r} is {value!r}: the "
+                              "field's software reads one word per value")
+    entry.fields[label] = value
+    return False
+
+
 def _parse_body(entry: Entry, lines: list[str], i: int) -> int:
     """Fill entry's fields and data from lines[i:]; return the index after `end.`."""
-    expected = list(FIELDS[entry.title]) + ["data"]
     numbers: list[float] = []
     in_data = False
     while i < len(lines):
@@ -111,22 +170,13 @@ def _parse_body(entry: Entry, lines: list[str], i: int) -> int:
             continue
         if s == "end.":
             if not in_data:
-                raise CalibrationFileError(
-                    f"{entry.where()}: line {i}: 'end.' before field {expected[0]!r}")
+                raise CalibrationFileError(f"{entry.where()}: line {i}: 'end.' before 'data:'")
             entry.data = np.array(numbers, dtype=float)
             return i
         if not in_data:
-            name, sep, value = s.partition(":")
-            if not sep or name.strip() != expected[0]:
-                raise CalibrationFileError(
-                    f"{entry.where()}: line {i}: expected field {expected[0]!r}, got {s[:40]!r}")
-            expected.pop(0)
-            if name.strip() == "data":
-                in_data = True
-                s = value
-            else:
-                entry.fields[name.strip()] = value.strip()
+            if not _parse_field(entry, s, i):
                 continue
+            in_data, s = True, s.partition(":")[2]
         for tok in s.split():
             try:
                 numbers.append(float(tok))
@@ -135,6 +185,18 @@ def _parse_body(entry: Entry, lines: list[str], i: int) -> int:
                     f"{entry.where()}: line {i}: data number {len(numbers) + 1} is {tok!r}, "
                     "expected a number") from None
     raise CalibrationFileError(f"{entry.where()}: no 'end.' before the end of the file")
+
+
+def _check_fields(entry: Entry) -> None:
+    """The fields an entry cannot do without are errors; a missing time or operator is a
+    warning."""
+    for label in REQUIRED[entry.title]:
+        if not entry.fields.get(label):
+            raise CalibrationFileError(f"{entry.where()}: field {label!r} is missing")
+    if entry.time is None:
+        entry.warnings.append(f"{entry.where()}: no {' or '.join(TIME_LABELS[entry.title])}")
+    if "operator_name" not in entry.fields:
+        entry.warnings.append(f"{entry.where()}: no operator_name")
 
 
 def read_database(path: str | os.PathLike) -> list[Entry]:
@@ -177,27 +239,51 @@ def measurements_from_entry(entry: Entry) -> Measurements:
     return Measurements.from_numbers(entry.data)
 
 
-def select_calibration(entries: list[Entry], *, device_id: str | None = None,
-                       path: str = "<memory>") -> tuple[Entry, Entry]:
-    """The (apparatus, device) entries for device_id.
+def _latest(entries: list[Entry]) -> Entry:
+    """The entry with the latest numeric time (ties and times that are not numbers: the
+    last in the file)."""
+    timed = [e for e in entries if e.time_s is not None]
+    if not timed:
+        return entries[-1]
+    return max(reversed(timed), key=lambda e: e.time_s)
 
-    Without device_id the file must hold exactly one device calibration. The apparatus
-    is the last apparatus_measurement with the device's calibration_type and
-    apparatus_version. It does not compare calibration times.
-    """
+
+def _devices(entries, device_id, calibration_type, time, path) -> list[Entry]:
     devices = [e for e in entries if e.title == DEVICE]
-    if device_id is not None:
-        devices = [e for e in devices if e.fields.get("device_id") == device_id]
-    if not devices:
-        ids = sorted({e.fields.get("device_id", "") for e in entries if e.title == DEVICE})
-        what = f"device_id {device_id!r}" if device_id else "any device_calibration"
-        raise CalibrationFileError(f"{path}: no entry for {what}; device ids here: "
-                                   + (", ".join(ids) or "none"))
-    if len(devices) > 1 and device_id is None:
-        ids = ", ".join(e.fields["device_id"] for e in devices)
-        raise CalibrationFileError(f"{path}: several device calibrations ({ids}): "
+    chosen = [e for e in devices
+              if (device_id is None or e.fields["device_id"] == device_id)
+              and (calibration_type is None or e.fields["calibration_type"] == calibration_type)
+              and (time is None or e.time == str(time))]
+    if not chosen:
+        what = ", ".join(f"{k} {v!r}" for k, v in (("device_id", device_id), ("calibration_type",
+                         calibration_type), ("time", time)) if v is not None)
+        here = sorted({f"{e.fields['device_id']} ({e.fields['calibration_type']}, "
+                       f"{e.time})" for e in devices})
+        raise CalibrationFileError(f"{path}: no device_calibration with "
+                                   f"{what or 'any fields'}; here: {', '.join(here) or 'none'}")
+    return chosen
+
+
+def select_calibration(entries: list[Entry], *, device_id: str | None = None,
+                       calibration_type: str | None = None, time: str | None = None,
+                       path: str = "<memory>") -> tuple[Entry, Entry]:
+    """The (apparatus, device) entries of one calibration.
+
+    The device entry: those matching device_id, calibration_type and time (the time word
+    as written), each when given; of several for one device, the latest (with a warning
+    on it); several devices need a device_id. The apparatus: the apparatus_measurements
+    of the device's calibration_type and apparatus_version; of several, the latest at or
+    before the device's time (else the latest, with a warning).
+    """
+    chosen = _devices(entries, device_id, calibration_type, time, path)
+    ids = sorted({e.fields["device_id"] for e in chosen})
+    if len(ids) > 1:
+        raise CalibrationFileError(f"{path}: several device calibrations ({', '.join(ids)}): "
                                    "choose one with --device-id")
-    dev = devices[-1]
+    dev = _latest(chosen)
+    if len(chosen) > 1:
+        dev.warnings.append(f"{path}: {len(chosen)} calibrations of {ids[0]}: using the "
+                            f"latest ({dev.time}); choose another with --time")
     key = (dev.fields["calibration_type"], dev.fields["apparatus_version"])
     apps = [e for e in entries if e.title == APPARATUS
             and (e.fields["calibration_type"], e.fields["apparatus_version"]) == key]
@@ -205,33 +291,49 @@ def select_calibration(entries: list[Entry], *, device_id: str | None = None,
         raise CalibrationFileError(
             f"{dev.where()}: no apparatus_measurement with calibration_type {key[0]!r} "
             f"and apparatus_version {key[1]!r}")
-    return apps[-1], dev
+    before = [e for e in apps if dev.time_s is None or e.time_s is None or e.time_s <= dev.time_s]
+    if not before:
+        dev.warnings.append(f"{dev.where()}: every apparatus_measurement of its type is "
+                            "later than the calibration; using the latest")
+    return _latest(before or apps), dev
 
 
-def load_calibration(path: str | os.PathLike, *, device_id: str | None = None
+def load_calibration(path: str | os.PathLike, *, device_id: str | None = None,
+                     calibration_type: str | None = None, time: str | None = None
                      ) -> tuple[Apparatus, Measurements, Entry, Entry]:
     """Read a file and return (apparatus, measurements, apparatus entry, device entry)."""
     entries = read_database(path)
-    app_e, dev_e = select_calibration(entries, device_id=device_id, path=os.fspath(path))
+    app_e, dev_e = select_calibration(entries, device_id=device_id,
+                                      calibration_type=calibration_type, time=time,
+                                      path=os.fspath(path))
     return apparatus_from_entry(app_e), measurements_from_entry(dev_e), app_e, dev_e
+
+
+def check_word(value, label: str) -> str:
+    """value as one word of a database field: non-empty, no white space, no braces
+    (ValueError naming label otherwise)."""
+    text = str(value)
+    if not re.fullmatch(r"[^\s{}]+", text):
+        raise ValueError(f"{label} {text!r}: expected one word (no spaces or braces): the "
+                         "field's software reads one word per value")
+    return text
 
 
 def format_entry(title: str, fields: dict[str, str], data, *, per_line: int = 8,
                  fmt: str = "{:.6f}", comment: str | None = None) -> str:
-    """One entry as text; fields must hold the title's fields (extra ones are refused)."""
+    """One entry as the field writes it: its labels in its order, one-word values, and a
+    `{comment}` line before the title. fields must hold exactly the title's labels."""
     if title not in FIELDS:
         raise ValueError(f"unknown entry title {title!r}: expected one of {', '.join(FIELDS)}")
     missing = [f for f in FIELDS[title] if f not in fields]
     extra = [f for f in fields if f not in FIELDS[title]]
     if missing or extra:
         raise ValueError(f"{title}: missing fields {missing}, unknown fields {extra}")
-    for k, v in fields.items():
-        if "\n" in str(v) or "{" in str(v) or "}" in str(v):
-            raise ValueError(f"{title}: field {k} must be one line without braces: {v!r}")
-    out = [f"{title}:"]
+    out = []
     if comment:
-        out[0] += " {" + comment.replace("{", "(").replace("}", ")") + "}"
-    out += [f"{k}: {fields[k]}" for k in FIELDS[title]]
+        out.append("{" + " ".join(comment.replace("{", "(").replace("}", ")").split()) + "}")
+    out.append(f"{title}:")
+    out += [f"{k}: {check_word(fields[k], k)}" for k in FIELDS[title]]
     out.append("data:")
     vals = [fmt.format(float(x)) for x in np.asarray(data, dtype=float).reshape(-1)]
     out += [" ".join(vals[j:j + per_line]) for j in range(0, len(vals), per_line)]
@@ -239,21 +341,60 @@ def format_entry(title: str, fields: dict[str, str], data, *, per_line: int = 8,
     return "\n".join(out) + "\n"
 
 
+def calibration_text(apparatus: Apparatus, measurements: Measurements, *, device_id: str,
+                     calibration_type: str, time_s: int, operator_name: str,
+                     apparatus_version: str = "1", provenance: str | None = None) -> str:
+    """An apparatus_measurement and a device_calibration entry for one camera, as the
+    field writes them; provenance (seed, software, ...) goes in the device's comment."""
+    common = {"calibration_type": calibration_type, "apparatus_version": apparatus_version,
+              "operator_name": operator_name}
+    stamp = str(int(time_s))
+    app = format_entry(APPARATUS, {**common, "measurement_time": stamp},
+                       apparatus.to_numbers(), per_line=9,
+                       comment="cone slot flat x y z per mount 0 90 180 270; ranges z; "
+                               "sources x y; axis direction; source rotation mrad")
+    note = "um; near then far; 0 90 180 270; four sources x y"
+    dev = format_entry(DEVICE, {"device_id": device_id, **common, "calibration_time": stamp},
+                       measurements.to_numbers(), fmt="{:.4f}",
+                       comment=f"{provenance}; {note}" if provenance else note)
+    return app + "\n" + dev
+
+
 def write_atomic(path: str | os.PathLike, text: str) -> None:
     """Write text to path atomically (see virtual_bench.core.atomic)."""
     write_text_atomic(path, text)
 
 
-def calibration_text(apparatus: Apparatus, measurements: Measurements, *, device_id: str,
-                     calibration_type: str = "bcam_camera", apparatus_version: str = "1",
-                     calibration_time: str = "0", operator_name: str = "bcam-lab") -> str:
-    """An apparatus_measurement and a device_calibration entry for one camera, as text."""
-    common = {"calibration_type": calibration_type, "apparatus_version": apparatus_version,
-              "calibration_time": calibration_time, "operator_name": operator_name}
-    app = format_entry(APPARATUS, common, apparatus.to_numbers(), per_line=9,
-                       comment="cone slot flat x y z per mount; ranges z; sources x y; "
-                               "axis direction; source rotation mrad")
-    dev = format_entry(DEVICE, {"device_id": device_id, **common},
-                       measurements.to_numbers(), fmt="{:.4f}",
-                       comment="um; near then far; 0 90 180 270; four sources x y")
-    return app + "\n" + dev
+def append_entries(path: str | os.PathLike, text: str) -> list[Entry]:
+    """Append the entries of text to the database file path (created if absent), keeping
+    every byte already there, atomically. An apparatus_measurement identical to one the
+    file holds (type, version, numbers) is not added twice. The file must parse first:
+    nothing is written to a file this lab cannot read. Returns the entries appended."""
+    path = os.fspath(path)
+    old = ""
+    if os.path.exists(path):
+        read_database(path)  # refuse to append to a file that does not parse
+        with open(path, encoding="utf-8") as f:
+            old = f.read()
+    have = {_apparatus_key(e) for e in parse_database(old, path) if e.title == APPARATUS}
+    blocks = _entry_blocks(text)
+    kept = [(b, e) for b, e in blocks if e.title != APPARATUS or _apparatus_key(e) not in have]
+    sep = "" if not old or old.endswith("\n\n") else ("\n" if old.endswith("\n") else "\n\n")
+    write_text_atomic(path, old + sep + "\n".join(b for b, _ in kept))
+    return [e for _, e in kept]
+
+
+def _apparatus_key(e: Entry) -> tuple:
+    return (e.fields["calibration_type"], e.fields["apparatus_version"],
+            tuple(np.round(e.data, 9)))
+
+
+def _entry_blocks(text: str) -> list[tuple[str, Entry]]:
+    """The text of each entry of text (as `calibration_text` writes them: blocks
+    separated by a blank line) with its parsed Entry."""
+    blocks = [b.strip("\n") + "\n" for b in text.split("\n\n") if b.strip()]
+    out = []
+    for b in blocks:
+        (entry,) = parse_database(b)
+        out.append((b, entry))
+    return out
