@@ -8,8 +8,10 @@ interest), and `renderer.image(orientation_deg, range_name, source_ids, ...)` ->
 
 Light from several lit sources is traced separately and added (light adds linearly; no
 source shadows another, since each bundle starts at its own hole). Pixels outside every
-region of interest hold the dark level and read noise only: the analysis bounds of the
-image are the union of the regions, which hold all the light that was traced.
+region of interest hold the dark level and read noise only. The analysis bounds of the
+image are the sensor's driver bounds (`core.sensors`: TC255P top 1, left 20, bottom 243,
+right 343), as a real acquisition's are: a spot whose light reaches past them is cut, as
+on a real camera.
 """
 from __future__ import annotations
 
@@ -241,15 +243,13 @@ class BenchRenderer:
 
     def full_frame(self, spots) -> tuple[np.ndarray, tuple[int, int, int, int]]:
         """The whole sensor's electrons (rows, columns) holding the spots' light, and the
-        union of their regions (top, left, bottom, right): the analysis bounds."""
+        analysis bounds (top, left, bottom, right): the sensor's driver bounds."""
         sensor = self.optics.sensor
         full = np.zeros((sensor.rows, sensor.columns))
         for s in spots:
             t, l, b, r = s.roi
             full[t:b + 1, l:r + 1] += s.electrons
-        bounds = (min(s.roi[0] for s in spots), min(s.roi[1] for s in spots),
-                  max(s.roi[2] for s in spots), max(s.roi[3] for s in spots))
-        return full, bounds
+        return full, sensor.driver_bounds
 
     def sidecar(self, orientation_deg, range_name, spots, *, n_rays, seed) -> dict:
         """Everything needed to reproduce an image: bench, pose, sources, seed, rays,

@@ -16,7 +16,8 @@ tilted by 3 mrad): below 1e-5 mm or mrad for every constant (the transverse stag
 neglects the block offset's small z component in each mount frame), below 1e-10 for D;
 documented as 2e-5 and 1e-9. With d_method="successive" D's floor is the note's step.
 Uncertainties are the internal scatter of each stage (as the note's error lines are), not a
-propagation of the spot noise: see `solvers.joint` for that.
+propagation of the spot noise: see `solvers.joint` for that. A spot left out (NaN) makes
+the staged solution impossible: `fit_analytic` refuses with `MissingSpotsError` naming it.
 """
 from __future__ import annotations
 
@@ -29,7 +30,7 @@ from virtual_bench.core.apparatus import Apparatus, Measurements, predict_spots
 from virtual_bench.core.camera import Camera, ccd_rotation_matrix, undistort
 from virtual_bench.core.sensors import sensor_for_code
 
-from .result import FitResult
+from .result import FitResult, MissingSpotsError
 
 PAIRS = tuple(combinations(range(4), 2))  # the six source pairs
 SUCCESSIVE_STEP = 2e-4  # the note's 0.02 % step on each component of D
@@ -329,6 +330,10 @@ def fit_analytic(apparatus: Apparatus, measurements: Measurements, *, sensor_cod
     valid = ("propagate", "scatter")
     if uncertainty not in valid:
         raise ValueError(f"uncertainty must be one of {valid}, got {uncertainty!r}")
+    if measurements.missing():
+        raise MissingSpotsError(f"analytic: the note's staged solution needs all 64 numbers "
+                                f"(its flips and rolls pair every spot); missing: "
+                                f"{', '.join(measurements.missing())}")
     spots = measurements.spots_um
     camera, scatter, offset, diag = _stages(apparatus, spots, sensor_code, d_method)
     camera = camera.with_(id=device_id)
@@ -346,6 +351,27 @@ def fit_analytic(apparatus: Apparatus, measurements: Measurements, *, sensor_cod
             for k in range(4)]
     return FitResult("analytic", camera, sigma, residuals, spot_sigma_um=sigma_spot,
                      block_offset_mm=np.asarray(offset, float), diagnostics=diag)
+
+
+def start_camera(apparatus: Apparatus, measurements: Measurements, *, sensor_code: int
+                 ) -> Camera:
+    """A start for the iterative fits: the staged solution, on spots where one missing spot
+    of a (range, orientation) is filled in by the affine map of its three companions (a
+    guess, only ever a start); a generic camera where that fails."""
+    spots = measurements.spots_um.copy()
+    s_m = apparatus.sources_mount()[..., :2]  # (2, 4, 4, 2) mm
+    for r in range(2):
+        for k in range(4):
+            bad = ~np.isfinite(spots[r, k]).all(axis=1)  # (4,)
+            if bad.sum() == 1:
+                A = np.c_[s_m[r, k][~bad], np.ones(3)]  # (3, 3): exact affine of three
+                coef = np.linalg.lstsq(A, spots[r, k][~bad], rcond=None)[0]
+                spots[r, k][bad] = np.r_[s_m[r, k][bad][0], 1.0] @ coef
+    try:
+        return fit_analytic(apparatus, Measurements(spots), sensor_code=sensor_code,
+                            uncertainty="scatter").camera
+    except (ValueError, np.linalg.LinAlgError, FloatingPointError):
+        return Camera([10.0, 17.0, -16.0], [0, 0], 154.0, 0.0, sensor_code=sensor_code)
 
 
 def _stages(apparatus, spots, sensor_code, d_method):
@@ -387,5 +413,5 @@ def _input_jacobian(apparatus, spots, sensor_code, d_method, c0, h_um: float = 0
     return J
 
 
-__all__ = ["fit_analytic", "distortion_from_rolls", "distortion_appendix2",
+__all__ = ["fit_analytic", "start_camera", "distortion_from_rolls", "distortion_appendix2",
            "rotation_from_pairs", "longitudinal_from_ranges", "transverse_from_flips"]

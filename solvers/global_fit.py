@@ -12,7 +12,8 @@ The alternation holds the mean magnification G = F (1 + |D|/2) fixed while D mov
 `solvers.projection`): the minimum is the same, and F and |D| no longer zig-zag.
 Sigma is the statistical error of the average from the per-orientation covariances with a
 pooled residual variance; the note's own estimate (half of Vertical - Horizontal) is the
-`Error` row.
+`Error` row. A spot left out (NaN) is left out of its orientation's two chi-squares (each
+orientation keeps at least 16 - 2 numbers for 9 constants); its residual is NaN.
 """
 from __future__ import annotations
 
@@ -23,7 +24,7 @@ from virtual_bench.core.apparatus import Apparatus, Measurements, predict_spots
 from virtual_bench.core.camera import Camera
 from virtual_bench.core.sensors import sensor_for_code
 
-from .analytic import fit_analytic
+from .analytic import start_camera
 from .projection import constants_jacobian, from_internal, project, to_internal
 from .result import FitResult
 
@@ -32,12 +33,16 @@ SHAPE = [6, 7]  # internal g1 g2
 
 
 def _shape_step(x, s_m, obs, front, centre):
-    """Minimise the array-shape chi-square over (g1, g2), the rest fixed: linear LSQ."""
+    """Minimise the array-shape chi-square over (g1, g2), the rest fixed: linear LSQ.
+    A spot left out (NaN in obs) is left out of its range's centroid too."""
     pred, J, _ = project(x, s_m, front=front, centre_um=centre)
-    r = (obs - pred).reshape(2, 4, 2)
-    Jg = J[:, :, SHAPE].reshape(2, 4, 2, 2)
-    r = r - r.mean(axis=1, keepdims=True)  # the shape: each range about its centroid
-    Jg = Jg - Jg.mean(axis=1, keepdims=True)
+    use = np.isfinite(obs).all(axis=1).reshape(2, 4)  # (2, 4)
+    r = np.where(use[..., None], (obs - pred).reshape(2, 4, 2), 0.0)
+    Jg = np.where(use[..., None, None], J[:, :, SHAPE].reshape(2, 4, 2, 2), 0.0)
+    n = use.sum(axis=1)[:, None, None]  # (2, 1, 1)
+    r = r - r.sum(axis=1, keepdims=True) / n  # the shape: each range about its centroid
+    Jg = Jg - Jg.sum(axis=1, keepdims=True) / n[..., None]
+    r, Jg = r[use], Jg[use]
     dg = np.linalg.lstsq(Jg.reshape(-1, 2), r.reshape(-1), rcond=None)[0]
     x = x.copy()
     x[SHAPE] += dg  # exact: the model is linear in g
@@ -45,17 +50,19 @@ def _shape_step(x, s_m, obs, front, centre):
 
 
 def _seven_step(x, s_m, obs, front, centre):
-    """Minimise the chi-square of all spots over the seven other constants."""
+    """Minimise the chi-square of all (used) spots over the seven other constants."""
+    use = np.isfinite(obs).all(axis=1)  # (8,)
+
     def fun(p):
         y = x.copy()
         y[SEVEN] = p
         return (project(y, s_m, front=front, centre_um=centre, want_jacobian=False)[0]
-                - obs).ravel()
+                - obs)[use].ravel()
 
     def jac(p):
         y = x.copy()
         y[SEVEN] = p
-        return project(y, s_m, front=front, centre_um=centre)[1][:, :, SEVEN].reshape(-1, 7)
+        return project(y, s_m, front=front, centre_um=centre)[1][use][:, :, SEVEN].reshape(-1, 7)
 
     sol = least_squares(fun, x[SEVEN], jac=jac, method="lm", xtol=1e-15, ftol=1e-15,
                         gtol=1e-15)
@@ -83,7 +90,7 @@ def fit_orientation(apparatus: Apparatus, spots_um: np.ndarray, k: int, x0: np.n
         if step < tol:
             break
     pred, J, _ = project(x, s_m, front=front, centre_um=centre)
-    J = J.reshape(-1, 9)
+    J = J[np.isfinite(obs).all(axis=1)].reshape(-1, 9)
     Jc = constants_jacobian(x)
     cov_unit = Jc @ np.linalg.pinv(J.T @ J) @ Jc.T
     return x, cov_unit, (obs - pred).reshape(2, 4, 2), it
@@ -99,11 +106,7 @@ def fit_global(apparatus: Apparatus, measurements: Measurements, *, sensor_code:
     """
     spots = measurements.spots_um
     if initial is None:
-        try:
-            initial = fit_analytic(apparatus, measurements, sensor_code=sensor_code,
-                                   uncertainty="scatter").camera
-        except (ValueError, np.linalg.LinAlgError):
-            initial = Camera([10.0, 17.0, -16.0], [0, 0], 154.0, 0.0, sensor_code=sensor_code)
+        initial = start_camera(apparatus, measurements, sensor_code=sensor_code)
     x0 = to_internal(initial)
     rows, covs, res, iters = [], [], np.empty((2, 4, 4, 2)), []
     for k in range(4):
@@ -116,8 +119,8 @@ def fit_global(apparatus: Apparatus, measurements: Measurements, *, sensor_code:
     vertical, horizontal = (rows[0] + rows[2]) / 2, (rows[1] + rows[3]) / 2
     average = (vertical + horizontal) / 2
     error = np.abs(vertical - horizontal) / 2
-    dof = 4 * (16 - 9)
-    s2 = float(np.sum(res**2)) / dof
+    dof = int(np.isfinite(res).sum()) - 4 * 9  # 16 numbers less those left out, 9 each
+    s2 = float(np.nansum(res**2)) / dof
     sigma = np.sqrt(np.diag(sum(covs)) * s2) / 4
     camera = Camera(pivot_mm=average[0:3], axis_mrad=average[3:5], ccd_to_pivot_mm=average[5],
                     ccd_rotation_mrad=average[6], distortion=average[7:9],

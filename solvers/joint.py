@@ -19,7 +19,7 @@ from virtual_bench.core.apparatus import Apparatus, Measurements
 from virtual_bench.core.camera import Camera
 from virtual_bench.core.sensors import sensor_for_code
 
-from .analytic import fit_analytic
+from .analytic import start_camera
 from .projection import INTERNAL, constants_jacobian, from_internal, project, to_internal
 from .result import FitResult
 
@@ -72,10 +72,13 @@ class _Problem:
 def fit_joint(apparatus: Apparatus, measurements: Measurements, *, sensor_code: int = 1,
               fit_rotation: bool = False, rotation_prior_mrad: tuple[float, float] | None = None,
               reject_sigma: float = 4.0, max_reject: int = 4, initial: Camera | None = None,
-              device_id: str = "BCAM") -> FitResult:
-    """Least-squares fit of the nine constants and the block offset to all 64 numbers.
+              fit_distortion: bool = True, device_id: str = "BCAM") -> FitResult:
+    """Least-squares fit of the nine constants and the block offset to all 64 numbers
+    (a spot left out, NaN, is not used).
 
-    fit_rotation: also fit the block's rotation (needs rotation_prior_mrad = (value,
+    fit_distortion=False fixes D at 0: the seven-constant camera of the field's software,
+    fitted to the same data (its D sigma is 0). fit_rotation: also fit the block's
+    rotation (needs rotation_prior_mrad = (value,
     sigma), otherwise it is degenerate with psi). reject_sigma: a spot whose residual
     length exceeds reject_sigma times the robust residual scale is dropped and the fit
     repeated, at most max_reject spots. It does not model correlated spot errors.
@@ -87,14 +90,12 @@ def fit_joint(apparatus: Apparatus, measurements: Measurements, *, sensor_code: 
         raise ValueError("fit_rotation=True needs rotation_prior_mrad=(value, sigma): the "
                          "block's rotation is degenerate with psi")
     if initial is None:
-        try:
-            initial = fit_analytic(apparatus, measurements, sensor_code=sensor_code,
-                                   uncertainty="scatter").camera
-        except (ValueError, np.linalg.LinAlgError, FloatingPointError):
-            initial = Camera([10.0, 17.0, -16.0], [0, 0], 154.0, 0.0, sensor_code=sensor_code)
+        initial = start_camera(apparatus, measurements, sensor_code=sensor_code)
     prob = _Problem(apparatus, measurements.spots_um, sensor_code)
-    free = list(range(11)) + ([11] if fit_rotation else [])
-    x = np.concatenate([to_internal(initial), np.zeros(3)])
+    free = [i for i in range(11) if fit_distortion or i not in (6, 7)] + \
+        ([11] if fit_rotation else [])
+    x = np.concatenate([to_internal(initial if fit_distortion else
+                                    initial.with_(distortion=np.zeros(2))), np.zeros(3)])
     use = np.isfinite(prob.obs).all(axis=1)
     rejected: list[int] = []
     while True:

@@ -16,6 +16,10 @@ from virtual_bench.core.atomic import jsonable
 from virtual_bench.core.camera import Camera
 
 
+class MissingSpotsError(ValueError):
+    """A solver that needs every spot was given one left out (NaN); names it."""
+
+
 @dataclass
 class FitResult:
     """One solver's answer.

@@ -1,6 +1,7 @@
 """bcam-lab's commands, in-process and once through the installed console script."""
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -8,6 +9,7 @@ import sys
 import numpy as np
 import pytest
 
+from virtual_bench.core.apparatus import Measurements
 from virtual_bench.core.database import calibration_text
 from virtual_bench.lab.cli import main
 from virtual_bench.core.note_bench import note_apparatus
@@ -19,14 +21,18 @@ KEYS = {"method", "device_id", "pivot_mm", "axis_mrad", "ccd_to_pivot_mm", "ccd_
         "distortion", "sigma", "rms_residual_um", "camera_string"}
 
 
+def write_cal(path, cam, ctype, device_id="B77"):
+    app = note_apparatus()
+    meas, _ = synthetic_measurements(cam, app, seed=5, block_offset_mm=(0.2, -0.1))
+    path.write_text(calibration_text(app, meas, device_id=device_id, calibration_type=ctype,
+                                     time_s=1700000000, operator_name="me"))
+    return path
+
+
 @pytest.fixture
 def calfile(tmp_path, rng):
     cam = table5_like_camera(rng)
-    app = note_apparatus()
-    meas, _ = synthetic_measurements(cam, app, seed=5, block_offset_mm=(0.2, -0.1))
-    p = tmp_path / "cal.txt"
-    p.write_text(calibration_text(app, meas, device_id="B77"))
-    return p, cam
+    return write_cal(tmp_path / "cal.txt", cam, "black_polar_fc"), cam
 
 
 def run(capsys, *argv):
@@ -48,6 +54,48 @@ def test_fit_json(capsys, calfile, method):
     assert set(js["sigma"]) == {"pivot_mm", "axis_mrad", "ccd_to_pivot_mm", "ccd_rotation_mrad",
                                 "distortion"}
     assert js["camera_string"].split()[0] == "B77" and len(js["camera_string"].split()) == 9
+
+
+def test_the_calibration_type_gives_the_sensor(capsys, tmp_path, rng):
+    """An ICX424 camera's file (type icx424_fc) fits as an ICX424 without --sensor-code;
+    a contradicting --sensor-code is an error; an unknown type is warned about."""
+    cam = table5_like_camera(rng).with_(sensor_code=2)
+    p = write_cal(tmp_path / "icx.txt", cam, "icx424_fc")
+    code, out, err = run(capsys, "fit", p, "--json")
+    js = json.loads(out)
+    assert code == 0 and js["sensor_code"] == 2 and err == ""
+    assert np.allclose(js["axis_mrad"], cam.axis_mrad, atol=1e-4)
+    assert js["camera_string"].split()[6] == "2"
+    code, out, err = run(capsys, "fit", p, "--sensor-code", "1")
+    assert code == 2 and "contradict" in err and err.count("\n") == 1
+    rear = write_cal(tmp_path / "rear.txt", table5_like_camera(rng).with_(sensor_code=-1),
+                     "black_polar_rc")
+    code, out, _ = run(capsys, "fit", rear, "--json")
+    assert code == 0 and json.loads(out)["sensor_code"] == -1
+    old = write_cal(tmp_path / "old.txt", table5_like_camera(rng), "bcam_camera")
+    code, out, err = run(capsys, "fit", old, "--json")
+    assert code == 0 and "'bcam_camera' is not a calibration type this lab knows" in err
+    # spots beyond a TC255P's 3440 x 2440 um (an ICX424's, 5180 x 3848) are named
+    spots = synthetic_measurements(cam, note_apparatus(), seed=5)[0].spots_um.copy()
+    spots[0, 0, 0, 0] = 4500.0
+    (tmp_path / "wide.txt").write_text(calibration_text(
+        note_apparatus(), Measurements(spots), device_id="W", calibration_type="x",
+        time_s=0, operator_name="me"))
+    code, _, err = run(capsys, "fit", tmp_path / "wide.txt", "--sensor-code", "2")
+    assert code == 0 and "outside" not in err
+    code, _, err = run(capsys, "fit", tmp_path / "wide.txt", "--sensor-code", "1")
+    assert "1 spots lie outside a TC255P (3440 x 2440 um)" in err
+
+
+def test_fit_gives_the_fields_camera_string_from_a_seven_constant_fit(capsys, calfile):
+    p, cam = calfile
+    code, out, _ = run(capsys, "fit", p, "--method", "field", "--json")
+    js = json.loads(out)
+    assert code == 0 and js["distortion"] == [0.0, 0.0] and js["method"] == "field"
+    assert js["rms_residual_um"] > 0.1  # the camera has D: the seven constants fit worse
+    code, out, _ = run(capsys, "fit", p)
+    line = [ln for ln in out.splitlines() if ln.startswith("camera string")][0]
+    assert "seven constants, D = 0" in line and line.split(": ")[-1] == js["camera_string"]
 
 
 def test_fit_table_and_compare(capsys, calfile):
@@ -82,7 +130,7 @@ def test_image_and_bearing_agree_with_the_library(capsys, tmp_path, calfile):
     (["fit", "missing.txt"], "cannot read"),
     (["fit", "{cal}", "--method", "bogus"], "invalid choice"),
     (["fit", "{cal}", "--sensor-code", "9"], "not a sensor code"),
-    (["fit", "{cal}", "--device-id", "nobody"], "no entry for device_id 'nobody'"),
+    (["fit", "{cal}", "--device-id", "nobody"], "no device_calibration with device_id 'nobody'"),
     (["image", "P1 1 2 3", "1", "2", "3"], "fields"),
     (["image", "P1 0 0 0 0 0 1 100 0", "a", "2", "3"], "X is 'a'"),
     (["bearing", "P1 0 0 0 0 0 1 100 0", "1", "nan"], "finite"),
@@ -97,6 +145,30 @@ def test_bad_input_exits_2_with_one_line(capsys, tmp_path, calfile, argv, needle
     assert sorted(os.listdir(tmp_path)) == before  # nothing written
 
 
+def test_calibrate_model_records_who_and_what_and_appends(capsys, tmp_path, calfile):
+    db, _ = calfile
+    before = db.read_bytes()
+    code, out, _ = run(capsys, "calibrate-model", "--out", tmp_path / "m", "--device-id",
+                       "20MABNDA000789", "--operator", "jdoe", "--calibration-type",
+                       "black_polar_fc", "--append-to", db)
+    assert code == 0
+    text = (tmp_path / "m" / "calibration.txt").read_text()
+    for line in ("device_id: 20MABNDA000789", "operator_name: jdoe",
+                 "calibration_type: black_polar_fc"):
+        assert line in text.splitlines()
+    assert re.search(r"^calibration_time: \d{9,}$", text, re.M)  # UNIX seconds, one word
+    assert db.read_bytes().startswith(before)
+    code, out, _ = run(capsys, "fit", db, "--device-id", "20MABNDA000789", "--json")
+    assert code == 0 and json.loads(out)["device_id"] == "20MABNDA000789"
+    code, out, err = run(capsys, "calibrate-model", "--out", tmp_path / "n", "--operator",
+                         "J Smith")
+    assert code == 2 and "--operator 'J Smith': expected one word" in err
+    assert not (tmp_path / "n").exists()
+    code, out, err = run(capsys, "calibrate-model", "--out", tmp_path / "n",
+                         "--calibration-type", "icx424_fc")  # the note's cameras: TC255P
+    assert code == 2 and "contradict" in err
+
+
 def test_calibrate_model_writes_a_session(capsys, tmp_path):
     out_dir = tmp_path / "s"
     code, out, _ = run(capsys, "calibrate-model", "--out", out_dir, "--seed", 3, "--json")
@@ -105,7 +177,7 @@ def test_calibrate_model_writes_a_session(capsys, tmp_path):
     for f in ("calibration.txt", "truth.json", "analytic.json", "global.json", "joint.json",
               "summary.json"):
         assert (out_dir / f).is_file(), f
-    for m in ("analytic", "global", "joint"):
+    for m in ("analytic", "global", "joint"):  # "field" has D = 0 against a true D
         z = np.abs(js["methods"][m]["error_in_sigma"])
         assert np.all(z[np.isfinite(z)] < 6), (m, z)
     # the session's database file fits with the field-format reader again

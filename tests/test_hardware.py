@@ -113,7 +113,7 @@ def test_session_through_faults_resumes_with_nothing_lost(server, tmp_path):
     assert acquire(cam, s, plan, positioner=StandInPositioner(server)) == 3
     assert all(os.stat(os.path.join(s.images, n + ".json")).st_mtime_ns == t
                for n, t in stamps.items())
-    assert len(measure(s, plan)) == 6
+    assert len(measure(s, plan)[0]) == 6
 
 
 @pytest.mark.slow
@@ -173,7 +173,7 @@ def test_calibrate_command_through_the_network(server, tmp_path, capsys):
     assert main(["calibrate", "--camera", url, "--positioner", "standin", "--out", str(out),
                  "--seed", "3", "--json"]) == 0
     js = json.loads(capsys.readouterr().out)
-    assert set(js["methods"]) == {"analytic", "global", "joint"}
+    assert set(js["methods"]) == {"analytic", "global", "joint", "field"}
     for f in ("report.md", "constants.json", "calibration.txt", "session.json"):
         assert (out / f).is_file()
     assert main(["acquire", "--camera", url, "--positioner", "standin", "--orientation", "180",

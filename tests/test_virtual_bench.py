@@ -34,6 +34,12 @@ def binned(spot, pitch):
 #: centre, not by itself; for a sharp-edged spot ~5 px across this shifts it by up to
 #: ~1e-3 px (measured 0.0045 um at 270 deg far, 6 seeds x 2^16 rays, 6 standard errors).
 PIXELIZATION_UM = 0.01
+#: What the field's threshold adds for a small spot: a centroid of (value - threshold)
+#: over a pixel box is biased by the sub-pixel phase of the spot's edge where it crosses
+#: the threshold. Measured 0.049 +- 0.011 um at 270 deg far (6 seeds x 2^16 rays, "10 #"
+#: over the driver's bounds, 183 pixels); with the old analysis box around the spot the
+#: same bias was there, hidden by its noise (-0.043 +- 0.032 um). Up to ~0.01 px.
+THRESHOLDING_UM = 0.1
 
 
 def within_noise(samples, exact, k=3.0, floor_um=0.0):
@@ -58,7 +64,7 @@ def test_ideal_optics_spot_matches_the_exact_constants(mitsuba_variant):
             a = find_spots(img, "10 #")
             field.append([a.spots[0].x_um, a.spots[0].y_um])
         for name, samples, floor in (("fast", fast, 0.0), ("pixels", pix, PIXELIZATION_UM),
-                                     ("field", field, PIXELIZATION_UM)):
+                                     ("field", field, THRESHOLDING_UM)):
             ok, err, sig = within_noise(samples, exact, floor_um=floor)
             assert ok, f"{name} centroid at {o} deg {r}: error {err} um, noise {sig} um"
         assert np.all(np.std(fast, axis=0) < 0.05)  # the render is precise enough to test

@@ -98,7 +98,8 @@ def test_calibrate_command_json(tmp_path, capsys, mitsuba_variant):
     assert main(["calibrate", "--bench", str(bench), "--out", str(out), "--seed", "4",
                  "--spp", str(SPP), "--quick", "--json"]) == 0
     js = json.loads(capsys.readouterr().out)
-    for m in ("analytic", "global", "joint"):
+    assert set(js["methods"]) == {"analytic", "global", "joint", "field"}
+    for m in ("analytic", "global", "joint", "field"):
         e = js["methods"][m]
         for key in ("freiburg_4m", "freiburg_16m"):
             assert set(e[key]) == {"sagitta_rms_urad", "absolute_rms_urad"}
@@ -121,3 +122,25 @@ def test_calibrate_command_json(tmp_path, capsys, mitsuba_variant):
     assert main(["fit", str(out / "calibration.txt"), "--json"]) == 0
     fit = json.loads(capsys.readouterr().out)
     assert np.isclose(fit["ccd_to_pivot_mm"], js["methods"]["joint"]["constants"]["ccd_to_pivot_mm"])
+
+
+@pytest.mark.slow
+def test_an_icx424_bench_recovers_its_exact_constants_without_a_sensor_code(tmp_path, capsys):
+    """`bcam-lab calibrate --bench icx424.toml` (ideal optics, an ICX424 CCD; the numpy
+    tracer, so no Mitsuba is needed): every method within 4 of its stated sigma of the
+    exact constants, sensor code 2 from the images, no --sensor-code given."""
+    from virtual_bench.lab.cli import main
+    bench = tmp_path / "icx424.toml"
+    bench.write_text('[camera]\nsensor = "ICX424"\n[camera.lens]\nkind = "thin"\n'
+                     '[camera.filter]\npresent = false\n'
+                     '[camera.mirror1]\nsag_cylindrical_waves = 0.0\n')
+    out = tmp_path / "run"
+    assert main(["calibrate", "--bench", str(bench), "--out", str(out), "--quick",
+                 "--tracer", "reference", "--source", "uniform", "--json"]) == 0
+    js = json.loads(capsys.readouterr().out)
+    for m in ("analytic", "global", "joint"):
+        e = js["methods"][m]
+        z = (constants(e["constants"]) - constants(e["truth"]["camera"])) / constants(e["sigma"])
+        assert np.all(np.abs(z) < 4), (m, z)
+    assert js["methods"]["field"]["camera_string"].split()[6] == "2"
+    assert "calibration_type: icx424_fc" in (out / "calibration.txt").read_text()

@@ -123,6 +123,13 @@ class Measurements:
         """The 64 numbers of a device calibration entry, in the field's order."""
         return self.spots_um.reshape(-1).copy()
 
+    def missing(self) -> list[str]:
+        """Names of the spots that are not finite (left out of the fits), e.g.
+        "near 0 deg source index 2"."""
+        bad = ~np.isfinite(self.spots_um).all(axis=-1)  # (2, 4, 4)
+        return [f"{RANGE_NAMES[r]} {ORIENTATIONS_DEG[k]} deg source index {s}"
+                for r, k, s in zip(*np.nonzero(bad))]
+
     @classmethod
     def from_numbers(cls, numbers) -> "Measurements":
         n = np.asarray(numbers, dtype=float)

@@ -151,8 +151,10 @@ class Camera:
         """The field's one-line camera string (SPEC 2.3).
 
         The field's string has no distortion: with D != 0 it describes the camera only
-        approximately. with_distortion=True appends `Dx Dy` (dimensionless), which this
-        lab reads back but the field's software does not.
+        approximately (give the field the seven-constant fit's string instead, the lab's
+        `field` method). with_distortion=True appends `Dx Dy` (dimensionless): this lab's
+        own 11-field form, which it reads back; the field's software reads its first nine
+        fields and silently drops D, so it is never a camera string for the field.
         """
         P, A = self.pivot_mm, self.axis_mrad
         s = (f"{self.id} {P[0]:.6f} {P[1]:.6f} {P[2]:.6f} {A[0]:.6f} {A[1]:.6f} "

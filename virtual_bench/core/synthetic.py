@@ -21,7 +21,9 @@ def synthetic_measurements(camera: Camera, apparatus: Apparatus, *, seed: int,
 
     spot_sigma_um: 1-sigma per coordinate. The block offset is block_offset_mm when
     given, else drawn with block_offset_sigma_mm per axis. Returns (measurements, truth)
-    with truth = {seed, spot_sigma_um, block_offset_mm, camera (constants), camera_string}.
+    with truth = {seed, spot_sigma_um, block_offset_mm, camera (constants), camera_id,
+    camera_lab_string: the 11-field string with Dx Dy, this lab's form, not a camera
+    string for the field}.
     """
     rng = np.random.default_rng(seed)
     if block_offset_mm is None:
@@ -31,5 +33,6 @@ def synthetic_measurements(camera: Camera, apparatus: Apparatus, *, seed: int,
     spots = spots + rng.normal(0.0, spot_sigma_um, spots.shape)
     truth = {"seed": int(seed), "spot_sigma_um": float(spot_sigma_um),
              "block_offset_mm": offset.tolist(), "camera": camera.constants_json(),
-             "camera_string": camera.to_string(with_distortion=True)}
+             "camera_id": camera.id,
+             "camera_lab_string": camera.to_string(with_distortion=True)}
     return Measurements(spots), truth

@@ -8,13 +8,13 @@ It analyses nothing beyond the one spot it records with each image.
 """
 from __future__ import annotations
 
-from .measure import spot_of
+from .measure import THRESHOLD, spot_of
 from .plan import Shot
 from .session import Session
 
 
 def acquire(camera, session: Session, plan: list[Shot], *, positioner=None,
-            progress=None) -> int:
+            progress=None, threshold: str = THRESHOLD) -> int:
     """Take every shot of plan that the session lacks; returns how many were taken.
     Each image is written (with its spot) before the next is taken. With a positioner
     (hardware.positioner), each new pose is asked for first; a skipped pose's shots are
@@ -35,7 +35,7 @@ def acquire(camera, session: Session, plan: list[Shot], *, positioner=None,
                                     range_name=shot.range_name, source_ids=[shot.source_id],
                                     stage_mm=shot.stage_mm)
             img.metadata["shot"] = {**shot.to_json(), "index": index}
-            session.record(shot.name, img, spot_of(img))
+            session.record(shot.name, img, spot_of(img, threshold=threshold))
             taken += 1
         if progress:
             progress(shot)

@@ -50,13 +50,18 @@ def _line(x, y):
 
 
 def magnifications(spots: dict, plan: list[Shot]) -> Magnifications:
-    """Image um per stage mm along CCD x (0 degrees) and y (90 degrees), signed."""
+    """Image um per stage mm along CCD x (0 degrees) and y (90 degrees), signed. A spot
+    left out (NaN) is left out of its line; at least three must remain."""
     out = []
     for o, axis in ((0, 0), (90, 1)):
         shots = [s for s in plan if s.step == "stage" and s.orientation_deg == o]
         x = np.array([s.stage_mm[0] for s in shots])
         v = np.array([spots[s.name][axis] for s in shots])
-        out += _line(x, v)
+        ok = np.isfinite(v)
+        if ok.sum() < 3:
+            raise ValueError(f"block calibration: {ok.sum()} usable stage images at {o} "
+                             "degrees (the others touch the analysis bounds); need 3")
+        out += _line(x[ok], v[ok])
     return Magnifications(*out)
 
 
@@ -70,6 +75,10 @@ def block_positions(spots: dict, plan: list[Shot], mags: Magnifications,
     the two mount frames (the roll between them)."""
     shots = [s for s in plan if s.step == "block"]
     xy = np.array([spots[s.name] for s in shots])  # (4, 2) um
+    bad = [s.name for s, p in zip(shots, xy) if not np.isfinite(p).all()]
+    if bad:
+        raise ValueError(f"block calibration: {', '.join(bad)} touch the analysis bounds: "
+                         "the block's sources cannot be placed without them")
     R0, R90 = apparatus.T_global_mount(0).R, apparatus.T_global_mount(1).R
     # image y follows mount y: the mount-y component of global y at 0 deg and of
     # global x at 90 deg
@@ -98,8 +107,9 @@ def track_fit(points_um: np.ndarray) -> tuple[float, float]:
 
 
 def granite_track(spots: dict, plan: list[Shot]) -> tuple[np.ndarray, np.ndarray]:
-    """Stage x (n,) mm and spots (n, 2) um of the granite-bar shots."""
-    shots = [s for s in plan if s.step == "granite"]
+    """Stage x (n,) mm and spots (n, 2) um of the granite-bar shots (those left out,
+    NaN, are not returned)."""
+    shots = [s for s in plan if s.step == "granite" and np.isfinite(spots[s.name]).all()]
     return (np.array([s.stage_mm[0] for s in shots]),
             np.array([spots[s.name] for s in shots]))
 

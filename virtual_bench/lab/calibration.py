@@ -22,11 +22,13 @@ import numpy as np
 from virtual_bench.core.apparatus import Apparatus
 from virtual_bench.core.apparatus_errors import ApparatusSpec, cmm_measured, seated
 from virtual_bench.core.bench import Bench
+from virtual_bench.core.sensors import sensor_by_name
 
 from hardware.simulated import SimulatedCamera
 from scenes.pupil import entrance_pupil_mount, radiance_centroid_mm
 from scenes.render import BenchRenderer
 
+from . import stage_scan
 from .accuracy import AccuracyTest, evaluate, freiburg_setups, observe, predicted
 from .procedure import calibrate_with_camera
 from .results import Calibration, CalibrationRun, save_run
@@ -109,12 +111,29 @@ def _freiburg(renderer: BenchRenderer, cal: Calibration, truth: dict, *, seed: i
     return out
 
 
+def _check_code(sensor_name: str, sensor_code: int | None) -> int:
+    """The fits' sensor code: sensor_code, which must be of the images' sensor, or the
+    images' sensor front-facing (the virtual camera looks along mount +z)."""
+    sensor = sensor_by_name(sensor_name)
+    if sensor_code is None:
+        return sensor.code
+    if abs(int(sensor_code)) != sensor.code:
+        raise ValueError(f"sensor code {sensor_code:+d} is not the bench's camera's "
+                         f"sensor ({sensor.name}, {sensor.code})")
+    return int(sensor_code)
+
+
 def run_calibration(bench: Bench, *, out_dir: str, seed: int, errors: ErrorSources =
                     ErrorSources(), spp: int = 16, resume: bool = False, freiburg: bool = True,
                     rotation_bias_mrad: float | None = None, tracer: str = "mitsuba",
-                    source: str = "model", progress=None) -> CalibrationRun:
+                    source: str = "model", progress=None, sensor_code: int | None = None,
+                    stage_centres_mm: dict | None = None, device_id: str | None = None
+                    ) -> CalibrationRun:
     """The whole virtual calibration (module docstring), saved in out_dir. tracer, source:
-    as for scenes.render.BenchRenderer (reference + uniform runs without Mitsuba)."""
+    as for scenes.render.BenchRenderer (reference + uniform runs without Mitsuba).
+    sensor_code: of the fits (default: the bench's sensor, front-facing; a different
+    sensor is an error); stage_centres_mm: the stage scan's (default: `lab.stage_scan`
+    from the bench's nominal geometry); device_id: default the bench camera's id."""
     timings = {}
     t0 = time.perf_counter()
     rng = np.random.default_rng([seed, 2000])
@@ -128,13 +147,18 @@ def run_calibration(bench: Bench, *, out_dir: str, seed: int, errors: ErrorSourc
     header = {"bench": bench.to_dict(), "seed": seed, "camera_kind": "simulated",
               "errors": asdict(errors), "spp": spp, "tracer": tracer, "source": source}
     session = Session.open(out_dir, header, resume=resume)
+    if stage_centres_mm is None:
+        stage_centres_mm = stage_scan.stage_centres_mm(bench)
     cal = calibrate_with_camera(
         camera, session, app_cmm, nominal_xy_mm=bench["source_block"]["sources_xy_global_mm"],
         spec=_spec_for(errors), rng=np.random.default_rng([seed, 99]),
         true_xy_mm=None if errors.block_calibration else truth["sources_xy_true_mm"],
         spot_source="field" if errors.spot_noise else "render",
-        rotation_bias_mrad=rotation_bias_mrad, progress=progress, timings=timings)
-    run = CalibrationRun(seed=seed, device_id=bench["camera"]["id"], calibration=cal,
+        rotation_bias_mrad=rotation_bias_mrad, progress=progress, timings=timings,
+        stage_centres_mm=stage_centres_mm,
+        sensor_code_of=lambda name: _check_code(name, sensor_code))
+    run = CalibrationRun(seed=seed, device_id=device_id or bench["camera"]["id"],
+                         calibration=cal,
                          truth=truth, errors=asdict(errors), spp=spp, timings_s=timings)
     if freiburg:
         t0 = time.perf_counter()

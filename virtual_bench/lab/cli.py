@@ -84,37 +84,74 @@ def cmd_bearing(a) -> int:
     return 0
 
 
+def _warn(lines) -> None:
+    for w in lines:
+        print(f"bcam-lab: warning: {w}", file=sys.stderr)
+
+
 def _load(a):
+    """The apparatus, measurements, device id and signed sensor code of the chosen entry
+    (the sensor code from its calibration type; --sensor-code must agree); warnings go to
+    stderr."""
+    from virtual_bench.core.calibration_types import resolve_sensor_code
     from virtual_bench.core.database import CalibrationFileError, load_calibration
+    from virtual_bench.core.sensors import sensor_for_code
     try:
-        app, meas, _, dev = load_calibration(a.file, device_id=a.device_id)
-    except CalibrationFileError as e:
+        app, meas, app_e, dev = load_calibration(a.file, device_id=a.device_id,
+                                                 calibration_type=a.calibration_type,
+                                                 time=a.time)
+        code, warns = resolve_sensor_code(dev.fields["calibration_type"], a.sensor_code,
+                                          where=f"{dev.where()}: calibration_type")
+    except (CalibrationFileError, ValueError) as e:
         raise UsageError(str(e)) from None
-    return app, meas, dev.fields["device_id"]
+    sensor = sensor_for_code(code)
+    outside = ~sensor.contains_um(meas.spots_um)
+    if outside.any():
+        warns.append(f"{dev.where()}: {int(outside.sum())} spots lie outside a {sensor.name} "
+                     f"({sensor.size_um[0]:g} x {sensor.size_um[1]:g} um): is the sensor "
+                     f"code {code:+d} right?")
+    _warn(app_e.warnings + dev.warnings + warns)
+    return app, meas, dev.fields["device_id"], code
 
 
 def cmd_fit(a) -> int:
-    from .fit import result_json, result_table, run_method
-    app, meas, dev_id = _load(a)
+    from .fit import FIELD, result_json, result_table, run_method
+    app, meas, dev_id, code = _load(a)
     opts = {"appendix2": True} if a.method == "analytic" and not a.json else {}
-    res = run_method(a.method, app, meas, sensor_code=a.sensor_code, device_id=dev_id, **opts)
+    res = run_method(a.method, app, meas, sensor_code=code, device_id=dev_id, **opts)
+    field = res if a.method == FIELD else run_method(FIELD, app, meas, sensor_code=code,
+                                                     device_id=dev_id)
+    js = result_json(res, dev_id)
+    js["camera_string"] = result_json(field, dev_id)["camera_string"]
     if a.json:
-        print(json.dumps(result_json(res, dev_id)))
+        print(json.dumps(js))
     else:
-        print(f"device {dev_id} from {a.file}")
+        print(f"device {dev_id} from {a.file} (sensor code {code:+d})")
         print(result_table(res))
-        print("camera string: " + res.camera.to_string())
+        print("camera string for the field's software (seven constants, D = 0, fitted to "
+              f"the same data; rms {field.rms_residual_um:.4f} um): {js['camera_string']}")
     return 0
 
 
 def cmd_compare(a) -> int:
     from .fit import compare_table, run_method
-    app, meas, dev_id = _load(a)
-    an = run_method("analytic", app, meas, sensor_code=a.sensor_code, device_id=dev_id)
-    gl = run_method("global", app, meas, sensor_code=a.sensor_code, device_id=dev_id)
+    app, meas, dev_id, code = _load(a)
+    an = run_method("analytic", app, meas, sensor_code=code, device_id=dev_id)
+    gl = run_method("global", app, meas, sensor_code=code, device_id=dev_id)
     print(f"device {dev_id}: analytic minus global (the note's Table 6)")
     print(compare_table(an, gl))
     return 0
+
+
+def _record(a):
+    """The DeviceRecord of --device-id, --operator, --calibration-type, --sensor-code and
+    --append-to, checked before anything is taken."""
+    from .records import DeviceRecord
+    try:
+        return DeviceRecord(a.device_id, a.operator, a.calibration_type,
+                            getattr(a, "sensor_code", None), a.append_to).check()
+    except ValueError as e:
+        raise UsageError(str(e)) from None
 
 
 def cmd_calibrate(a) -> int:
@@ -123,14 +160,19 @@ def cmd_calibrate(a) -> int:
     from .job import job_json, run_job
     from .session import SessionError
     bench = _bench(a)
+    record = _record(a)
     if a.camera != "simulated":
-        return _calibrate_camera(a, bench)
+        return _calibrate_camera(a, bench, record)
+    try:  # the bench's sensor against the record's type and code, before any render
+        record.resolve(bench["camera"]["sensor"], default_id="x", default_operator="x")
+    except ValueError as e:
+        raise UsageError(str(e)) from None
     from tqdm import tqdm
     bar = tqdm(desc="images", unit="img", disable=a.json or not sys.stderr.isatty())
     try:
         job = run_job(bench, out_dir=a.out, seed=a.seed, resume=a.resume, budget=not a.quick,
                       repeat=not a.quick, spp=a.spp, progress=lambda shot: bar.update(1),
-                      tracer=a.tracer, source=a.source)
+                      tracer=a.tracer, source=a.source, record=record)
     except SessionError as e:
         raise UsageError(str(e)) from None
     except RenderBackendError as e:
@@ -165,26 +207,34 @@ def _open(a, bench):
         raise UsageError(str(e)) from None
 
 
-def _calibrate_camera(a, bench) -> int:
+def _calibrate_camera(a, bench, record) -> int:
     """calibrate with a real (LWDAQ) or replayed camera."""
     from hardware.adapter import OperatorAbort
     from hardware.lwdaq import LWDAQError
     from hardware.replay import ReplayError
-    from virtual_bench.core.database import load_calibration
+    from virtual_bench.core.database import (CalibrationFileError, apparatus_from_entry,
+                                             read_database)
 
     from .job import job_json, run_camera_job
     from .session import SessionError
     camera, kind, positioner = _open(a, bench)
     if a.apparatus:
-        apparatus = load_calibration(a.apparatus)[0]
+        try:
+            apps = [e for e in read_database(a.apparatus) if e.title == "apparatus_measurement"]
+            if not apps:
+                raise CalibrationFileError(f"{a.apparatus}: no apparatus_measurement entry")
+            apparatus = apparatus_from_entry(apps[-1])
+        except CalibrationFileError as e:
+            raise UsageError(str(e)) from None
     else:
         apparatus = bench.apparatus()
         print("bcam-lab: warning: no --apparatus: using the bench's nominal apparatus, not "
               "a CMM measurement", file=sys.stderr)
     try:
         job = run_camera_job(camera, kind, bench, out_dir=a.out, seed=a.seed,
-                             apparatus=apparatus, resume=a.resume, positioner=positioner)
-    except (SessionError, LWDAQError, ReplayError, OperatorAbort) as e:
+                             apparatus=apparatus, resume=a.resume, positioner=positioner,
+                             record=record)
+    except (SessionError, LWDAQError, ReplayError, OperatorAbort, ValueError) as e:
         raise UsageError(f"{e} (the images taken so far are kept in {a.out}; go on with "
                          "--resume)") from None
     if a.json:
@@ -225,7 +275,7 @@ def cmd_acquire(a) -> int:
 def cmd_calibrate_model(a) -> int:
     from .model_calibration import run_model_calibration, summary_text
     summary = run_model_calibration(a.out, seed=a.seed, camera_id=a.camera_id,
-                                    spot_sigma_um=a.spot_sigma_um)
+                                    spot_sigma_um=a.spot_sigma_um, record=_record(a))
     print(json.dumps(summary) if a.json else summary_text(summary) + f"\nwritten to {a.out}")
     return 0
 
@@ -317,21 +367,41 @@ def _sensor_code(text: str) -> int:
     return code
 
 
+def _entry_options(p) -> None:
+    """How fit and compare choose an entry of a database file, and its sensor."""
+    p.add_argument("--device-id")
+    p.add_argument("--calibration-type", help="the entry's calibration_type")
+    p.add_argument("--time", help="the entry's calibration_time, as written (default: the "
+                   "latest calibration of the device)")
+    p.add_argument("--sensor-code", type=_sensor_code,
+                   help="signed sensor code (default: from the calibration type; it must "
+                        "agree with a type this lab knows)")
+
+
+def _record_options(p) -> None:
+    """What the database entries of a calibration say (calibrate, calibrate-model)."""
+    p.add_argument("--device-id", help="the camera's device_id (default: the camera's id)")
+    p.add_argument("--operator", help="operator_name, one word (default: bcam-lab for a "
+                   "virtual calibration, the login name for a real one)")
+    p.add_argument("--calibration-type", help="calibration_type (default: from the sensor; "
+                   "e.g. black_polar_fc, black_polar_rc, icx424_fc)")
+    p.add_argument("--append-to", help="also append the entries to this database file "
+                   "(created if absent; its other entries are kept as they are)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="bcam-lab", description="The virtual BCAM calibration lab.")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
     f = sub.add_parser("fit", help="fit the constants of a calibration database file")
     f.add_argument("file")
-    f.add_argument("--device-id")
-    f.add_argument("--method", choices=METHODS, default="joint")
-    f.add_argument("--sensor-code", type=_sensor_code, default=1,
-                   help="signed sensor code of the camera (default 1: TC255P, front-facing)")
+    _entry_options(f)
+    f.add_argument("--method", choices=(*METHODS, "field"), default="joint",
+                   help="field: the seven-constant fit (D = 0), the field's model")
     f.add_argument("--json", action="store_true")
     f.set_defaults(run=cmd_fit)
     c = sub.add_parser("compare", help="analytic minus global (the note's Table 6)")
     c.add_argument("file")
-    c.add_argument("--device-id")
-    c.add_argument("--sensor-code", type=_sensor_code, default=1)
+    _entry_options(c)
     c.set_defaults(run=cmd_compare)
     i = sub.add_parser("image", help="image point (um) of a source at mount X Y Z (mm)")
     i.add_argument("camera")
@@ -390,6 +460,10 @@ def build_parser() -> argparse.ArgumentParser:
                    "(cameras other than simulated)")
     v.add_argument("--tracer", choices=("mitsuba", "mitsuba-ccd", "reference"), default="mitsuba")
     v.add_argument("--source", choices=("model", "uniform"), default="model")
+    _record_options(v)
+    v.add_argument("--sensor-code", type=_sensor_code,
+                   help="signed sensor code (default: from --calibration-type, else the "
+                        "images' sensor, front-facing)")
     v.add_argument("--json", action="store_true")
     v.set_defaults(run=cmd_calibrate)
     rp = sub.add_parser("report", help="redraw report.md and its figures from a session")
@@ -410,6 +484,7 @@ def build_parser() -> argparse.ArgumentParser:
     k.add_argument("--seed", type=int, default=1)
     k.add_argument("--camera-id", default="41", help="a camera of the note's Table 5")
     k.add_argument("--spot-sigma-um", type=float, default=0.3)
+    _record_options(k)
     k.add_argument("--json", action="store_true")
     k.set_defaults(run=cmd_calibrate_model)
     return p

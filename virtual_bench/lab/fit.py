@@ -5,6 +5,13 @@ Order of calls: `run_method(name, apparatus, measurements, ...)` -> solvers.FitR
 for the note-style table; `compare_table(analytic, global)` for the note's Table 6. A new
 solver goes in `solvers/` (named in `solvers.METHODS`) and is mapped here, in SOLVERS. It
 computes no uncertainty beyond the solver's own (see `lab.uncertainty`).
+
+Beside the nine-constant methods, `FIELD` ("field") is the joint fit with D fixed at 0:
+the seven-constant camera of the field's software, fitted to the same data. Its camera
+string is the one to give the field's software; a nine-constant result's D cannot be
+written in a camera string the field reads (an 11-field string "with D" is silently cut to
+its first nine by the field, and the nine-field string of a fit with D is a worse
+seven-constant camera than this fit), so no nine-constant result is given a camera string.
 """
 from __future__ import annotations
 
@@ -17,25 +24,39 @@ from solvers.global_fit import fit_global
 from solvers.joint import fit_joint
 from solvers.result import FitResult
 
-SOLVERS = dict(zip(METHODS, (fit_analytic, fit_global, fit_joint)))
+FIELD = "field"
+
+
+def fit_field(apparatus: Apparatus, measurements: Measurements, **options) -> FitResult:
+    """The seven-constant fit (D = 0), named FIELD."""
+    res = fit_joint(apparatus, measurements, fit_distortion=False, **options)
+    res.method = FIELD
+    return res
+
+
+SOLVERS = {**dict(zip(METHODS, (fit_analytic, fit_global, fit_joint))), FIELD: fit_field}
+ALL_METHODS = (*METHODS, FIELD)
 
 
 def run_method(method: str, apparatus: Apparatus, measurements: Measurements, *,
                sensor_code: int = 1, device_id: str = "BCAM", **options) -> FitResult:
     """Run one solver by name (options go to it). Raises ValueError listing the names."""
     if method not in SOLVERS:
-        raise ValueError(f"unknown method {method!r}: expected one of {', '.join(METHODS)}")
+        raise ValueError(f"unknown method {method!r}: expected one of {', '.join(SOLVERS)}")
     return SOLVERS[method](apparatus, measurements, sensor_code=sensor_code,
                            device_id=device_id, **options)
 
 
 def result_json(result: FitResult, device_id: str) -> dict:
-    """The `fit --json` object of one result."""
+    """The `fit --json` object of one result: its constants, sigma and residual; the
+    camera string only for the seven-constant fit (FIELD), the field's model."""
     c = result.camera
     out = {"method": result.method, "device_id": device_id, **c.constants_json(),
            "sigma": nine.to_json(result.sigma), "rms_residual_um": result.rms_residual_um,
-           "camera_string": c.to_string(), "sensor_code": c.sensor_code}
-    if result.method == "joint":
+           "sensor_code": c.sensor_code}
+    if result.method == FIELD:
+        out["camera_string"] = c.with_(id=device_id).to_string()
+    if result.method in ("joint", FIELD):
         out["n_rejected"] = len(result.rejected_spots)
         out["rejected_spots"] = list(result.rejected_spots)
     if result.block_offset_mm is not None:
@@ -55,7 +76,7 @@ def result_table(result: FitResult) -> str:
     else:
         lines.append(nine.table_row("constants", result.constants()))
     lines.append(nine.table_row("sigma", result.sigma))
-    if result.method == "joint":
+    if result.method in ("joint", FIELD):
         lines.append(f"rejected spots: {len(result.rejected_spots)} {result.rejected_spots}")
     if result.block_offset_mm is not None:
         off = result.block_offset_mm

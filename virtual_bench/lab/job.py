@@ -1,10 +1,12 @@
 """The lab's main job, `bcam-lab calibrate`: a calibration with everything around it.
 
-Order of calls: `run_job(bench, out_dir=..., seed=...)`:
+Order of calls: `run_job(bench, out_dir=..., seed=..., record=DeviceRecord(...))`:
 1. the calibration itself (`lab.calibration.run_calibration`) in out_dir, resumable;
 2. its files: bench.json, calibration.txt (apparatus and the 64 numbers in the field's
-   format, which `bcam-lab fit` reads), cameras.txt (camera strings), beside the
-   calibration.json and constants.json of the run (`lab.results`);
+   format, with the record's device id, type and operator, which `bcam-lab fit` and the
+   field's software read; also appended to `record.append_to`), cameras.txt (the
+   seven-constant camera string for the field's software, and the nine constants), beside
+   the calibration.json and constants.json of the run (`lab.results`);
 3. repeatability (the note's Table 7): the whole calibration again in out_dir/repeat with
    a remounted camera, a replaced block (a new offset) and new noise, applying the first
    calibration's rotation bias as the note did;
@@ -18,36 +20,69 @@ from __future__ import annotations
 import json
 import os
 import time
+from importlib.metadata import PackageNotFoundError, version
 
 import numpy as np
 
+from virtual_bench.core import constants as nine
 from virtual_bench.core.atomic import write_text_atomic
 from virtual_bench.core.bench import Bench
-from virtual_bench.core.database import calibration_text
 
 from .calibration import ErrorSources, run_calibration
 from .procedure import calibrate_with_camera
+from .records import DeviceRecord, Resolved, database_text, login_name, write_database
 from .report import write_report
+from .stage_scan import stage_centres_mm
 from .results import CalibrationRun, Job, load_job, save_job, save_run
 from .session import Session
 
 BUDGET = ("spot_noise", "cmm", "block_calibration", "placement", "mirror_figure")
 
 
-def _write_outputs(out_dir: str, bench: Bench, seed: int, run: CalibrationRun) -> None:
-    """bench.json, calibration.txt and cameras.txt of a run."""
-    cal = run.calibration
+def _provenance(kind: str, seed: int, bench: Bench, camera: dict | None = None) -> str:
+    """The comment of a database entry: what wrote it, how."""
+    try:
+        v = version("bcam-lab")
+    except PackageNotFoundError:
+        v = "unknown"
+    what = f"virtual calibration, seed {seed}, bench {bench['name']}" if kind == "simulated" \
+        else f"{kind} camera {camera.get('id') if camera else ''}, seed {seed}"
+    return f"written by bcam-lab {v}: {what}"
+
+
+def cameras_text(run: CalibrationRun, device_id: str) -> str:
+    """cameras.txt: the camera string for the field's software (the seven-constant fit),
+    then each nine-constant result's constants, which no field camera string can hold."""
+    fits = run.calibration.fits
+    lines = ["# camera string for the field's software: the seven-constant fit (D = 0, the "
+             "field's model) of the same data"]
+    if "field" in fits:
+        lines.append("field: " + fits["field"].camera.with_(id=device_id).to_string())
+    lines.append("# the nine constants of each method (Px Py Pz mm, tx ty mrad, F mm, psi "
+                 "mrad, Dx Dy x 1e-3); not camera strings: the field drops D")
+    for m, f in fits.items():
+        if m != "field":
+            lines.append(f"{m}: " + " ".join(f"{x:.6f}" for x in nine.printed(f.constants())))
+    lines += [f"{m}: refused: {why}" for m, why in run.calibration.refused.items()]
+    return "\n".join(lines) + "\n"
+
+
+def _write_outputs(out_dir: str, bench: Bench, seed: int, run: CalibrationRun,
+                   resolved: Resolved, *, append_to: str | None = None,
+                   kind: str = "simulated") -> None:
+    """bench.json, calibration.txt (and the append), cameras.txt of a run."""
     write_text_atomic(os.path.join(out_dir, "bench.json"),
                       json.dumps({"seed": seed, "bench": bench.to_dict()}, indent=1) + "\n")
-    write_text_atomic(os.path.join(out_dir, "calibration.txt"), calibration_text(
-        cal.apparatus, cal.measurements, device_id=run.device_id,
-        calibration_time=f"seed {seed}"))
-    lines = [f"{m}: {f.camera.to_string()}    (with D: {f.camera.to_string(with_distortion=True)})"
-             for m, f in cal.fits.items()]
-    write_text_atomic(os.path.join(out_dir, "cameras.txt"), "\n".join(lines) + "\n")
+    text = database_text(run.calibration, resolved,
+                         time_s=Session(out_dir).started_unix_s(),
+                         provenance=_provenance(kind, seed, bench, run.camera))
+    write_database(out_dir, text, append_to)
+    write_text_atomic(os.path.join(out_dir, "cameras.txt"),
+                      cameras_text(run, resolved.device_id))
 
 
-def _repeat(bench: Bench, main: CalibrationRun, out_dir: str, seed: int, kw: dict) -> dict:
+def _repeat(bench: Bench, main: CalibrationRun, out_dir: str, seed: int, kw: dict,
+            resolved: Resolved) -> dict:
     """The note's Table 7: the calibration again (block moved, camera remounted, new
     noise, the first rotation bias applied); each method's second minus first (9,)."""
     rng = np.random.default_rng([seed, 7])
@@ -55,12 +90,13 @@ def _repeat(bench: Bench, main: CalibrationRun, out_dir: str, seed: int, kw: dic
     folder = os.path.join(out_dir, "repeat")
     again = run_calibration(moved, out_dir=folder, seed=seed + 1, freiburg=False,
                             rotation_bias_mrad=main.calibration.rotation_bias_mrad, **kw)
-    _write_outputs(folder, moved, seed + 1, again)
+    _write_outputs(folder, moved, seed + 1, again, resolved)
     first, second = main.calibration.fits, again.calibration.fits
-    return {m: (second[m].constants() - first[m].constants()).tolist() for m in first}
+    return {m: (second[m].constants() - first[m].constants()).tolist()
+            for m in first if m in second}
 
 
-def _budget(bench: Bench, out_dir: str, seed: int, kw: dict) -> dict:
+def _budget(bench: Bench, out_dir: str, seed: int, kw: dict, resolved: Resolved) -> dict:
     """One calibration per error source with only it on (and one with none, one with all
     but the CMM): the joint fit's Freiburg figures of each."""
     out = {}
@@ -70,7 +106,7 @@ def _budget(bench: Bench, out_dir: str, seed: int, kw: dict) -> dict:
         folder = os.path.join(out_dir, "budget", "ideal_balls" if "(" in label
                               else label.split(" ")[0])
         r = run_calibration(bench, out_dir=folder, seed=seed, errors=errs, **kw)
-        _write_outputs(folder, bench, seed, r)
+        _write_outputs(folder, bench, seed, r, resolved)
         out[label] = {k: {"sagitta_rms_urad": v.methods["joint"].sagitta_rms_urad,
                           "absolute_rms_urad": v.methods["joint"].absolute_rms_urad}
                       for k, v in r.freiburg.items()}
@@ -86,22 +122,28 @@ def _finish(out_dir: str, job: Job) -> Job:
 
 def run_job(bench: Bench, *, out_dir: str, seed: int, resume: bool = False,
             budget: bool = True, repeat: bool = True, spp: int = 16, progress=None,
-            tracer: str = "mitsuba", source: str = "model") -> Job:
-    """The main job (module docstring)."""
+            tracer: str = "mitsuba", source: str = "model",
+            record: DeviceRecord = DeviceRecord()) -> Job:
+    """The main job (module docstring). record: the database entries' device id,
+    operator (default "bcam-lab", a virtual one), calibration type and sensor code."""
     t_all = time.perf_counter()
+    resolved = record.check().resolve(bench["camera"]["sensor"],
+                                      default_id=bench["camera"]["id"],
+                                      default_operator="bcam-lab")
     kw = {"spp": spp, "progress": progress, "tracer": tracer, "source": source,
-          "resume": resume}
+          "resume": resume, "sensor_code": resolved.sensor_code,
+          "stage_centres_mm": stage_centres_mm(bench), "device_id": resolved.device_id}
     main = run_calibration(bench, out_dir=out_dir, seed=seed, **kw)
-    _write_outputs(out_dir, bench, seed, main)
-    job = Job(seed, bench["camera"]["id"], bench["name"], "simulated", main,
+    _write_outputs(out_dir, bench, seed, main, resolved, append_to=record.append_to)
+    job = Job(seed, resolved.device_id, bench["name"], "simulated", main,
               timings_s=dict(main.timings_s))
     if repeat:
         t0 = time.perf_counter()
-        job.repeatability = _repeat(bench, main, out_dir, seed, kw)
+        job.repeatability = _repeat(bench, main, out_dir, seed, kw, resolved)
         job.timings_s["repeatability_s"] = time.perf_counter() - t0
     if budget:
         t0 = time.perf_counter()
-        job.budget = _budget(bench, out_dir, seed, kw)
+        job.budget = _budget(bench, out_dir, seed, kw, resolved)
         job.timings_s["error_budget_s"] = time.perf_counter() - t0
     job.timings_s["total_s"] = time.perf_counter() - t_all
     return _finish(out_dir, job)
@@ -109,14 +151,17 @@ def run_job(bench: Bench, *, out_dir: str, seed: int, resume: bool = False,
 
 def job_json(job: Job) -> dict:
     """The `--json` object: for each method the constants, sigma, truth and the Freiburg
-    figures (freiburg_4m, freiburg_16m: sagitta_rms_urad, absolute_rms_urad)."""
+    figures (freiburg_4m, freiburg_16m: sagitta_rms_urad, absolute_rms_urad); the field's
+    camera string under "field"; the spots left out and the methods refused."""
     main = job.main
-    out = {"seed": job.seed, "camera_id": job.camera_id, "methods": {}}
+    out = {"seed": job.seed, "camera_id": job.camera_id, "methods": {},
+           "excluded_spots": main.calibration.excluded_spots,
+           "refused_methods": main.calibration.refused}
     for m, js in main.methods_json().items():
-        entry = {"constants": {k: js[k] for k in ("pivot_mm", "axis_mrad", "ccd_to_pivot_mm",
-                                                   "ccd_rotation_mrad", "distortion")},
-                 "sigma": js["sigma"], "camera_string": js["camera_string"],
-                 "truth": main.truth}
+        entry = {"constants": {k: js[k] for k in nine.JSON_KEYS},
+                 "sigma": js["sigma"], "truth": main.truth}
+        if "camera_string" in js:
+            entry["camera_string"] = js["camera_string"]
         for name, test in (main.freiburg or {}).items():
             e = test.methods[m]
             entry[name] = {"sagitta_rms_urad": e.sagitta_rms_urad,
@@ -127,22 +172,34 @@ def job_json(job: Job) -> dict:
 
 
 def run_camera_job(camera, kind: str, bench: Bench, *, out_dir: str, seed: int,
-                   apparatus, resume: bool = False, positioner=None, progress=None) -> Job:
+                   apparatus, resume: bool = False, positioner=None, progress=None,
+                   record: DeviceRecord = DeviceRecord()) -> Job:
     """The procedure with any camera (a real one through LWDAQ, a replay): acquisition,
-    block calibration, rotation bias, the three solvers, the files and the report. There
-    is no truth and no Freiburg test: those need the virtual bench."""
+    block calibration, rotation bias, the solvers, the files and the report. There is no
+    truth and no Freiburg test: those need the virtual bench. record: the database
+    entries' values (default: the camera's id, the user's login name as operator, the
+    type of the images' sensor, front-facing); it is resolved against the images' sensor
+    before the fits."""
     t0 = time.perf_counter()
+    record.check()
     header = {"bench": bench.to_dict(), "seed": seed, "camera_kind": kind,
               "camera": camera.describe()}
     session = Session.open(out_dir, header, resume=resume)
-    timings = {}
+    timings, resolved = {}, {}
+
+    def code_of(sensor_name: str) -> int:
+        resolved["r"] = record.resolve(sensor_name, default_id=camera.describe()["id"],
+                                       default_operator=login_name())
+        return resolved["r"].sensor_code
     cal = calibrate_with_camera(camera, session, apparatus,
                                 nominal_xy_mm=apparatus.sources_xy_mm, progress=progress,
-                                positioner=positioner, timings=timings)
-    run = CalibrationRun(seed=seed, device_id=camera.describe()["id"], calibration=cal,
+                                positioner=positioner, timings=timings,
+                                stage_centres_mm=stage_centres_mm(bench), sensor_code_of=code_of)
+    r = resolved["r"]
+    run = CalibrationRun(seed=seed, device_id=r.device_id, calibration=cal,
                          truth={"camera": None}, camera=camera.describe())
     save_run(out_dir, run)
-    _write_outputs(out_dir, bench, seed, run)
+    _write_outputs(out_dir, bench, seed, run, r, append_to=record.append_to, kind=kind)
     timings["total_s"] = time.perf_counter() - t0
-    job = Job(seed, camera.describe()["id"], bench["name"], kind, run, timings_s=timings)
+    job = Job(seed, r.device_id, bench["name"], kind, run, timings_s=timings)
     return _finish(out_dir, job)

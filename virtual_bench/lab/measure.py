@@ -1,10 +1,13 @@
 """The spots of a session's images: the field's analysis of each, and the 64 numbers.
 
-Order of calls: `spot_of(image)` measures one image's brightest spot with the field's
-analysis (`core.spots`, threshold `THRESHOLD`); `measure(session, plan)` reads every image
-of the plan back from the session and measures it again -> {shot name: (x_um, y_um)};
+Order of calls: `spot_of(image, threshold=...)` measures one image's brightest spot with
+the field's analysis (`core.spots`; the camera's threshold, default `THRESHOLD`);
+`measure(session, plan)` reads every image of the plan back from the session and
+measures it again -> ({shot name: (x_um, y_um)}, {shot name: why it is left out});
+`for_fits(spots, excluded)` gives the spots the fits use (NaN where left out);
 `data_spots(spots, plan, source_ids)` picks the data step's 64 numbers out of them.
-It fits nothing.
+A spot that touches the analysis bounds is measured (and kept as measured) but left out
+of every fit: its centroid is biased. It fits nothing.
 """
 from __future__ import annotations
 
@@ -17,17 +20,21 @@ from .plan import Shot
 from .session import Session, SessionError
 
 THRESHOLD = "10 #"
+TOUCHES = "touches the analysis bounds: its centroid is biased"
 
 
 def spot_of(image, *, threshold: str = THRESHOLD) -> dict:
     """The brightest spot of image by the field's analysis, as a plain dict (x_um, y_um,
-    the field's other numbers, the lab's sigma and the warnings); None fields if none."""
+    the field's other numbers, the lab's sigma, touches_bounds and the warnings); None
+    fields if none."""
     a = find_spots(image, threshold, num_spots=1)
     if not a.spots:
-        return {"x_um": None, "y_um": None, "warnings": a.warnings}
+        return {"x_um": None, "y_um": None, "threshold_text": threshold,
+                "warnings": a.warnings}
     s = a.spots[0]
     return {"x_um": s.x_um, "y_um": s.y_um, "num_pixels": s.num_pixels, "peak": s.peak,
             "accuracy_um": s.accuracy_um, "threshold": s.threshold, "sigma_um": s.sigma_um,
+            "touches_bounds": s.touches_bounds, "threshold_text": threshold,
             "warnings": a.warnings}
 
 
@@ -35,13 +42,14 @@ SPOT_SOURCES = ("field", "render")
 
 
 def measure(session: Session, plan: list[Shot], *, threshold: str = THRESHOLD,
-            source: str = "field") -> dict:
-    """{shot name: (x_um, y_um)} measured again from the session's image files (source
-    "field"), or the renderer's noise-free centroid of the light from each sidecar
+            source: str = "field") -> tuple[dict, dict]:
+    """({shot name: (x_um, y_um)}, {shot name: reason}) measured again from the session's
+    image files (source "field"; the second dict names the spots that touch the analysis
+    bounds), or the renderer's noise-free centroid of the light from each sidecar
     ("render": the simulated camera's truth, for studies with the spot noise off)."""
     if source not in SPOT_SOURCES:
         raise ValueError(f"spot source {source!r}: expected one of {', '.join(SPOT_SOURCES)}")
-    out = {}
+    out, excluded = {}, {}
     for shot in plan:
         img, meta = session.load(shot.name)
         if source == "render":
@@ -51,7 +59,14 @@ def measure(session: Session, plan: list[Shot], *, threshold: str = THRESHOLD,
         if s["x_um"] is None:
             raise SessionError(f"session image {shot.name}: no spot: {'; '.join(s['warnings'])}")
         out[shot.name] = (s["x_um"], s["y_um"])
-    return out
+        if s["touches_bounds"]:
+            excluded[shot.name] = TOUCHES
+    return out, excluded
+
+
+def for_fits(spots: dict, excluded: dict) -> dict:
+    """The spots the fits use: those left out are (NaN, NaN)."""
+    return {k: (np.nan, np.nan) if k in excluded else v for k, v in spots.items()}
 
 
 def data_spots(spots: dict, plan: list[Shot], source_ids) -> np.ndarray:

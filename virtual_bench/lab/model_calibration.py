@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import os
+import time
 
 import numpy as np
 
@@ -21,36 +22,46 @@ from virtual_bench.core.database import calibration_text, load_calibration, writ
 from virtual_bench.core.note_bench import note_apparatus, note_cameras
 from virtual_bench.core.synthetic import synthetic_measurements
 
-from .fit import METHODS, result_json, run_method
+from .fit import ALL_METHODS, result_json, run_method
+from .records import DeviceRecord, write_database
 
 
 def run_model_calibration(out_dir: str, *, seed: int = 1, camera_id: str = "41",
-                          spot_sigma_um: float = 0.3, block_offset_sigma_mm: float = 0.5
-                          ) -> dict:
+                          spot_sigma_um: float = 0.3, block_offset_sigma_mm: float = 0.5,
+                          record: DeviceRecord = DeviceRecord()) -> dict:
     """Calibrate note camera `camera_id` (Table 5) from model data; returns the summary.
 
-    Writes to out_dir: calibration.txt (the field's format), truth.json, and per method
+    Writes to out_dir: calibration.txt (the field's format, with the record's device id,
+    operator and type; also appended to record.append_to), truth.json, and per method
     <method>.json; summary.json holds all of it with the seed."""
     cams = {c.id.removeprefix("BCAM"): c for c in note_cameras()}
     if camera_id not in cams:
         raise ValueError(f"unknown camera {camera_id!r}: expected one of {', '.join(cams)}")
     truth_cam = cams[camera_id]
+    resolved = record.check().resolve(truth_cam.sensor.name, default_id=truth_cam.id,
+                                      default_operator="bcam-lab")
+    truth_cam = truth_cam.with_(sensor_code=resolved.sensor_code)
     apparatus = note_apparatus()
     meas, truth = synthetic_measurements(truth_cam, apparatus, seed=seed,
                                          spot_sigma_um=spot_sigma_um,
                                          block_offset_sigma_mm=block_offset_sigma_mm)
     os.makedirs(out_dir, exist_ok=True)
     db = os.path.join(out_dir, "calibration.txt")
-    write_atomic(db, calibration_text(apparatus, meas, device_id=truth_cam.id,
-                                      calibration_time=f"seed {seed}"))
+    text = calibration_text(apparatus, meas, device_id=resolved.device_id,
+                            calibration_type=resolved.calibration_type,
+                            time_s=int(time.time()), operator_name=resolved.operator_name,
+                            provenance=f"bcam-lab calibrate-model: note camera {camera_id}, "
+                                       f"seed {seed}, spot sigma {spot_sigma_um} um")
+    write_database(out_dir, text, record.append_to)
     write_atomic(os.path.join(out_dir, "truth.json"), json.dumps(truth, indent=1))
     apparatus, meas, _, _ = load_calibration(db)  # fit what was written, as a user would
     summary = {"seed": seed, "source": "nine-constant model with Gaussian spot noise",
                "truth": truth, "methods": {}}
     true_vec = truth_cam.constants()
-    for m in METHODS:
-        res = run_method(m, apparatus, meas, device_id=truth_cam.id)
-        js = result_json(res, truth_cam.id)
+    for m in ALL_METHODS:
+        res = run_method(m, apparatus, meas, device_id=resolved.device_id,
+                         sensor_code=resolved.sensor_code)
+        js = result_json(res, resolved.device_id)
         err = res.constants() - true_vec
         js["error_vs_truth"] = err.tolist()
         js["error_in_sigma"] = (err / np.where(res.sigma > 0, res.sigma, np.nan)).tolist()
@@ -63,7 +74,7 @@ def run_model_calibration(out_dir: str, *, seed: int = 1, camera_id: str = "41",
 def summary_text(summary: dict) -> str:
     """Constants, sigma and error against the truth for each method, one block each."""
     kw = {"label_width": 10, "width": 12, "decimals": 5}
-    lines = [f"virtual calibration of {summary['truth']['camera_string'].split()[0]} "
+    lines = [f"virtual calibration of {summary['truth']['camera_id']} "
              f"(seed {summary['seed']}, {summary['source']}, spot noise "
              f"{summary['truth']['spot_sigma_um']} um)",
              nine.table_header(label_width=10, width=12),

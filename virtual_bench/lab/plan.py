@@ -1,8 +1,10 @@
 """The note's procedure as an acquisition plan: every image of one calibration, in order.
 
-Order of calls: `acquisition_plan(source_ids)` -> the list of `Shot`s in the note's order:
-the source block calibration (4.1.1: one source on a micrometer stage at the near range,
-21 positions 0.5 mm apart at 0 and 90 degrees, then the block's four sources), the granite
+Order of calls: `acquisition_plan(source_ids, stage_centres_mm=...)` -> the list of
+`Shot`s in the note's order: the source block calibration (4.1.1: one source on a
+micrometer stage at the near range, 21 positions 0.5 mm apart at 0 and 90 degrees, about
+a centre per orientation that keeps every spot inside the driver's analysis bounds, as
+`lab.stage_scan` finds it; then the block's four sources), the granite
 bar (4.1.2: a source slid along a horizontal line at the far range), and the data (4.2:
 near range 0/90/180/270, then far, four sources each, one lit source per image). The next
 arrows are `lab.acquire` (take the plan with a camera) and `lab.measure` (its spots).
@@ -38,14 +40,24 @@ class Shot:
                 "source_id": self.source_id}
 
 
-def acquisition_plan(source_ids=(5, 6, 7, 8)) -> list[Shot]:
-    """Every image of one calibration, in the order they are taken (module docstring)."""
+def stage_positions_mm(centre_mm: float) -> list[float]:
+    """The STAGE_STEPS stage positions (global x, mm) of a scan about centre_mm."""
+    return [centre_mm + (i - (STAGE_STEPS - 1) / 2) * STAGE_STEP_MM for i in range(STAGE_STEPS)]
+
+
+def acquisition_plan(source_ids=(5, 6, 7, 8), *,
+                     stage_centres_mm: dict[int, float] | None = None) -> list[Shot]:
+    """Every image of one calibration, in the order they are taken (module docstring).
+    stage_centres_mm: {0: mm, 90: mm}, the centre of each orientation's stage scan
+    (default 0: about the block's first source)."""
     ids = [int(i) for i in source_ids]
     first = ids[0]
+    centres = {0: 0.0, 90: 0.0, **(stage_centres_mm or {})}
+    if set(centres) != {0, 90}:
+        raise ValueError(f"stage_centres_mm {stage_centres_mm}: expected keys 0 and 90")
     plan = []
     for o in (0, 90):
-        for i in range(STAGE_STEPS):
-            x = (i - (STAGE_STEPS - 1) / 2) * STAGE_STEP_MM
+        for i, x in enumerate(stage_positions_mm(float(centres[o]))):
             plan.append(Shot(f"stage_o{o:03d}_i{i:02d}", "stage", o, "near", first, (x, 0.0)))
     plan += [Shot(f"block_o000_s{s}", "block", 0, "near", s) for s in ids]
     for i in range(GRANITE_POSITIONS):

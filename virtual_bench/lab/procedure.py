@@ -2,31 +2,40 @@
 calibration -> fits -> uncertainty, every arrow kept in a `results.Calibration`.
 
 Order of calls: `calibrate_with_camera(camera, session, apparatus_cmm, nominal_xy_mm=...)`:
-1. the plan (`lab.plan`), without the granite bar when a rotation bias is given;
+1. the plan (`lab.plan`, with the stage scan's centres), without the granite bar when a
+   rotation bias is given;
 2. acquisition (`lab.acquire`), each image written to the session as it is taken;
-3. the spots (`lab.measure`), measured again from the session's files;
-4. the block calibration (`lab.block_calibration`): magnifications, source positions;
-5. the rotation bias by the note's method: joint fits at two trial rotations and the
+3. the spots (`lab.measure`), measured again from the session's files with the camera's
+   threshold; a spot that touches the analysis bounds is left out of every fit below;
+4. the sensor code every fit uses: from the images' sensor, through the caller's
+   `sensor_code_of` (the calibration type's rules, `lab.records`);
+5. the block calibration (`lab.block_calibration`): magnifications, source positions;
+6. the rotation bias by the note's method: joint fits at two trial rotations and the
    granite bar's track;
-6. every solver (`lab.fit`) with that apparatus, and what the apparatus's stated errors
-   add to each method's sigma (`lab.uncertainty`).
+7. every solver (`lab.fit`, and the seven-constant `field` fit) with that apparatus, and
+   what the apparatus's stated errors add to each method's sigma (`lab.uncertainty`). A
+   method that needs every spot (the analytic one) and lacks one is refused, by name.
 The camera reaches here as an object (`hardware.adapter.CameraAdapter`). There is no truth
 here: `lab.calibration` adds it for the virtual bench.
 """
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import replace
 
 import numpy as np
 
 from virtual_bench.core.apparatus import Apparatus, Measurements
 from virtual_bench.core.apparatus_errors import ApparatusSpec
+from virtual_bench.core.sensors import sensor_by_name
+
+from solvers.result import MissingSpotsError
 
 from . import block_calibration as bc
 from .acquire import acquire
-from .fit import METHODS, run_method
-from .measure import data_spots, measure
+from .fit import ALL_METHODS, run_method
+from .measure import THRESHOLD, data_spots, for_fits, measure
 from .plan import acquisition_plan
 from .results import Calibration
 from .session import Session
@@ -40,8 +49,8 @@ def with_sources(app: Apparatus, xy, rotation_mrad: float) -> Apparatus:
                      source_ids=app.source_ids)
 
 
-def rotation_bias(spots: dict, plan, apparatus_cmm: Apparatus, xy, meas: Measurements
-                  ) -> tuple[float, float, float]:
+def rotation_bias(spots: dict, plan, apparatus_cmm: Apparatus, xy, meas: Measurements,
+                  sensor_code: int) -> tuple[float, float, float]:
     """(measured track mrad, block rotation mrad, its sigma) by the bias method: the
     rotation that makes the joint fit's predicted granite track match the measured one
     (solved from fits at 0 and 1 mrad; psi follows the rotation linearly)."""
@@ -49,10 +58,36 @@ def rotation_bias(spots: dict, plan, apparatus_cmm: Apparatus, xy, meas: Measure
     measured, track_sigma = bc.track_fit(track)
     pred = []
     for rho in (0.0, 1.0):
-        cam = run_method("joint", with_sources(apparatus_cmm, xy, rho), meas).camera
+        cam = run_method("joint", with_sources(apparatus_cmm, xy, rho), meas,
+                         sensor_code=sensor_code).camera
         pred.append(bc.predicted_track_mrad(cam, with_sources(apparatus_cmm, xy, rho), plan))
     slope = pred[1] - pred[0]
     return measured, (measured - pred[0]) / slope, track_sigma / abs(slope)
+
+
+def images_sensor(session: Session, plan) -> str:
+    """The sensor of the session's images (from the first data image's size)."""
+    shot = next((s for s in plan if s.step == "data"), plan[0])
+    img, _ = session.load(shot.name)
+    if img.sensor is None:
+        raise ValueError(f"session image {shot.name}: no known sensor for its size")
+    return img.sensor
+
+
+def fit_all(apparatus: Apparatus, meas: Measurements, sensor_code: int, spec, rho_sigma,
+            rng) -> tuple[dict, dict]:
+    """({method: FitResult}, {method: why it was refused}) of every method, each with the
+    apparatus's sigma added."""
+    fits, refused = {}, {}
+    for m in ALL_METHODS:
+        try:
+            fits[m] = run_method(m, apparatus, meas, sensor_code=sensor_code)
+        except MissingSpotsError as e:
+            refused[m] = str(e)
+    for f in fits.values():  # without an rng, each method draws the same apparatus
+        add_apparatus_sigma(f, apparatus, meas, spec, rho_sigma,
+                            rng if rng is not None else np.random.default_rng(0))
+    return fits, refused
 
 
 def calibrate_with_camera(camera, session: Session, apparatus_cmm: Apparatus, *,
@@ -60,39 +95,47 @@ def calibrate_with_camera(camera, session: Session, apparatus_cmm: Apparatus, *,
                           rotation_bias_mrad: float | None = None, progress=None,
                           positioner=None, spec: ApparatusSpec | None = None,
                           rng: np.random.Generator | None = None,
+                          stage_centres_mm: dict | None = None,
+                          sensor_code_of: Callable[[str], int] | None = None,
                           timings: dict | None = None) -> Calibration:
     """The procedure (module docstring). true_xy_mm replaces the block calibration; a
     given rotation_bias_mrad (from an earlier calibration, as the note applied its
     granite-bar result to all later ones) replaces the granite bar, which is not taken.
     spec: the apparatus's stated errors (default: the note's CMM, a kinematic mount, the
     block calibration); each method's sigma then adds what they leave open, and the
-    rotation bias's own sigma. timings (a dict) receives the seconds of each stage."""
+    rotation bias's own sigma. stage_centres_mm: the stage scan's centres (`lab.plan`).
+    sensor_code_of(sensor name) -> the signed sensor code of the fits (default: the
+    images' sensor, front-facing). timings (a dict) receives the seconds of each stage."""
     timings = {} if timings is None else timings
-    plan = acquisition_plan(apparatus_cmm.source_ids)
+    plan = acquisition_plan(apparatus_cmm.source_ids, stage_centres_mm=stage_centres_mm)
     if rotation_bias_mrad is not None:
         plan = [s for s in plan if s.step != "granite"]
+    threshold = camera.describe().get("threshold", THRESHOLD)
     t0 = time.perf_counter()
-    taken = acquire(camera, session, plan, progress=progress, positioner=positioner)
+    taken = acquire(camera, session, plan, progress=progress, positioner=positioner,
+                    threshold=threshold)
     timings["acquisition_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    spots = measure(session, plan, source=spot_source)
+    spots, excluded = measure(session, plan, source=spot_source, threshold=threshold)
+    usable = for_fits(spots, excluded)
     timings["spot_analysis_s"] = time.perf_counter() - t0
+    sensor = images_sensor(session, plan)
+    code = sensor_code_of(sensor) if sensor_code_of else sensor_by_name(sensor).code
     t0 = time.perf_counter()
-    mags = bc.magnifications(spots, plan)
-    xy = bc.block_positions(spots, plan, mags, apparatus_cmm, nominal_centre_xy_mm=np.mean(
+    mags = bc.magnifications(usable, plan)
+    xy = bc.block_positions(usable, plan, mags, apparatus_cmm, nominal_centre_xy_mm=np.mean(
         nominal_xy_mm, axis=0)) if true_xy_mm is None else np.asarray(true_xy_mm, float)
-    meas = Measurements(data_spots(spots, plan, apparatus_cmm.source_ids))
+    meas = Measurements(data_spots(usable, plan, apparatus_cmm.source_ids))
     measured_track, rho, rho_sigma = None, rotation_bias_mrad, 0.0
     if rotation_bias_mrad is None:
-        measured_track, rho, rho_sigma = rotation_bias(spots, plan, apparatus_cmm, xy, meas)
+        measured_track, rho, rho_sigma = rotation_bias(usable, plan, apparatus_cmm, xy, meas,
+                                                       code)
     apparatus = with_sources(apparatus_cmm, xy, rho)
     timings["block_calibration_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    fits = {m: run_method(m, apparatus, meas) for m in METHODS}
     spec = replace(spec if spec is not None else ApparatusSpec(), rotation_mrad=rho_sigma)
-    for f in fits.values():  # without an rng, each method draws the same apparatus
-        add_apparatus_sigma(f, apparatus, meas, spec, rho_sigma,
-                            rng if rng is not None else np.random.default_rng(0))
+    fits, refused = fit_all(apparatus, meas, code, spec, rho_sigma, rng)
     timings["fits_s"] = time.perf_counter() - t0
     return Calibration(plan, spots, taken, mags, xy, float(rho), float(rho_sigma),
-                       measured_track, apparatus, meas, fits)
+                       measured_track, apparatus, meas, fits, excluded_spots=excluded,
+                       refused=refused, threshold=threshold)

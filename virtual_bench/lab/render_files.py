@@ -54,7 +54,9 @@ def render_to_folder(bench: Bench, *, orientation_deg: int, range_name: str,
              "range": range_name, "seed": seed, "spp": spp, "tracer": tracer,
              "camera": camera.describe(),
              "ideal_camera": ideal.constants_json() if ideal else None,
-             "ideal_camera_string": ideal.to_string(with_distortion=True) if ideal else None,
+             # 11 fields with Dx Dy: this lab's form (bcam-lab image/bearing read it), not a
+             # camera string for the field's software, which would drop D
+             "ideal_camera_lab_string": ideal.to_string(with_distortion=True) if ideal else None,
              "ideal_camera_note": None if ideal else why,
              "entrance_pupil_mount_mm": pupil.tolist(),
              "light_centroid_offset_block_mm": light.tolist(), "sources": {}}

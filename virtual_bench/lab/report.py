@@ -72,11 +72,33 @@ def _block_lines(run: CalibrationRun) -> list:
 def _note_tables(run: CalibrationRun) -> list:
     fits = run.calibration.fits
     out = []
-    for title, table in (("The global fit per orientation (the note's Table 3)",
-                          result_table(fits["global"])),
-                         ("Analytic minus global (the note's Table 6)",
-                          compare_table(fits["analytic"], fits["global"]))):
+    tables = []
+    if "global" in fits:
+        tables.append(("The global fit per orientation (the note's Table 3)",
+                       result_table(fits["global"])))
+    if "analytic" in fits and "global" in fits:
+        tables.append(("Analytic minus global (the note's Table 6)",
+                       compare_table(fits["analytic"], fits["global"])))
+    for title, table in tables:
         out += [f"## {title}", "", "```", table, "```", ""]
+    return out
+
+
+def _left_out_lines(run: CalibrationRun) -> list:
+    """The spots left out of every fit, the methods refused, and the field's camera."""
+    cal = run.calibration
+    out = ["## Spots left out, methods refused, the field's camera string", "",
+           f"Analysis threshold: `{cal.threshold}`. Spots left out of every fit (they touch "
+           "the driver's analysis bounds, so their centroids are biased): "
+           + (", ".join(f"{k} ({v})" for k, v in cal.excluded_spots.items()) or "none") + ".",
+           ""]
+    out += [f"- {m}: refused: {why}" for m, why in cal.refused.items()]
+    if "field" in cal.fits:
+        f = cal.fits["field"]
+        out += ["", "The camera string for the field's software is the seven-constant fit "
+                "(`field`: D fixed at 0, the field's model) of the same data, rms residual "
+                f"{f.rms_residual_um:.3f} um: `{f.camera.with_(id=run.device_id).to_string()}`. "
+                "The nine-constant results have no camera string: the field drops D.", ""]
     return out
 
 
@@ -146,7 +168,7 @@ def write_report(session_dir: str, job: Job) -> str:
              "truth is the entrance pupil, found from the geometry (the other constants of a "
              "real lens have no exact value). Sigma: each solver's stated uncertainty.", "",
              constants_table(run), ""]
-    lines += _block_lines(run) + _note_tables(run)
+    lines += _left_out_lines(run) + _block_lines(run) + _note_tables(run)
     lines += _freiburg_lines(run) + _budget_lines(job) + _repeat_lines(job)
     lines += ["## Time per stage (s)", "", "| stage | s |", "|---|---|"]
     lines += [f"| {k} | {v:.1f} |" for k, v in job.timings_s.items()]

@@ -24,6 +24,7 @@ from solvers.result import FitResult
 from .accuracy import AccuracyTest
 from .block_calibration import Magnifications
 from .fit import result_json
+from .measure import data_spots
 from .plan import Shot
 
 CALIBRATION_FILE, CONSTANTS_FILE, JOB_FILE = "calibration.json", "constants.json", "job.json"
@@ -37,9 +38,13 @@ class ResultsError(ValueError):
 class Calibration:
     """The procedure's arrows for one camera, from the plan to the fits.
 
-    spots: {shot name: (x_um, y_um)} of every shot; block_xy_mm: (4, 2) the sources as the
-    block calibration placed them (or the truth where that step was off); apparatus: what
-    the fits were given (the CMM's balls, the block, the rotation bias)."""
+    spots: {shot name: (x_um, y_um)} of every shot, as measured; excluded_spots: {shot
+    name: why} of those left out of every fit (they touch the analysis bounds);
+    measurements: what the fits were given (NaN where left out); refused: {method: why}
+    of the methods that could not fit; block_xy_mm: (4, 2) the sources as the block
+    calibration placed them (or the truth where that step was off); apparatus: what the
+    fits were given (the CMM's balls, the block, the rotation bias); threshold: the
+    analysis threshold of every spot."""
 
     plan: list[Shot]
     spots: dict[str, tuple[float, float]]
@@ -52,6 +57,14 @@ class Calibration:
     apparatus: Apparatus
     measurements: Measurements
     fits: dict[str, FitResult]
+    excluded_spots: dict[str, str] = field(default_factory=dict)
+    refused: dict[str, str] = field(default_factory=dict)
+    threshold: str = "10 #"
+
+    def raw_measurements(self) -> Measurements:
+        """The 64 numbers as measured, those left out of the fits included (what a
+        database file holds: the field's format has no missing spot)."""
+        return Measurements(data_spots(self.spots, self.plan, self.apparatus.source_ids))
 
     def to_json(self) -> dict:
         return {"plan": [s.to_json() for s in self.plan],
@@ -64,7 +77,9 @@ class Calibration:
                 "apparatus": {"numbers": self.apparatus.to_numbers().tolist(),
                               "source_ids": list(self.apparatus.source_ids)},
                 "measurements_um": self.measurements.to_numbers().tolist(),
-                "fits": {m: f.to_json() for m, f in self.fits.items()}}
+                "fits": {m: f.to_json() for m, f in self.fits.items()},
+                "excluded_spots": dict(self.excluded_spots), "refused": dict(self.refused),
+                "threshold": self.threshold}
 
     @classmethod
     def from_json(cls, d: dict) -> "Calibration":
@@ -79,8 +94,10 @@ class Calibration:
                    Magnifications.from_json(d["magnifications"]),
                    np.array(d["block_xy_mm"], float), float(d["rotation_bias_mrad"]),
                    float(d["rotation_bias_sigma_mrad"]), d["granite_track_mrad"], app,
-                   Measurements.from_numbers(d["measurements_um"]),
-                   {m: FitResult.from_json(f, where=f"fit {m}") for m, f in d["fits"].items()})
+                   Measurements.from_numbers(np.array(d["measurements_um"], float)),
+                   {m: FitResult.from_json(f, where=f"fit {m}") for m, f in d["fits"].items()},
+                   dict(d.get("excluded_spots", {})), dict(d.get("refused", {})),
+                   str(d.get("threshold", "10 #")))
 
 
 @dataclass
@@ -120,7 +137,9 @@ class CalibrationRun:
                     "block_xy_mm": np.asarray(cal.block_xy_mm).tolist(),
                     "rotation_bias_mrad": cal.rotation_bias_mrad,
                     "rotation_bias_sigma_mrad": cal.rotation_bias_sigma_mrad,
-                    "images_taken": cal.taken, "methods": self.methods_json()})
+                    "images_taken": cal.taken, "threshold": cal.threshold,
+                    "excluded_spots": cal.excluded_spots, "refused_methods": cal.refused,
+                    "methods": self.methods_json()})
         if self.freiburg is not None:
             out["freiburg"] = {k: v.to_json() for k, v in self.freiburg.items()}
         if self.timings_s:

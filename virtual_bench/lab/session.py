@@ -1,7 +1,8 @@
 """A calibration session directory: every image kept as it is taken, resumable.
 
-Order of calls: `Session.open(out_dir, header, resume=...)` (creates it, or checks that a
-resumed session was started with the same header: bench, seed, camera); then for each
+Order of calls: `Session.open(out_dir, header, resume=...)` (creates it with its start
+time, or checks that a resumed session was started with the same header: bench, seed,
+camera); then for each
 planned image `session.done(name)` says whether it was taken, `session.record(name,
 image, spot)` writes it (image files first, then the sidecar JSON with its spot, each
 atomically: a sidecar on disk means its image is complete) and `session.load(name)`
@@ -13,6 +14,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import time
 
 import numpy as np
 
@@ -75,9 +77,19 @@ class Session:
                                        f"{key}; resume it with the same settings")
         else:
             os.makedirs(s.images, exist_ok=True)
+            header = {**header, "started_unix_s": int(time.time())}
             write_text_atomic(path, json.dumps(header, indent=1) + "\n")
         os.makedirs(s.images, exist_ok=True)
         return s
+
+    def started_unix_s(self) -> int:
+        """When the session was started (UNIX seconds, from its header): the time its
+        database entries carry, the same after a resume."""
+        try:
+            with open(os.path.join(self.root, HEADER)) as f:
+                return int(json.load(f)["started_unix_s"])
+        except (OSError, ValueError, KeyError, TypeError):
+            return int(time.time())  # a session of an older lab: now
 
     def _paths(self, name: str) -> tuple[str, str, str]:
         b = os.path.join(self.images, name)

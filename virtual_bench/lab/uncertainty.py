@@ -20,13 +20,14 @@ from .fit import run_method
 
 
 def apparatus_sigma(method: str, apparatus: Apparatus, measurements: Measurements,
-                    spec: ApparatusSpec, *, rng: np.random.Generator, n: int = 16) -> np.ndarray:
+                    spec: ApparatusSpec, *, rng: np.random.Generator, n: int = 16,
+                    sensor_code: int = 1) -> np.ndarray:
     """Std (9,) of method's constants over n apparatus draws about `apparatus`."""
     if spec.is_zero():
         return np.zeros(9)
     kw = {"uncertainty": "scatter"} if method == "analytic" else {}
-    out = [run_method(method, draw_apparatus(apparatus, spec, rng), measurements, **kw
-                      ).constants() for _ in range(n)]
+    out = [run_method(method, draw_apparatus(apparatus, spec, rng), measurements,
+                      sensor_code=sensor_code, **kw).constants() for _ in range(n)]
     return np.std(out, axis=0, ddof=1)
 
 
@@ -35,7 +36,8 @@ def add_apparatus_sigma(fit: FitResult, apparatus: Apparatus, measurements: Meas
                         rng: np.random.Generator) -> None:
     """Fold what the apparatus's specs leave open into fit.sigma (and its covariance); the
     parts are kept in fit.diagnostics (sigma_fit, sigma_apparatus)."""
-    s_app = apparatus_sigma(fit.method, apparatus, measurements, spec, rng=rng)
+    s_app = apparatus_sigma(fit.method, apparatus, measurements, spec, rng=rng,
+                            sensor_code=fit.camera.sensor_code)
     fit.diagnostics["sigma_fit"] = fit.sigma.tolist()
     fit.diagnostics["sigma_apparatus"] = s_app.tolist()
     fit.diagnostics["rotation_bias_sigma_mrad"] = rotation_sigma_mrad

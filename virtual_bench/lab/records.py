@@ -1,0 +1,116 @@
+"""What a calibration's database entries say about the camera and who calibrated it.
+
+Order of calls: the CLI builds a `DeviceRecord` from `--device-id`, `--operator`,
+`--calibration-type`, `--sensor-code` and `--append-to` and calls `record.check()` before
+anything is taken; once the camera's sensor is known, `record.resolve(sensor_name,
+default_id=..., default_operator=...)` gives the `Resolved` values (the sensor code every
+fit uses, the type written); `database_text(...)` formats the calibration's two entries
+and `write_database(...)` writes calibration.txt and appends to `--append-to`.
+
+The rules: the calibration type names the camera (`core.calibration_types`): its sensor
+and facing follow from it; an explicit sensor code must agree with a known type, and the
+camera's images must be of the type's sensor. With neither, the camera's own sensor,
+front-facing, and the lab's default type for it. Times are UNIX seconds (the session's
+start, so a resumed session writes the same entries); provenance is a comment.
+"""
+from __future__ import annotations
+
+import getpass
+import os
+import re
+from dataclasses import dataclass
+
+from virtual_bench.core.atomic import write_text_atomic
+from virtual_bench.core.calibration_types import (camera_type, check_calibration_type,
+                                                   default_calibration_type,
+                                                   resolve_sensor_code)
+from virtual_bench.core.database import append_entries, calibration_text, check_word
+from virtual_bench.core.sensors import sensor_by_name, sensor_for_code
+
+
+@dataclass(frozen=True)
+class Resolved:
+    """The values the entries are written with and the fits use."""
+
+    device_id: str
+    operator_name: str
+    calibration_type: str
+    sensor_code: int
+    warnings: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True)
+class DeviceRecord:
+    """The user's say on the database entries (None: the default)."""
+
+    device_id: str | None = None
+    operator_name: str | None = None
+    calibration_type: str | None = None
+    sensor_code: int | None = None
+    append_to: str | None = None
+
+    def check(self) -> "DeviceRecord":
+        """ValueError naming the option for a value the field's files cannot hold or a
+        type that contradicts the sensor code; nothing else is checked here."""
+        for value, option in ((self.device_id, "--device-id"), (self.operator_name, "--operator"),
+                              (self.calibration_type, "--calibration-type")):
+            if value is not None:
+                check_word(value, option)
+        if self.calibration_type is not None:
+            resolve_sensor_code(self.calibration_type, self.sensor_code,
+                                where="--calibration-type")
+        elif self.sensor_code is not None:
+            sensor_for_code(self.sensor_code)
+        if self.append_to is not None and os.path.isdir(self.append_to):
+            raise ValueError(f"--append-to {self.append_to}: a folder, expected a database file")
+        return self
+
+    def resolve(self, sensor_name: str, *, default_id: str, default_operator: str) -> Resolved:
+        """The entries' values for a camera whose images are of sensor_name."""
+        sensor = sensor_by_name(sensor_name)
+        warnings: list[str] = []
+        if self.calibration_type is not None:
+            ctype, explicit = self.calibration_type, self.sensor_code
+            if explicit is None and camera_type(ctype) is None:
+                explicit = sensor.code  # a type not in the table: the camera's sensor, front
+            code, warnings = resolve_sensor_code(ctype, explicit, where="--calibration-type")
+        else:
+            code = self.sensor_code if self.sensor_code is not None else sensor.code
+            ctype = default_calibration_type(code)
+        if abs(code) != sensor.code:
+            raise ValueError(f"sensor code {code:+d} is a {sensor_for_code(code).name}, but the "
+                             f"camera's images are {sensor.name} images ({sensor.columns} x "
+                             f"{sensor.rows}): they contradict")
+        check_calibration_type(ctype, code)
+        return Resolved(check_word(self.device_id or default_id, "device_id"),
+                        check_word(self.operator_name or default_operator, "operator_name"),
+                        ctype, int(code), tuple(warnings))
+
+
+def login_name() -> str:
+    """The user running the command as one word (the operator of a real calibration)."""
+    try:
+        name = getpass.getuser()
+    except (KeyError, OSError):
+        name = "operator"
+    return re.sub(r"[\s{}]+", "_", name) or "operator"
+
+
+def database_text(cal, resolved: Resolved, *, time_s: int, provenance: str) -> str:
+    """The apparatus and device entries of a `results.Calibration`, as the field writes
+    them. Spots left out of the fits are written as measured and named in the comment."""
+    excluded = getattr(cal, "excluded_spots", {}) or {}
+    data = [k for k in excluded if k.startswith("data_")]
+    note = f"{provenance}; left out of this lab's fits (touch the analysis bounds): " \
+        f"{' '.join(data)}" if data else provenance
+    return calibration_text(cal.apparatus, cal.raw_measurements(), device_id=resolved.device_id,
+                            calibration_type=resolved.calibration_type, time_s=time_s,
+                            operator_name=resolved.operator_name, provenance=note)
+
+
+def write_database(out_dir: str, text: str, append_to: str | None) -> None:
+    """calibration.txt in out_dir (atomically); with append_to, the same entries appended
+    to that database file (its other entries untouched)."""
+    write_text_atomic(os.path.join(out_dir, "calibration.txt"), text)
+    if append_to:
+        append_entries(append_to, text)
