@@ -66,9 +66,11 @@ class ReplayCamera(CameraAdapter):
                               "with sidecars, or files like o000_near_s5.daq)")
 
     def describe(self) -> dict:
+        """What it is; the sensor and pitch of its first image (from the image's size)."""
+        first = read_image(min(p for v in self.index.values() for _, p in v))
         return {"kind": "replay", "id": os.path.basename(os.path.abspath(self.folder)),
-                "folder": self.folder, "images": sum(map(len, self.index.values())), "sensor": "TC255P",
-                "pitch_um": 10.0}
+                "folder": self.folder, "images": sum(map(len, self.index.values())),
+                "sensor": first.sensor, "pitch_um": first.pitch_um}
 
     def take_image(self, *, orientation_deg: int, range_name: str, source_ids: Sequence[int],
                    stage_mm=(0.0, 0.0)):

@@ -2,24 +2,41 @@
 
 No BCAM exists here, so this small TCP server speaks the System Server's line protocol
 (execute mode) for exactly the commands `hardware.lwdaq` sends: `set` of and reads from
-`LWDAQ_config_BCAM(...)`/`LWDAQ_info_BCAM(...)`, `LWDAQ_acquire BCAM`,
-`LWDAQ_write_image_file`, reading a file back as base64 and `file delete`, inside the
-client's marker wrapper. As the real server does, it sends one line per command, sends
-nothing for an empty result, answers `ERROR: ...` for what it cannot do, and closes on a
-line holding only the close character (0x04). It is not Tcl and not LWDAQ: it must not be
-used outside tests and examples, and it binds to 127.0.0.1 only.
+`LWDAQ_config_BCAM(...)`/`LWDAQ_info_BCAM(...)`, `LWDAQ_acquire BCAM`, and the one fetch
+command (a `file tempfile` the server names, `LWDAQ_write_image_file` into it, read back
+as base64, deleted inside a `catch`), inside the client's marker wrapper. It is not Tcl and
+not LWDAQ: it must not be used outside tests and examples, and it binds to 127.0.0.1 only.
+
+It reproduces the real server on each point where a client can go wrong, so that a test
+that passes against it would pass against the real one:
+- one line per answer, nothing for an empty result, `ERROR: ...` for what it cannot do,
+  a close on a line holding only the close character (0x04); an answer or error may span
+  several lines (faults "multiline", "multiline_error"), as the real server's do;
+- the acquired image carries the driver's analysis bounds (`core.sensors`, e.g. TC255P
+  top 1, left 20, bottom 243, right 343), whatever the camera behind it gave;
+- image files are written short, trailing zero bytes dropped, as the field writes them;
+- `LWDAQ_acquire BCAM` answers the result's first word as the real server does (a replayed
+  file's name when the image came from a file, else the memory name) and the image's
+  memory name is in `LWDAQ_config_BCAM(memory_name)`; with `analysis_enable` 0 the result
+  is empty; the spot numbers are the field's analysis with the configured threshold;
+- temporary files are made in its own temporary folder under unique names and deleted
+  even when writing fails (fault "write_error");
+- a hung driver (fault "hung_driver") answers after DRIVER_TIMEOUT_S (28 s, as measured on
+  a real server; `server.driver_timeout_s` shortens it for tests) with an `ERROR:` line;
+  the words of its error messages are the stand-in's own, not LWDAQ's.
 
 Order of calls: `StandInServer(camera)` (any CameraAdapter: the simulated camera or a
 replay folder) -> `server.start()` -> `server.port`; the pose (orientation, range, stage)
 is set by `StandInPositioner(server)` in-process or `StandInNetworkPositioner` over a
 connection (a stand-in-only command), as an operator would move the real camera;
-`server.fault = "close" | "silent" | "garbage" | "error"` makes the next answer fail;
-`server.stop()`.
+`server.fault = "close" | "silent" | "garbage" | "error" | "multiline" | "multiline_error"
+| "hung_driver" | "write_error"` makes the next answer fail; `server.stop()`.
 """
 from __future__ import annotations
 
 import argparse
 import base64
+import dataclasses
 import os
 import re
 import socketserver
@@ -28,21 +45,31 @@ import threading
 import time
 
 from virtual_bench.core.images import daq_bytes
+from virtual_bench.core.sensors import sensor_for_size
 from virtual_bench.core.spots import find_spots
 
 from .adapter import Positioner
 from .lwdaq import SystemServerClient
 from .replay import ReplayCamera
 
-MARK = re.compile(r"^set bcamlab_r \[(?P<cmd>.*)\]; append bcamlab_r \{ (?P<m><bcam-lab>)\}$")
+#: The real server's driver timeout, about 28 s as measured.
+DRIVER_TIMEOUT_S = 28.0
+MARK = re.compile(r"^set bcamlab_r \[(?P<cmd>.*)\]; append bcamlab_r \{ (?P<m><bcam-lab>)\}$",
+                  re.S)
 SET = re.compile(r"^set (LWDAQ_(?:config|info)_BCAM)\((\w+)\) \{([^{}]*)\}$")
 GET = re.compile(r"^set (LWDAQ_(?:config|info)_BCAM)\((\w+)\)$")
-WRITE = re.compile(r"^LWDAQ_write_image_file \{([\w.]+)\} \{([\w./-]+)\}$")
-FETCH = re.compile(r"^set bcamlab_f \[open \{([\w./-]+)\} rb\]; set bcamlab_d \[binary encode "
-                   r"base64 \[read \$bcamlab_f\]\]; close \$bcamlab_f; set bcamlab_d$")
-DELETE = re.compile(r"^file delete \{([\w./-]+)\}$")
+_T = r"bcamlab_[0-9a-f]{8}"
+FETCH = re.compile(
+    rf"^close \[file tempfile (?P<t>{_T})_p bcamlab\.daq\]; "
+    r"set (?P=t)_e \[catch \{LWDAQ_write_image_file \{(?P<name>\w+)\} \$(?P=t)_p; "
+    r"set (?P=t)_f \[open \$(?P=t)_p rb\]; "
+    r"set (?P=t)_d \[binary encode base64 \[read \$(?P=t)_f\]\]; close \$(?P=t)_f\} (?P=t)_m\]; "
+    r"file delete -- \$(?P=t)_p; if \{\$(?P=t)_e\} \{error \$(?P=t)_m\}; "
+    r"lindex \[list \$(?P=t)_d \[unset (?P=t)_d (?P=t)_e (?P=t)_m (?P=t)_p\]\] 0$")
 # stand-in only (no LWDAQ command): where the "operator" has put the camera and block
 POSE = re.compile(r"^bcamlab_standin_pose (0|90|180|270) (near|far) (-?[\d.]+) (-?[\d.]+)$")
+FAULTS = ("close", "silent", "garbage", "error", "multiline", "multiline_error", "hung_driver",
+          "write_error")
 
 
 class StandInServer:
@@ -51,15 +78,20 @@ class StandInServer:
     def __init__(self, camera, *, elements=None, port: int = 0):
         self.camera = camera
         self.elements = elements or {1: 5, 2: 6, 3: 7, 4: 8}
-        self.config = {"image_source": "daq"}
-        self.info = {"daq_image_width": "344", "daq_image_height": "244",
-                     "analysis_pixel_size_um": "10"}
+        self.config = {"image_source": "daq", "analysis_enable": "1"}
+        self.info = {"daq_image_width": "344", "daq_image_height": "244"}
         self.images: dict[str, object] = {}
         self.pose = {"orientation_deg": 0, "range_name": "near", "stage_mm": (0.0, 0.0)}
         self.fault: str | None = None
+        self.driver_timeout_s = DRIVER_TIMEOUT_S
         self.commands: list[str] = []
         self.folder = tempfile.mkdtemp(prefix="bcam-standin-")
         self._n = 0
+        self._tcp = self._make_tcp(port)
+        self.port = self._tcp.server_address[1]
+        self._thread = threading.Thread(target=self._tcp.serve_forever, daemon=True)
+
+    def _make_tcp(self, port: int):
         server = self
 
         class Handler(socketserver.StreamRequestHandler):
@@ -79,9 +111,7 @@ class StandInServer:
             daemon_threads = True  # a client that never closes does not hold stop()
             block_on_close = False
 
-        self._tcp = TCP(("127.0.0.1", port), Handler)
-        self.port = self._tcp.server_address[1]
-        self._thread = threading.Thread(target=self._tcp.serve_forever, daemon=True)
+        return TCP(("127.0.0.1", port), Handler)
 
     def start(self) -> "StandInServer":
         self._thread.start()
@@ -92,25 +122,31 @@ class StandInServer:
         self._tcp.server_close()
 
     def answer(self, line: str) -> str | None:
-        """The line the real server would send for one received line (None: no line)."""
+        """The line(s) the real server would send for one received line (None: none)."""
         self.commands.append(line)
         fault, self.fault = self.fault, None
+        if fault is not None and fault not in FAULTS:
+            raise ValueError(f"fault {fault!r}: expected one of {', '.join(FAULTS)}")
         if fault == "silent":
             return None
         if fault == "close":
             return "__close__"
         if fault == "garbage":
             return "\x00\x7f<<garbage>>"
+        if fault == "multiline_error":
+            return "ERROR: the stand-in's error\n    while executing its first line"
         m = MARK.match(line)
         if fault == "error" or not m:
             return "ERROR: invalid command name \"" + line.split(" ")[0][:40] + "\""
         try:
-            result = self._run(m.group("cmd"))
+            result = self._run(m.group("cmd"), fault)
         except Exception as e:  # the real server reports a Tcl error the same way
             return f"ERROR: {e}"
+        if fault == "multiline":
+            result = f"{result}\nthe stand-in's second line of this answer"
         return (result + " " + m.group("m")) if result is not None else None
 
-    def _run(self, cmd: str) -> str:
+    def _run(self, cmd: str, fault: str | None) -> str:
         if (m := SET.match(cmd)):
             table = self.config if m.group(1).endswith("config_BCAM") else self.info
             table[m.group(2)] = m.group(3)
@@ -125,37 +161,52 @@ class StandInServer:
                          "stage_mm": (float(m.group(3)), float(m.group(4)))}
             return "pose"
         if cmd == "LWDAQ_acquire BCAM":
-            return self._acquire()
-        if (m := WRITE.match(cmd)):
-            if m.group(1) not in self.images:
-                raise KeyError(f"image \"{m.group(1)}\" does not exist")
-            path = self._local(m.group(2))
-            with open(path, "wb") as f:
-                f.write(daq_bytes(self.images[m.group(1)]))
-            return ""
+            return self._acquire(hung=fault == "hung_driver")
         if (m := FETCH.match(cmd)):
-            with open(self._local(m.group(1)), "rb") as f:
-                return base64.b64encode(f.read()).decode("ascii")
-        if (m := DELETE.match(cmd)):
-            os.remove(self._local(m.group(1)))
-            return ""
+            return self._fetch(m.group("name"), fail=fault == "write_error")
         raise ValueError(f"invalid command name \"{cmd.split(' ')[0][:40]}\"")
 
-    def _local(self, remote: str) -> str:
-        """Remote paths land in the stand-in's own temporary folder, by base name."""
-        return os.path.join(self.folder, os.path.basename(remote))
+    def _fetch(self, name: str, *, fail: bool) -> str:
+        """file tempfile, LWDAQ_write_image_file (short), read back, delete: always."""
+        fd, path = tempfile.mkstemp(prefix="bcamlab", suffix=".daq", dir=self.folder)
+        os.close(fd)
+        try:
+            if name not in self.images:
+                raise KeyError(f"image \"{name}\" does not exist")
+            if fail:
+                raise OSError(f"error writing \"{path}\": no space left on device")
+            with open(path, "wb") as f:
+                f.write(daq_bytes(self.images[name], short=True))
+            with open(path, "rb") as f:
+                return base64.b64encode(f.read()).decode("ascii")
+        finally:
+            os.remove(path)
 
-    def _acquire(self) -> str:
+    def _acquire(self, *, hung: bool) -> str:
+        if hung:
+            time.sleep(self.driver_timeout_s)
+            raise TimeoutError(f"timeout waiting for the driver at "
+                               f"{self.config.get('daq_ip_addr', '?')} (stand-in)")
         els = [int(e) for e in self.config.get("daq_source_device_element", "").split()]
         ids = [self.elements[e] for e in els]
         img = self.camera.take_image(source_ids=ids, **self.pose)
+        sensor = sensor_for_size(img.pixels.shape[1], img.pixels.shape[0])
+        if sensor is not None:  # a real acquisition analyses the driver's bounds
+            img = dataclasses.replace(img, bounds=sensor.driver_bounds)
+            self.info.update(daq_image_width=str(sensor.columns),
+                             daq_image_height=str(sensor.rows))
         self._n += 1
         name = f"lwdaq_image_{self._n}"
         self.images[name] = img
+        self.config["memory_name"] = name
+        if self.config.get("analysis_enable") == "0":
+            return ""
         a = find_spots(img, self.config.get("analysis_threshold", "10 #"),
                        num_spots=int(self.config.get("analysis_num_spots", "1")))
         nums = " ".join("%.2f %.2f %d %d %.3f %d" % tuple(s.field_values()) for s in a.spots)
-        return f"{name} {nums}".strip()
+        replayed = img.metadata.get("replayed_from")
+        first = os.path.basename(replayed) if replayed else name
+        return f"{first} {nums}".strip()
 
 
 class StandInPositioner(Positioner):

@@ -13,7 +13,7 @@ import re
 PATTERNS = {
     "int": r"-?\d{1,9}",
     "float": r"-?\d{1,9}(\.\d{1,9})?([eE][-+]?\d{1,3})?",
-    "ip": r"\d{1,3}(\.\d{1,3}){3}",
+    "ip": r"\d{1,3}(\.\d{1,3}){3}(:\d{1,5})?",  # IPv4, optionally :port
     "name": r"[A-Za-z_][A-Za-z0-9_]{0,63}",
     "ints": r"-?\d{1,9}( -?\d{1,9}){0,31}",  # a space-separated list of integers
     "path": r"[A-Za-z0-9_./-]{1,200}",
@@ -34,8 +34,12 @@ def tcl_word(value, kind: str, field: str) -> str:
     if not re.fullmatch(PATTERNS[kind], text):
         raise ConfigValueError(f"{field} = {text!r}: expected {kind} (pattern "
                                f"{PATTERNS[kind]}); refused, nothing was sent")
-    if kind == "ip" and not all(0 <= int(p) <= 255 for p in text.split(".")):
-        raise ConfigValueError(f"{field} = {text!r}: not an IPv4 address")
+    if kind == "ip":
+        addr, _, port = text.partition(":")
+        if not all(0 <= int(p) <= 255 for p in addr.split(".")) or \
+                (port and not 1 <= int(port) <= 65535):
+            raise ConfigValueError(f"{field} = {text!r}: not an IPv4 address (with an "
+                                   "optional :port, 1-65535)")
     if kind == "path" and (".." in text.split("/")):
         raise ConfigValueError(f"{field} = {text!r}: '..' is not allowed in a path")
     return "{" + text + "}"

@@ -7,7 +7,11 @@ import numpy as np
 import pytest
 
 from conftest import ideal_bench
-from hardware.lwdaq import LWDAQCamera, LWDAQError, SystemServerClient
+from hardware.lwdaq import DEFAULT_ANSWER_TIMEOUT_S, LWDAQCamera, LWDAQError, SystemServerClient
+from hardware.standin_server import DRIVER_TIMEOUT_S
+from model_camera import ModelCamera
+from virtual_bench.core.images import write_daq
+from virtual_bench.core.note_bench import note_apparatus, note_cameras
 from hardware.positioner import ManualPositioner, OperatorAbort
 from hardware.tcl import ConfigValueError, tcl_word
 from virtual_bench.lab.acquire import acquire
@@ -27,22 +31,48 @@ def server(mitsuba_variant):
     s.stop()
 
 
+@pytest.fixture
+def model_server():
+    """The stand-in serving the nine-constant model's images (no renderer needed)."""
+    from hardware.standin_server import StandInServer
+    s = StandInServer(ModelCamera(note_cameras()[0], note_apparatus())).start()
+    yield s
+    s.stop()
+
+
 @pytest.mark.parametrize("value,kind", [
     ("1; exec rm -rf /", "int"), ("[exec ls]", "path"), ("$env(HOME)", "path"),
     ("a}b", "name"), ("10.0.0.1\nexec ls", "ip"), ("300.1.2.3", "ip"), ("../../etc/passwd", "path"),
     ("10 # ] ; exit", "threshold"), ("1 2 [x]", "ints"), ('"quoted"', "float"),
+    ("10.0.0.1:0", "ip"), ("10.0.0.1:70000", "ip"), ("10.0.0.1:90;x", "ip"),
 ])
 def test_hostile_values_are_refused(value, kind):
     with pytest.raises(ConfigValueError):
         tcl_word(value, kind, "field")
 
 
-def test_hostile_configuration_never_reaches_the_server(server):
+def test_driver_addresses_flash_and_threshold_are_checked(model_server):
+    assert tcl_word("127.0.0.1:90", "ip", "driver") == "{127.0.0.1:90}"  # IP:port
+    base = f"lwdaq://127.0.0.1:{model_server.port}?driver=127.0.0.1:90"
+    assert LWDAQCamera.from_url(base).config["daq_ip_addr"] == "{127.0.0.1:90}"
+    for bad, needle in (("&flash=-0.001", "expected 0 to 1 s"), ("&flash=2", "expected 0 to 1 s"),
+                        ("&threshold=10%20%23%205%20%3E%202%20e", "not a token"),
+                        ("&threshold=10%20%3F", "expected the field's"),
+                        ("&sensor=KAF", "unknown sensor"), ("&id=a%20b", "device id")):
+        with pytest.raises(ConfigValueError, match=needle):
+            LWDAQCamera.from_url(base + bad)
+    cam = LWDAQCamera.from_url(base + "&threshold=10%20%23%205%20%3E%202.0")  # the field's
+    assert cam.describe()["threshold"] == "10 # 5 > 2.0"
+    assert model_server.commands == []
+    assert DEFAULT_ANSWER_TIMEOUT_S > DRIVER_TIMEOUT_S  # the server's reason arrives first
+
+
+def test_hostile_configuration_never_reaches_the_server(model_server):
     for bad in ("?driver=1.2.3.4;exec", "?flash=[exec%20ls]", "?threshold=10%20%23%5D",
                 "?elements=5:1;exec", "?bogus=1"):
         with pytest.raises(ConfigValueError):
-            LWDAQCamera.from_url(f"lwdaq://127.0.0.1:{server.port}" + bad)
-    assert server.commands == []
+            LWDAQCamera.from_url(f"lwdaq://127.0.0.1:{model_server.port}" + bad)
+    assert model_server.commands == []
     assert tcl_word("10 #", "threshold", "t") == "{10 #}"
 
 
@@ -54,12 +84,69 @@ def test_acquire_through_the_server_gives_the_simulated_image(server):
     direct = SimulatedCamera(ideal_bench(), seed=3, spp=1, source="uniform").take_image(
         orientation_deg=90, range_name="far", source_ids=[6])
     assert np.array_equal(img.pixels[1:], direct.pixels[1:]) and img.bounds == direct.bounds
+    assert img.bounds == (1, 20, 243, 343) and img.sensor == "TC255P"
     assert len(img.metadata["lwdaq_spots"]) == 6
+    assert img.metadata["lwdaq_spot_check"]["difference_um"] < 0.01  # 2 decimals sent
     assert any("daq_source_device_element) {2}" in c for c in server.commands)
+    assert any("analysis_enable) {1}" in c for c in server.commands)
     assert os.listdir(server.folder) == []  # the remote file was deleted
 
 
-def test_faults_each_get_a_clear_error(server, tmp_path):
+def test_the_urls_threshold_reaches_the_server_and_the_labs_analysis(model_server, tmp_path):
+    from hardware.standin_server import StandInPositioner
+    cam = LWDAQCamera.from_url(URL.format(port=model_server.port) + "&threshold=20%20%24")
+    s = Session.open(str(tmp_path / "s"), {"seed": 1}, resume=False)
+    plan = acquisition_plan()[:2]
+    acquire(cam, s, plan, positioner=StandInPositioner(model_server),
+            threshold=cam.describe()["threshold"])
+    assert model_server.config["analysis_threshold"] == "20 $"
+    _, meta = s.load(plan[0].name)
+    assert meta["spot"]["threshold_text"] == "20 $"
+    assert meta["lwdaq_spot_check"]["threshold"] == "20 $"
+    assert meta["spot"]["threshold"] == meta["lwdaq_spots"][5]  # the same integer threshold
+
+
+def test_a_server_spot_unlike_the_labs_is_reported(model_server, monkeypatch):
+    import hardware.standin_server as sis
+    real = sis.find_spots
+
+    def shifted(img, threshold, **kw):
+        a = real(img, threshold, **kw)
+        a.spots[0].x_um += 0.2  # a server whose analysis differs
+        return a
+    monkeypatch.setattr(sis, "find_spots", shifted)
+    img = LWDAQCamera.from_url(URL.format(port=model_server.port)).take_image(
+        orientation_deg=0, range_name="near", source_ids=[5])
+    assert abs(img.metadata["lwdaq_spot_check"]["difference_um"] - 0.2) < 0.01
+    assert "differ by more than 0.05 um" in img.metadata["warnings"][0]
+
+
+def test_the_image_name_is_the_memory_name_and_analysis_is_enabled(tmp_path):
+    """A server replaying files answers with the file's name first; the client takes the
+    memory name. A server with analysis disabled gets it enabled by the client."""
+    from hardware.replay import ReplayCamera
+    from hardware.standin_server import StandInServer
+    img = ModelCamera(note_cameras()[0], note_apparatus()).take_image(
+        orientation_deg=0, range_name="near", source_ids=[5])
+    write_daq(img, tmp_path / "o000_near_s5.daq")
+    srv = StandInServer(ReplayCamera(str(tmp_path))).start()
+    try:
+        srv.config["analysis_enable"] = "0"
+        cam = LWDAQCamera.from_url(URL.format(port=srv.port))
+        got = cam.take_image(orientation_deg=0, range_name="near", source_ids=[5])
+        assert got.metadata["lwdaq_image"] == "lwdaq_image_1"
+        assert np.array_equal(got.pixels[1:], img.pixels[1:])
+        answer = cam.client.command("LWDAQ_acquire BCAM", step="acquire", retry=False)
+        assert answer.split()[0] == "o000_near_s5.daq"  # the real server's first word
+        srv.config["analysis_enable"] = "0"
+        with pytest.raises(LWDAQError, match="analysis disabled"):
+            cam._acquire()
+    finally:
+        srv.stop()
+
+
+def test_faults_each_get_a_clear_error(model_server):
+    server = model_server
     closed = socket.socket()
     closed.bind(("127.0.0.1", 0))
     port = closed.getsockname()[1]
@@ -93,8 +180,42 @@ def test_faults_each_get_a_clear_error(server, tmp_path):
         sis.daq_bytes = real
 
 
-def test_session_through_faults_resumes_with_nothing_lost(server, tmp_path):
+def test_no_answer_falls_behind_after_a_multi_line_answer(model_server):
+    c = LWDAQCamera.from_url(URL.format(port=model_server.port)).client
+    set_a = "set LWDAQ_config_BCAM(analysis_num_spots) {1}"
+    model_server.fault = "multiline"
+    assert c.command(set_a, step="s") == "1\nthe stand-in's second line of this answer"
+    assert c.command("set LWDAQ_config_BCAM(daq_flash_seconds) {0.02}", step="s") == "0.02"
+    model_server.fault = "multiline_error"
+    with pytest.raises(LWDAQError, match="the stand-in's error"):
+        c.command(set_a, step="s")
+    # the rest of the error was dropped with its connection: the next answer is its own
+    assert c.command("set LWDAQ_config_BCAM(daq_flash_seconds) {0.03}", step="s") == "0.03"
+
+
+def test_a_hung_driver_gives_the_servers_reason(model_server):
+    model_server.driver_timeout_s = 0.5  # the real one's 28 s, shortened; the client waits longer
+    cam = LWDAQCamera.from_url(URL.format(port=model_server.port).replace("timeout=5", "timeout=3"))
+    model_server.fault = "hung_driver"
+    with pytest.raises(LWDAQError, match="the server says ERROR: .*timeout waiting for the driver"):
+        cam.client.command("LWDAQ_acquire BCAM", step="acquire", retry=False)
+
+
+def test_the_remote_file_is_unique_and_removed_even_after_an_error(model_server):
+    a = LWDAQCamera.from_url(URL.format(port=model_server.port))
+    b = LWDAQCamera.from_url(URL.format(port=model_server.port))
+    assert a.token != b.token and "file tempfile" in a.fetch_script("x")
+    a.take_image(orientation_deg=0, range_name="near", source_ids=[5])
+    model_server.fault = "write_error"
+    with pytest.raises(LWDAQError, match="fetch the image file: the server says ERROR: .*no space"):
+        a._fetch("lwdaq_image_1")
+    assert os.listdir(model_server.folder) == []
+    assert a.take_image(orientation_deg=0, range_name="near", source_ids=[6]).sensor == "TC255P"
+
+
+def test_session_through_faults_resumes_with_nothing_lost(model_server, tmp_path):
     from hardware.standin_server import StandInPositioner
+    server = model_server
     cam = LWDAQCamera.from_url(URL.format(port=server.port))
     plan = acquisition_plan()[:6]
     s = Session.open(str(tmp_path / "s"), {"seed": 3}, resume=False)
@@ -105,8 +226,7 @@ def test_session_through_faults_resumes_with_nothing_lost(server, tmp_path):
         if len(calls) == 3:
             server.fault = "error"  # the 4th image's first command fails
     with pytest.raises(LWDAQError):
-        acquire(cam, s, plan, positioner=StandInPositioner(server),
-                          progress=fail_at_four)
+        acquire(cam, s, plan, positioner=StandInPositioner(server), progress=fail_at_four)
     done = [p.name for p in plan if s.done(p.name)]
     assert done == [p.name for p in plan[:3]]
     stamps = {n: os.stat(os.path.join(s.images, n + ".json")).st_mtime_ns for n in done}

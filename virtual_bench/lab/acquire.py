@@ -3,7 +3,9 @@
 Order of calls: `acquire(camera, session, plan, positioner=...)` takes every shot of the
 plan (`lab.plan`) that the session (`lab.session`) lacks, asks the positioner for each new
 pose first, and records each image with its spot (`lab.measure.spot_of`) before the next
-is taken. The camera is any `hardware.adapter.CameraAdapter`, reaching here as an object.
+is taken (with the camera's own warnings about it, e.g. a System Server whose spot differs
+from the lab's). The camera is any `hardware.adapter.CameraAdapter`, reaching here as an
+object.
 It analyses nothing beyond the one spot it records with each image.
 """
 from __future__ import annotations
@@ -35,7 +37,9 @@ def acquire(camera, session: Session, plan: list[Shot], *, positioner=None,
                                     range_name=shot.range_name, source_ids=[shot.source_id],
                                     stage_mm=shot.stage_mm)
             img.metadata["shot"] = {**shot.to_json(), "index": index}
-            session.record(shot.name, img, spot_of(img, threshold=threshold))
+            spot = spot_of(img, threshold=threshold)
+            spot["warnings"] = spot["warnings"] + list(img.metadata.get("warnings", []))
+            session.record(shot.name, img, spot)
             taken += 1
         if progress:
             progress(shot)

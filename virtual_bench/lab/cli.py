@@ -249,7 +249,7 @@ def cmd_acquire(a) -> int:
     from hardware.replay import ReplayError
     from virtual_bench.core.bench import default_bench
 
-    from .measure import spot_of
+    from .measure import THRESHOLD, spot_of
     from .session import write_image_files
     camera, kind, positioner = _open(a, default_bench())
     try:
@@ -266,7 +266,9 @@ def cmd_acquire(a) -> int:
     except (LWDAQError, ReplayError, ValueError) as e:
         raise UsageError(str(e)) from None
     stem = f"acquired_o{a.orientation:03d}_{a.range}_s{'-'.join(map(str, ids))}"
-    s = spot_of(img)
+    s = spot_of(img, threshold=camera.describe().get("threshold", THRESHOLD))
+    s["warnings"] += img.metadata.get("warnings", [])
+    _warn(s["warnings"])
     write_image_files(img, a.out, stem, spot=s)
     print(f"{stem}: spot {s['x_um']} {s['y_um']}" if s["x_um"] is not None else f"{stem}: no spot")
     return 0

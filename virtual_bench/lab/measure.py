@@ -5,6 +5,7 @@ the field's analysis (`core.spots`; the camera's threshold, default `THRESHOLD`)
 `measure(session, plan)` reads every image of the plan back from the session and
 measures it again -> ({shot name: (x_um, y_um)}, {shot name: why it is left out});
 `for_fits(spots, excluded)` gives the spots the fits use (NaN where left out);
+`camera_warnings(session, plan)` what the camera said about its images;
 `data_spots(spots, plan, source_ids)` picks the data step's 64 numbers out of them.
 A spot that touches the analysis bounds is measured (and kept as measured) but left out
 of every fit: its centroid is biased. It fits nothing.
@@ -62,6 +63,17 @@ def measure(session: Session, plan: list[Shot], *, threshold: str = THRESHOLD,
         if s["touches_bounds"]:
             excluded[shot.name] = TOUCHES
     return out, excluded
+
+
+def camera_warnings(session: Session, plan: list[Shot]) -> dict:
+    """{shot name: [warning]} of the images whose camera warned when taking them (their
+    sidecars' `warnings`, e.g. the System Server's spot differing from the lab's)."""
+    out = {}
+    for shot in plan:
+        _, meta = session.load(shot.name)
+        if meta.get("warnings"):
+            out[shot.name] = list(meta["warnings"])
+    return out
 
 
 def for_fits(spots: dict, excluded: dict) -> dict:

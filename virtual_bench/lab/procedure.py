@@ -35,7 +35,7 @@ from solvers.result import MissingSpotsError
 from . import block_calibration as bc
 from .acquire import acquire
 from .fit import ALL_METHODS, run_method
-from .measure import THRESHOLD, data_spots, for_fits, measure
+from .measure import THRESHOLD, camera_warnings, data_spots, for_fits, measure
 from .plan import acquisition_plan
 from .results import Calibration
 from .session import Session
@@ -138,4 +138,5 @@ def calibrate_with_camera(camera, session: Session, apparatus_cmm: Apparatus, *,
     timings["fits_s"] = time.perf_counter() - t0
     return Calibration(plan, spots, taken, mags, xy, float(rho), float(rho_sigma),
                        measured_track, apparatus, meas, fits, excluded_spots=excluded,
-                       refused=refused, threshold=threshold)
+                       refused=refused, threshold=threshold,
+                       camera_warnings=camera_warnings(session, plan))

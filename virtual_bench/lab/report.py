@@ -87,12 +87,13 @@ def _note_tables(run: CalibrationRun) -> list:
 def _left_out_lines(run: CalibrationRun) -> list:
     """The spots left out of every fit, the methods refused, and the field's camera."""
     cal = run.calibration
-    out = ["## Spots left out, methods refused, the field's camera string", "",
+    out = ["## Spots left out, methods refused, camera warnings, the field's camera string", "",
            f"Analysis threshold: `{cal.threshold}`. Spots left out of every fit (they touch "
            "the driver's analysis bounds, so their centroids are biased): "
            + (", ".join(f"{k} ({v})" for k, v in cal.excluded_spots.items()) or "none") + ".",
            ""]
     out += [f"- {m}: refused: {why}" for m, why in cal.refused.items()]
+    out += [f"- image {k}: {w}" for k, ws in cal.camera_warnings.items() for w in ws]
     if "field" in cal.fits:
         f = cal.fits["field"]
         out += ["", "The camera string for the field's software is the seven-constant fit "

@@ -44,7 +44,8 @@ class Calibration:
     of the methods that could not fit; block_xy_mm: (4, 2) the sources as the block
     calibration placed them (or the truth where that step was off); apparatus: what the
     fits were given (the CMM's balls, the block, the rotation bias); threshold: the
-    analysis threshold of every spot."""
+    analysis threshold of every spot; camera_warnings: {shot name: [what the camera said
+    about it]}."""
 
     plan: list[Shot]
     spots: dict[str, tuple[float, float]]
@@ -60,6 +61,7 @@ class Calibration:
     excluded_spots: dict[str, str] = field(default_factory=dict)
     refused: dict[str, str] = field(default_factory=dict)
     threshold: str = "10 #"
+    camera_warnings: dict[str, list] = field(default_factory=dict)
 
     def raw_measurements(self) -> Measurements:
         """The 64 numbers as measured, those left out of the fits included (what a
@@ -79,7 +81,7 @@ class Calibration:
                 "measurements_um": self.measurements.to_numbers().tolist(),
                 "fits": {m: f.to_json() for m, f in self.fits.items()},
                 "excluded_spots": dict(self.excluded_spots), "refused": dict(self.refused),
-                "threshold": self.threshold}
+                "threshold": self.threshold, "camera_warnings": dict(self.camera_warnings)}
 
     @classmethod
     def from_json(cls, d: dict) -> "Calibration":
@@ -97,7 +99,7 @@ class Calibration:
                    Measurements.from_numbers(np.array(d["measurements_um"], float)),
                    {m: FitResult.from_json(f, where=f"fit {m}") for m, f in d["fits"].items()},
                    dict(d.get("excluded_spots", {})), dict(d.get("refused", {})),
-                   str(d.get("threshold", "10 #")))
+                   str(d.get("threshold", "10 #")), dict(d.get("camera_warnings", {})))
 
 
 @dataclass
