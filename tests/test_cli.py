@@ -135,9 +135,15 @@ def test_image_and_bearing_agree_with_the_library(capsys, tmp_path, calfile):
     (["image", "P1 0 0 0 0 0 1 100 0", "a", "2", "3"], "X is 'a'"),
     (["bearing", "P1 0 0 0 0 0 1 100 0", "1", "nan"], "finite"),
     (["calibrate-model", "--camera-id", "99", "--out", "{out}"], "unknown camera"),
+    # checked before anything is rendered: the default bench's camera is a TC255P
+    (["calibrate", "--calibration-type", "icx424_fc", "--out", "{out}"], "contradict"),
+    (["calibrate", "--sensor-code", "2", "--out", "{out}"], "they contradict"),
+    (["calibrate", "--device-id", "a b", "--out", "{out}"], "--device-id 'a b': expected one word"),
+    (["calibrate", "--append-to", "{dir}", "--out", "{out}"], "a folder"),
 ])
 def test_bad_input_exits_2_with_one_line(capsys, tmp_path, calfile, argv, needle):
-    argv = [a.replace("{cal}", str(calfile[0])).replace("{out}", str(tmp_path / "o")) for a in argv]
+    argv = [a.replace("{cal}", str(calfile[0])).replace("{out}", str(tmp_path / "o"))
+            .replace("{dir}", str(tmp_path)) for a in argv]
     before = sorted(os.listdir(tmp_path))
     code, out, err = run(capsys, *argv)
     assert code == 2 and out == ""

@@ -164,7 +164,7 @@ def cmd_calibrate(a) -> int:
     if a.camera != "simulated":
         return _calibrate_camera(a, bench, record)
     try:  # the bench's sensor against the record's type and code, before any render
-        record.resolve(bench["camera"]["sensor"], default_id="x", default_operator="x")
+        record.type_and_code(bench["camera"]["sensor"])
     except ValueError as e:
         raise UsageError(str(e)) from None
     from tqdm import tqdm

@@ -1,8 +1,9 @@
 """What a calibration's database entries say about the camera and who calibrated it.
 
 Order of calls: the CLI builds a `DeviceRecord` from `--device-id`, `--operator`,
-`--calibration-type`, `--sensor-code` and `--append-to` and calls `record.check()` before
-anything is taken; once the camera's sensor is known, `record.resolve(sensor_name,
+`--calibration-type`, `--sensor-code` and `--append-to` and calls `record.check()` (and,
+where the sensor is known before, `record.type_and_code(sensor_name)`) before anything is
+taken; once the camera's sensor is known, `record.resolve(sensor_name,
 default_id=..., default_operator=...)` gives the `Resolved` values (the sensor code every
 fit uses, the type written); `database_text(...)` formats the calibration's two entries
 and `write_database(...)` writes calibration.txt and appends to `--append-to`.
@@ -65,8 +66,9 @@ class DeviceRecord:
             raise ValueError(f"--append-to {self.append_to}: a folder, expected a database file")
         return self
 
-    def resolve(self, sensor_name: str, *, default_id: str, default_operator: str) -> Resolved:
-        """The entries' values for a camera whose images are of sensor_name."""
+    def type_and_code(self, sensor_name: str) -> tuple[str, int, list[str]]:
+        """(calibration type, signed sensor code, warnings) for a camera whose images are
+        of sensor_name; ValueError where the type, the code and the images contradict."""
         sensor = sensor_by_name(sensor_name)
         warnings: list[str] = []
         if self.calibration_type is not None:
@@ -82,9 +84,14 @@ class DeviceRecord:
                              f"camera's images are {sensor.name} images ({sensor.columns} x "
                              f"{sensor.rows}): they contradict")
         check_calibration_type(ctype, code)
+        return ctype, int(code), warnings
+
+    def resolve(self, sensor_name: str, *, default_id: str, default_operator: str) -> Resolved:
+        """The entries' values for a camera whose images are of sensor_name."""
+        ctype, code, warnings = self.type_and_code(sensor_name)
         return Resolved(check_word(self.device_id or default_id, "device_id"),
                         check_word(self.operator_name or default_operator, "operator_name"),
-                        ctype, int(code), tuple(warnings))
+                        ctype, code, tuple(warnings))
 
 
 def login_name() -> str:
@@ -99,8 +106,7 @@ def login_name() -> str:
 def database_text(cal, resolved: Resolved, *, time_s: int, provenance: str) -> str:
     """The apparatus and device entries of a `results.Calibration`, as the field writes
     them. Spots left out of the fits are written as measured and named in the comment."""
-    excluded = getattr(cal, "excluded_spots", {}) or {}
-    data = [k for k in excluded if k.startswith("data_")]
+    data = [k for k in cal.excluded_spots if k.startswith("data_")]
     note = f"{provenance}; left out of this lab's fits (touch the analysis bounds): " \
         f"{' '.join(data)}" if data else provenance
     return calibration_text(cal.apparatus, cal.raw_measurements(), device_id=resolved.device_id,
