@@ -87,6 +87,58 @@ def test_the_calibration_type_gives_the_sensor(capsys, tmp_path, rng):
     assert "1 spots lie outside a TC255P (3440 x 2440 um)" in err
 
 
+def test_a_database_written_by_the_field_fits(capsys, tmp_path, rng):
+    """The field's layout written out: a comment, two apparatus measurements with
+    measurement_time, two cameras, the wanted one calibrated twice."""
+    cam = table5_like_camera(rng)
+    app = note_apparatus()
+    meas, _ = synthetic_measurements(cam, app, seed=6, block_offset_mm=(0.1, 0.2))
+    other, _ = synthetic_measurements(table5_like_camera(rng), app, seed=7)
+    a = " ".join(f"{v:.6f}" for v in app.to_numbers())
+    m = " ".join(f"{v:.3f}" for v in meas.to_numbers())
+    o = " ".join(f"{v:.3f}" for v in other.to_numbers())
+    text = f"""{{Calibration database}}
+apparatus_measurement:
+calibration_type: black_polar_fc
+apparatus_version: 3
+measurement_time: 1100000000
+operator_name: alice
+data: {a}
+end.
+device_calibration:
+device_id: 20MABNDA000101
+calibration_type: black_polar_fc
+apparatus_version: 3
+calibration_time: 1100000500
+operator_name: alice
+data: {o}
+end.
+device_calibration: {{the camera we want, first calibration}}
+device_id: 20MABNDA000102
+calibration_type: black_polar_fc
+apparatus_version: 3
+calibration_time: 1100000600
+operator_name: alice
+data: {o}
+end.
+device_calibration: {{and again, later}}
+device_id: 20MABNDA000102
+calibration_type: black_polar_fc
+apparatus_version: 3
+calibration_time: 1100000900
+operator_name: bob
+data: {m}
+end.
+"""
+    (tmp_path / "field.txt").write_text(text)
+    code, out, err = run(capsys, "fit", tmp_path / "field.txt", "--device-id", "20MABNDA000102",
+                         "--json")
+    js = json.loads(out)
+    assert code == 0 and "using the latest (1100000900)" in err
+    got = np.array([*js["pivot_mm"], *js["axis_mrad"], js["ccd_to_pivot_mm"]])
+    assert np.allclose(got, cam.constants()[:6], atol=2e-3)
+
+
 def test_fit_gives_the_fields_camera_string_from_a_seven_constant_fit(capsys, calfile):
     p, cam = calfile
     code, out, _ = run(capsys, "fit", p, "--method", "field", "--json")
