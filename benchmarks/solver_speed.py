@@ -1,8 +1,14 @@
-"""Time of each solver on one calibration and on 1000, and bcam-lab fit's import-to-answer.
+"""Time of each solver with its honest sigma, beside a fixed numpy baseline of the same run.
 
-Run: .venv/bin/python benchmarks/solver_speed.py [--n 1000] [--seed 1]
+Run: .venv/bin/python benchmarks/solver_speed.py [--n 200] [--seed 1]
 Prints figures; asserts nothing. Data: cameras like the note's Table 5, 0.3 um spot noise,
-a random block offset, on the default bench (virtual_bench.core.note_bench).
+a random block offset, on the default bench (virtual_bench.core.note_bench). Each solver
+returns its sigma by linear propagation through its Jacobian (solvers.linear); "analytic
+(scatter)" is the note's internal scatter of each stage, for comparison. The baseline is a
+fixed numpy workload (500 least-squares solutions of 64 x 11 and 500 2 x 2 solves), so
+that a loaded machine shows in both: compare ratios, not milliseconds, across runs. The
+field's own calibrator (Pascal, seven constants) was measured at 3.6 ms on this machine
+(issue 13): the target is every method within 2x of 4 ms.
 """
 import argparse
 import os
@@ -24,9 +30,29 @@ from virtual_bench.core.note_bench import note_apparatus  # noqa: E402
 from virtual_bench.core.synthetic import synthetic_measurements  # noqa: E402
 
 
+def baseline() -> None:
+    """The fixed numpy workload."""
+    rng = np.random.default_rng(0)
+    A, b = rng.normal(size=(64, 11)), rng.normal(size=64)
+    M, v = np.eye(2) + 0.1, np.ones(2)
+    for _ in range(500):
+        np.linalg.lstsq(A, b, rcond=None)
+        np.linalg.solve(M, v)
+
+
+def median_ms(f, items, repeat: int = 1) -> float:
+    ts = []
+    for _ in range(repeat):
+        for m in items:
+            t = time.perf_counter()
+            f(m)
+            ts.append(time.perf_counter() - t)
+    return float(np.median(ts)) * 1e3
+
+
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--n", type=int, default=1000)
+    ap.add_argument("--n", type=int, default=200)
     ap.add_argument("--seed", type=int, default=1)
     a = ap.parse_args()
     rng = np.random.default_rng(a.seed)
@@ -34,23 +60,19 @@ def main():
     data = [synthetic_measurements(table5_like_camera(rng), app, seed=int(rng.integers(2**31)),
                                    spot_sigma_um=0.3, block_offset_sigma_mm=0.5)[0]
             for _ in range(a.n)]
-    print(f"seed {a.seed}, {a.n} calibrations, 0.3 um spot noise, {os.cpu_count()} cores")
-    cases = [("analytic (sigma: scatter)", lambda m: fit_analytic(app, m, uncertainty="scatter")),
-             ("analytic (sigma: propagate)", lambda m: fit_analytic(app, m)),
-             ("global", lambda m: fit_global(app, m)),
-             ("joint", lambda m: fit_joint(app, m))]
+    print(f"seed {a.seed}, {a.n} calibrations, 0.3 um spot noise, {os.cpu_count()} cores, "
+          f"load average {os.getloadavg()[0]:.2f}")
+    base = median_ms(lambda _: baseline(), range(20))
+    print(f"{'numpy baseline':30s} median {base:7.2f} ms")
+    cases = [("analytic (sigma: propagated)", lambda m: fit_analytic(app, m)),
+             ("analytic (sigma: scatter)", lambda m: fit_analytic(app, m, uncertainty="scatter")),
+             ("global (sigma: propagated)", lambda m: fit_global(app, m)),
+             ("joint (sigma: propagated)", lambda m: fit_joint(app, m))]
     for name, f in cases:
         f(data[0])  # warm
-        t = time.perf_counter()
-        f(data[0])
-        one = time.perf_counter() - t
-        n = a.n if "propagate" not in name else min(a.n, 100)
-        t = time.perf_counter()
-        for m in data[:n]:
-            f(m)
-        many = time.perf_counter() - t
-        print(f"{name:30s} one: {one * 1e3:7.2f} ms   {n}: {many:7.2f} s "
-              f"({many / n * 1e3:.2f} ms each)")
+        ms = median_ms(f, data)
+        print(f"{name:30s} median {ms:7.2f} ms over {a.n}  ({ms / base:.2f} x the baseline; "
+              f"{ms / 4.0:.2f} x 4 ms)")
     with tempfile.TemporaryDirectory() as d:
         p = os.path.join(d, "cal.txt")
         with open(p, "w") as f:

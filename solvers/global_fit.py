@@ -10,9 +10,12 @@ horizontal 90/270 averages cancel it).
 
 The alternation holds the mean magnification G = F (1 + |D|/2) fixed while D moves (see
 `solvers.projection`): the minimum is the same, and F and |D| no longer zig-zag.
-Sigma is the statistical error of the average from the per-orientation covariances with a
-pooled residual variance; the note's own estimate (half of Vertical - Horizontal) is the
-`Error` row.
+Each orientation's fit is solved at the alternation's fixed point by Newton steps on its
+conditions (`fit_orientation`), which also give its derivative with respect to the spots:
+the average's Jacobian (`jacobian_spots`, and each row's, `rows_jacobian`) carries the
+spot noise, from the pooled residual variance of the four fits unless the caller gives a
+covariance (`solvers.linear`). The note's own estimate (half of Vertical - Horizontal) is
+the `Error` row.
 """
 from __future__ import annotations
 
@@ -23,7 +26,8 @@ from virtual_bench.core.apparatus import Apparatus, Measurements, predict_spots
 from virtual_bench.core.camera import Camera
 from virtual_bench.core.sensors import sensor_for_code
 
-from .analytic import fit_analytic
+from .analytic import start_camera
+from . import linear
 from .projection import constants_jacobian, from_internal, project, to_internal
 from .result import FitResult
 
@@ -64,12 +68,38 @@ def _seven_step(x, s_m, obs, front, centre):
     return y
 
 
-def fit_orientation(apparatus: Apparatus, spots_um: np.ndarray, k: int, x0: np.ndarray, *,
-                    sensor_code: int, max_iterations: int = 100, tol: float = 1e-13):
-    """Both chi-squares alternated for orientation k until the step is below tol (relative).
+def _centering() -> np.ndarray:
+    """(16, 16) C: the coordinates of one orientation's 8 spots (range, source, xy) less
+    their mean over the four sources of each range (the array's shape)."""
+    C = np.eye(16)
+    for r in range(2):
+        for xy in range(2):
+            idx = [(r * 4 + s) * 2 + xy for s in range(4)]
+            C[np.ix_(idx, idx)] -= 0.25
+    return C
 
-    Returns (internal x (9,), covariance of the constants (9, 9) per unit residual
-    variance, residuals (2, 4, 2) um, iterations)."""
+
+CENTER = _centering()
+
+
+def _fixed_point_operator(J: np.ndarray) -> np.ndarray:
+    """(9, 16) A: the conditions of the alternation's fixed point are A r = 0, the seven
+    constants' rows J7^T r (all spots) and the shape rows (C Jg)^T r (the array's shape)."""
+    A = np.empty((9, 16))
+    A[SEVEN] = J[:, SEVEN].T
+    A[SHAPE] = (CENTER @ J[:, SHAPE]).T
+    return A
+
+
+def fit_orientation(apparatus: Apparatus, spots_um: np.ndarray, k: int, x0: np.ndarray, *,
+                    sensor_code: int, max_iterations: int = 50, tol: float = 1e-11):
+    """The two chi-squares of orientation k at their common fixed point.
+
+    The note alternates them (`_shape_step`, `_seven_step`) until the constants stop
+    moving; this solves the fixed point's nine conditions A r = 0 directly by Newton steps
+    (the same point, reached in a few steps instead of tens of alternations). Returns
+    (internal x (9,), d x / d spots (9, 16) at the fixed point, residuals (2, 4, 2) um,
+    iterations)."""
     front = sensor_code > 0
     centre = np.asarray(sensor_for_code(sensor_code).centre_um)
     s_m = apparatus.sources_mount()[:, k].reshape(-1, 3)  # (8, 3)
@@ -77,72 +107,78 @@ def fit_orientation(apparatus: Apparatus, spots_um: np.ndarray, k: int, x0: np.n
     x = x0.copy()
     it = 0
     for it in range(1, max_iterations + 1):
-        x_new = _seven_step(_shape_step(x, s_m, obs, front, centre), s_m, obs, front, centre)
-        step = np.max(np.abs(x_new - x) / np.maximum(np.abs(x), 1e-3))
-        x = x_new
-        if step < tol:
+        pred, J, _ = project(x, s_m, front=front, centre_um=centre)
+        J = J.reshape(-1, 9)
+        A = _fixed_point_operator(J)
+        step = np.linalg.solve(A @ J, A @ (pred - obs).ravel())
+        x = x - step
+        if np.max(np.abs(step) / np.maximum(np.abs(x), 1e-3)) < tol:
             break
     pred, J, _ = project(x, s_m, front=front, centre_um=centre)
     J = J.reshape(-1, 9)
-    Jc = constants_jacobian(x)
-    cov_unit = Jc @ np.linalg.pinv(J.T @ J) @ Jc.T
-    return x, cov_unit, (obs - pred).reshape(2, 4, 2), it
+    A = _fixed_point_operator(J)
+    dx_ds = np.linalg.solve(A @ J, A)  # r = pred - s: A J dx = A ds
+    return x, dx_ds, (obs - pred).reshape(2, 4, 2), it
+
+
+def _columns(k: int) -> np.ndarray:
+    """The indices (16,) of orientation k's coordinates among the 64 numbers."""
+    return np.array([((r * 4 + k) * 4 + s) * 2 + xy for r in range(2) for s in range(4)
+                     for xy in range(2)])
 
 
 def fit_global(apparatus: Apparatus, measurements: Measurements, *, sensor_code: int = 1,
                initial: Camera | None = None, device_id: str = "BCAM") -> FitResult:
     """The note's global fit: four orientation fits, vertical/horizontal averages.
 
-    Starts from the analytic solver unless `initial` is given (the minimum does not
-    depend on the start). The returned camera is the `Average` row; residuals are those
-    of each orientation's own fit.
-    """
+    Starts from the analytic solver unless `initial` is given (the fixed point does not
+    depend on the start). The returned camera is the `Average` row; its residuals are
+    those of the whole set against it and the block offset its rows imply. Needs all 64
+    numbers: a missing spot raises ValueError."""
     spots = measurements.spots_um
+    if not np.all(np.isfinite(spots)):
+        raise ValueError("the global fit needs all 64 numbers: "
+                         f"{int(np.sum(~np.isfinite(spots)))} are missing")
     if initial is None:
-        try:
-            initial = fit_analytic(apparatus, measurements, sensor_code=sensor_code,
-                                   uncertainty="scatter").camera
-        except (ValueError, np.linalg.LinAlgError):
-            initial = Camera([10.0, 17.0, -16.0], [0, 0], 154.0, 0.0, sensor_code=sensor_code)
+        initial = start_camera(apparatus, measurements, sensor_code=sensor_code)
     x0 = to_internal(initial)
-    rows, covs, res, iters = [], [], np.empty((2, 4, 4, 2)), []
+    rows, res, iters = [], np.empty((2, 4, 4, 2)), []
+    jac_rows = np.zeros((4, 9, 64))  # d row k's constants / d the 64 numbers
     for k in range(4):
-        x, cov_unit, r, it = fit_orientation(apparatus, spots, k, x0, sensor_code=sensor_code)
+        x, dx_ds, r, it = fit_orientation(apparatus, spots, k, x0, sensor_code=sensor_code)
         rows.append(from_internal(x, sensor_code=sensor_code).constants())
-        covs.append(cov_unit)
+        jac_rows[k][:, _columns(k)] = constants_jacobian(x) @ dx_ds
         res[:, k] = r
         iters.append(it)
     rows = np.array(rows)  # (4, 9)
     vertical, horizontal = (rows[0] + rows[2]) / 2, (rows[1] + rows[3]) / 2
     average = (vertical + horizontal) / 2
     error = np.abs(vertical - horizontal) / 2
-    dof = 4 * (16 - 9)
-    s2 = float(np.sum(res**2)) / dof
-    sigma = np.sqrt(np.diag(sum(covs)) * s2) / 4
-    camera = Camera(pivot_mm=average[0:3], axis_mrad=average[3:5], ccd_to_pivot_mm=average[5],
-                    ccd_rotation_mrad=average[6], distortion=average[7:9],
-                    sensor_code=sensor_code, id=device_id)
+    camera = Camera.from_constants(average, sensor_code=sensor_code, id=device_id)
     table = {"0": rows[0], "90": rows[1], "180": rows[2], "270": rows[3],
              "Vertical": vertical, "Horizontal": horizontal, "Average": average,
              "Error": error}
     # the pivot rows absorb the block offset; the model with the average camera and the
     # offset it implies is what the residuals of the whole set are measured against
-    offset = _implied_offset(rows, apparatus)
+    L = _offset_operator(apparatus)  # (2, 8): offset from the four rows' pivot x, y
+    offset = L @ (rows[:, 0:2] - rows[:, 0:2].mean(axis=0)).reshape(-1)
+    d_pivots = jac_rows[:, 0:2] - jac_rows[:, 0:2].mean(axis=0)  # (4, 2, 64)
+    jac_spots = np.concatenate([jac_rows.mean(axis=0), L @ d_pivots.reshape(8, 64)])
     whole = spots - predict_spots(camera, apparatus, offset_xy_mm=offset)
+    s2 = float(np.sum(res**2)) / (4 * (16 - 9))  # pooled over the four orientation fits
     diag = {"rows": {k: v.tolist() for k, v in table.items()}, "iterations": iters,
-            "orientation_residuals_um": res.tolist(),
-            "sigma_kind": "per-orientation covariance, pooled residual variance"}
-    return FitResult("global", camera, sigma, whole, spot_sigma_um=float(np.sqrt(s2)),
-                     block_offset_mm=offset, diagnostics=diag)
+            "orientation_residuals_um": res.tolist()}
+    fit = FitResult("global", camera, np.zeros(9), whole, block_offset_mm=offset,
+                    diagnostics=diag, jacobian_spots=jac_spots, rows_jacobian=jac_rows)
+    linear.set_covariance(fit, np.eye(64) * s2, kind="spot noise from the pooled residual "
+                          "variance of the four orientation fits (systematic errors count "
+                          "as noise)")
+    return fit
 
 
-def _implied_offset(rows: np.ndarray, apparatus: Apparatus) -> np.ndarray:
-    """The block offset (2,) global mm implied by the spread of the per-orientation
-    pivots: orientation k's pivot is displaced by -R_k^T delta (transverse part)."""
-    A, b = [], []
-    mean_p = rows[:, 0:2].mean(axis=0)
-    for k in range(4):
-        Rt = apparatus.T_global_mount(k).R.T[:2, :2]
-        A.append(-Rt)
-        b.append(rows[k, 0:2] - mean_p)
-    return np.linalg.lstsq(np.vstack(A), np.concatenate(b), rcond=None)[0]
+def _offset_operator(apparatus: Apparatus) -> np.ndarray:
+    """(2, 8) L: the block offset (global mm) implied by the spread of the four
+    orientations' pivots about their mean, (4, 2) flattened: orientation k's pivot is
+    displaced by -R_k^T delta (transverse part), solved by least squares."""
+    A = np.vstack([-apparatus.T_global_mount(k).R.T[:2, :2] for k in range(4)])  # (8, 2)
+    return np.linalg.pinv(A)

@@ -19,7 +19,8 @@ from virtual_bench.core.apparatus import Apparatus, Measurements
 from virtual_bench.core.camera import Camera
 from virtual_bench.core.sensors import sensor_for_code
 
-from .analytic import fit_analytic
+from . import linear
+from .analytic import start_camera
 from .projection import INTERNAL, constants_jacobian, from_internal, project, to_internal
 from .result import FitResult
 
@@ -87,11 +88,7 @@ def fit_joint(apparatus: Apparatus, measurements: Measurements, *, sensor_code: 
         raise ValueError("fit_rotation=True needs rotation_prior_mrad=(value, sigma): the "
                          "block's rotation is degenerate with psi")
     if initial is None:
-        try:
-            initial = fit_analytic(apparatus, measurements, sensor_code=sensor_code,
-                                   uncertainty="scatter").camera
-        except (ValueError, np.linalg.LinAlgError, FloatingPointError):
-            initial = Camera([10.0, 17.0, -16.0], [0, 0], 154.0, 0.0, sensor_code=sensor_code)
+        initial = start_camera(apparatus, measurements, sensor_code=sensor_code)
     prob = _Problem(apparatus, measurements.spots_um, sensor_code)
     free = list(range(11)) + ([11] if fit_rotation else [])
     x = np.concatenate([to_internal(initial), np.zeros(3)])
@@ -131,44 +128,70 @@ def _solve(prob, x0, free, use, prior):
             J = np.vstack([J, row])
         return J
 
-    sol = least_squares(fun, x0[free], jac=jac, method="lm", xtol=1e-15, ftol=1e-15,
-                        gtol=1e-15, max_nfev=200)
+    p = _gauss_newton(fun, jac, x0[free].copy())
+    if p is None:  # Gauss-Newton did not settle: Levenberg-Marquardt (MINPACK) instead
+        p = least_squares(fun, x0[free], jac=jac, method="lm", xtol=1e-15, ftol=1e-15,
+                          gtol=1e-15, max_nfev=200).x
     x = x0.copy()
-    x[free] = sol.x
+    x[free] = p
     return x
+
+
+def _gauss_newton(fun, jac, p, *, iterations: int = 12, tol: float = 1e-12):
+    """Gauss-Newton steps from p while each lowers the cost, until a step is below tol of
+    the parameters (the analytic start is close: three or four steps); None if a step
+    raises the cost or it does not settle."""
+    r = fun(p)
+    cost = float(r @ r)
+    for _ in range(iterations):
+        step = np.linalg.lstsq(jac(p), r, rcond=None)[0]
+        trial = p - step
+        r_new = fun(trial)
+        c = float(r_new @ r_new)
+        if not c <= cost * (1 + 1e-12) + 1e-300:
+            return None
+        p, r, cost = trial, r_new, c
+        if np.all(np.abs(step) <= tol * (np.abs(p) + 1e-3)):
+            return p
+    return None
 
 
 def _result(prob, x, free, use, rejected, sensor_code, device_id, prior) -> FitResult:
     r, J = prob.residuals(x, use)
-    J = J[:, free]
+    J = J[:, free]  # (2 n, p) d(model - measured) / d parameters
     n, p = J.shape
     dof = max(n - p + (1 if prior is not None else 0), 1)
-    s2 = float(r @ r) / dof
     JtJ = J.T @ J
     if prior is not None:
         JtJ[-1, -1] += 1.0 / prior[1] ** 2
-    cov = np.linalg.pinv(JtJ) * s2
-    C = np.zeros((12, 12))
-    C[np.ix_(free, free)] = cov
+    inv = np.linalg.pinv(JtJ)
+    dx = np.zeros((12, n))
+    dx[free] = inv @ J.T  # d parameters / d measured numbers (the prior held fixed)
     Jc = np.eye(12)
     Jc[:9, :9] = constants_jacobian(x)
-    Jc[11, 11] = 1.0
-    cov_c = Jc @ C @ Jc.T
+    cols = np.flatnonzero(np.repeat(use, 2))  # the used coordinates among the 64
+    jac_spots = np.zeros((11, 64))
+    jac_spots[:, cols] = (Jc @ dx)[:11]
+    R = np.zeros((64, 64))
+    R[np.ix_(cols, cols)] = np.eye(n) - J @ dx[free]  # residual = measured - model
     camera = from_internal(x, sensor_code=sensor_code, id=device_id)
     residuals = np.full((32, 2), np.nan)
     full, _ = prob.residuals(x, np.ones(32, bool), want_jacobian=False)
     residuals[use] = -full.reshape(32, 2)[use]  # measured minus model
-    sig = np.sqrt(np.diag(cov_c))
-    diag = {"block_offset_sigma_mm": sig[9:11].tolist(), "dof": dof}
+    s2 = float(r @ r) / dof
+    C = np.zeros((12, 12))
+    C[np.ix_(free, free)] = inv * s2
+    sig_nuisance = np.sqrt(np.diag(Jc @ C @ Jc.T))[9:]  # from the residuals, prior included
+    diag = {"block_offset_sigma_mm": sig_nuisance[:2].tolist(), "dof": dof}
     if prior is not None:
         diag["block_rotation_mrad"] = float(x[11])
-        diag["block_rotation_sigma_mrad"] = float(sig[11])
-    return FitResult("joint", camera, sig[:9], residuals.reshape(2, 4, 4, 2),
-                     covariance=cov_c[:9, :9], spot_sigma_um=float(np.sqrt(s2)),
-                     block_offset_mm=x[9:11].copy(),
-                     rejected_spots=[_spot_name(i) for i in rejected],
-                     observability=observability_report(J, [_param_names()[i] for i in free]),
-                     diagnostics=diag)
+        diag["block_rotation_sigma_mrad"] = float(sig_nuisance[2])
+    fit = FitResult("joint", camera, np.zeros(9), residuals.reshape(2, 4, 4, 2),
+                    block_offset_mm=x[9:11].copy(),
+                    rejected_spots=[_spot_name(i) for i in rejected],
+                    observability=observability_report(J, [_param_names()[i] for i in free]),
+                    diagnostics=diag, jacobian_spots=jac_spots, residual_jacobian=R)
+    return linear.set_covariance(fit, None, dof=dof)
 
 
 def _param_names():

@@ -28,6 +28,12 @@ class FitResult:
     rejected_spots: names of the spots left out of the fit.
     observability: the weakest parameter combinations (joint fit).
     diagnostics: solver-specific values (see each solver's docstring).
+    jacobian_spots: (11, 64) d(the nine constants, the block offset (2,) mm) / d(the 64
+    numbers, in `Measurements.to_numbers` order), at the solution; zero columns for spots
+    the fit left out. residual_jacobian: (64, 64) d residuals / d numbers (the joint fit's).
+    rows_jacobian: (4, 9, 64) each orientation's constants' (the global fit's rows).
+    These are kept in memory only (`to_json` leaves them out): `solvers.linear` carries any
+    covariance of the numbers through them.
     """
 
     method: str
@@ -40,6 +46,9 @@ class FitResult:
     rejected_spots: list[str] = field(default_factory=list)
     observability: dict | None = None
     diagnostics: dict = field(default_factory=dict)
+    jacobian_spots: np.ndarray | None = field(default=None, repr=False)
+    residual_jacobian: np.ndarray | None = field(default=None, repr=False)
+    rows_jacobian: np.ndarray | None = field(default=None, repr=False)
 
     @property
     def rms_residual_um(self) -> float:

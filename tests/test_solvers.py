@@ -147,7 +147,6 @@ def test_joint_block_rotation_needs_a_prior_and_is_named_weak(rng):
     assert abs(tight.diagnostics["block_rotation_mrad"]) < 0.05
 
 
-@pytest.mark.slow
 def test_analytic_and_global_sigma_match_their_scatter_over_100_trials():
     # 100 trials: the standard deviation of z is known to ~7 %, so 20 % is a 3-sigma bound
     rng = np.random.default_rng(11)
@@ -161,3 +160,36 @@ def test_analytic_and_global_sigma_match_their_scatter_over_100_trials():
         v = np.array(v)
         assert np.all(np.abs(v.mean(axis=0)) < 3 / np.sqrt(len(v))), (name, v.mean(axis=0))
         assert np.all(np.abs(v.std(axis=0, ddof=1) - 1) < 0.2), (name, v.std(axis=0, ddof=1))
+
+
+@pytest.mark.parametrize("fit", [fit_analytic, fit_global, fit_joint])
+def test_jacobian_with_respect_to_the_numbers_matches_refits(rng, fit):
+    """jacobian_spots against refits with one number moved (central differences): the
+    linear propagation of every covariance rests on it."""
+    cam, app, meas, _ = _data(rng, noise=0.3)
+    res = fit(app, meas) if fit is not fit_joint else fit(app, meas, reject_sigma=None)
+    base = meas.to_numbers()
+    for i in (0, 17, 38, 63):
+        moved = []
+        for h in (0.05, -0.05):
+            n = base.copy()
+            n[i] += h
+            r = fit(app, Measurements.from_numbers(n)) if fit is not fit_joint else \
+                fit(app, Measurements.from_numbers(n), reject_sigma=None)
+            moved.append(np.concatenate([r.constants(), r.block_offset_mm]))
+        num = (moved[0] - moved[1]) / 0.1
+        scale = np.abs(res.jacobian_spots).max(axis=1) + 1e-12
+        assert np.all(np.abs(res.jacobian_spots[:, i] - num) <= 2e-3 * scale), (i, num)
+
+
+def test_global_fixed_point_is_the_notes_alternation(rng):
+    """The Newton solution of each orientation is a fixed point of the note's alternation
+    of its two chi-squares: one more alternation does not move it."""
+    from solvers.global_fit import _seven_step, _shape_step, fit_orientation
+    cam, app, meas, _ = _data(rng, noise=0.3)
+    s_m = app.sources_mount()
+    for k in range(4):
+        x, _, _, _ = fit_orientation(app, meas.spots_um, k, to_internal(cam), sensor_code=1)
+        args = (s_m[:, k].reshape(-1, 3), meas.spots_um[:, k].reshape(-1, 2), True, (1720, 1220))
+        again = _seven_step(_shape_step(x, *args), *args)
+        assert np.allclose(again, x, rtol=0, atol=1e-9 * np.maximum(np.abs(x), 1e-3)), k
