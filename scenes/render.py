@@ -191,9 +191,13 @@ class BenchRenderer:
                      spp: int) -> int:
         """The power of two of rays that gives about spp rays per pixel of the source's
         region of interest (measured with a 4096-ray bundle)."""
+        return self.rays_for_hole(self.hole(orientation_deg, range_name, source_id), spp)
+
+    def rays_for_hole(self, hole: Hole, spp: int) -> int:
+        """The same for a source at any hole (e.g. a Freiburg station)."""
         if spp < 1:
             raise ValueError(f"spp must be >= 1, got {spp}")
-        probe = self.spot(orientation_deg, range_name, source_id, n_rays=4096, seed=12345)
+        probe = self.spot_of_hole(hole, n_rays=4096, seed=12345)
         n = max(probe.electrons.size * spp, 4096)
         return 1 << int(np.ceil(np.log2(n)))
 

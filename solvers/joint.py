@@ -130,8 +130,13 @@ def _solve(prob, x0, free, use, prior):
 
     p = _gauss_newton(fun, jac, x0[free].copy())
     if p is None:  # Gauss-Newton did not settle: Levenberg-Marquardt (MINPACK) instead
-        p = least_squares(fun, x0[free], jac=jac, method="lm", xtol=1e-15, ftol=1e-15,
-                          gtol=1e-15, max_nfev=200).x
+        try:
+            p = least_squares(fun, x0[free], jac=jac, method="lm", xtol=1e-15, ftol=1e-15,
+                              gtol=1e-15, max_nfev=200).x
+        except (ValueError, np.linalg.LinAlgError) as e:  # non-finite model: no camera
+            raise ValueError(f"the joint fit did not converge: {e}") from None
+        if not np.all(np.isfinite(p)):
+            raise ValueError("the joint fit did not converge: non-finite constants")
     x = x0.copy()
     x[free] = p
     return x
@@ -144,7 +149,10 @@ def _gauss_newton(fun, jac, p, *, iterations: int = 12, tol: float = 1e-12):
     r = fun(p)
     cost = float(r @ r)
     for _ in range(iterations):
-        step = np.linalg.lstsq(jac(p), r, rcond=None)[0]
+        J = jac(p)
+        if not (np.all(np.isfinite(J)) and np.all(np.isfinite(r))):
+            return None
+        step = np.linalg.lstsq(J, r, rcond=None)[0]
         trial = p - step
         r_new = fun(trial)
         c = float(r_new @ r_new)

@@ -38,9 +38,10 @@ def residual_cov(fit: FitResult, dof: int) -> np.ndarray:
 
 def set_covariance(fit: FitResult, cov_um2: np.ndarray | None, *, dof: int | None = None,
                    kind: str | None = None) -> FitResult:
-    """Give fit its covariance (9, 9), sigma (9,) and spot sigma from cov_um2 (64, 64), or,
-    when None, from its residuals with dof degrees of freedom (default: the used
-    coordinates less 11). Returns fit (changed in place)."""
+    """Give fit its covariance (9, 9), sigma (9,) and spot sigma (the rms per coordinate of
+    cov_um2's diagonal: a caller that knows the spot noise apart sets it) from cov_um2
+    (64, 64), or, when None, from its residuals with dof degrees of freedom (default: the
+    used coordinates less 11). Returns fit (changed in place)."""
     if fit.jacobian_spots is None:
         raise ValueError(f"{fit.method}: the fit has no Jacobian with respect to its inputs")
     if cov_um2 is None:

@@ -30,7 +30,7 @@ def test_spot_noise_only_recovers_the_exact_constants_within_their_sigma(tmp_pat
         z = (constants(js) - truth) / constants(js["sigma"])
         assert np.all(np.abs(z) < 4), (m, z)
     for name, t in r.freiburg.items():
-        p, e = t.predicted_joint, t.methods["joint"]
+        p, e = t.predicted["joint"], t.methods["joint"]
         assert e.sagitta_rms_urad < 3 * p.sagitta_rms_urad, (name, e, p)
         assert e.absolute_rms_urad < 3 * p.absolute_rms_urad, (name, e, p)
         assert e.n_sagittas >= 8

@@ -70,3 +70,43 @@ def draw_apparatus(app: Apparatus, spec: ApparatusSpec, rng) -> Apparatus:
     return Apparatus(balls_global=balls, ranges_z_mm=app.ranges_z_mm, sources_xy_mm=xy,
                      source_rotation_mrad=app.source_rotation_mrad
                      + rng.normal(0, spec.rotation_mrad), source_ids=app.source_ids)
+
+
+#: The apparatus's error parameters in the order of `perturbed`'s vector: (name, the spec
+#: field of its 1-sigma, how many). Units: mm, mrad, and the block scale as a fraction.
+PARAMETERS = (("cmm_offset_mm", "cmm_accuracy_mm", 3),
+              ("cmm_ball_mm", "cmm_repeatability_mm", 36),
+              ("seating_rotation_mrad", "seating_mrad", 12),
+              ("seating_translation_mm", "seating_mm", 12),
+              ("block_source_mm", "block_position_mm", 8),
+              ("block_scale", "block_scale", 1),
+              ("block_rotation_mrad", "rotation_mrad", 1))
+N_PARAMETERS = sum(n for _, _, n in PARAMETERS)
+
+
+def parameter_sigmas(spec: ApparatusSpec) -> np.ndarray:
+    """(N_PARAMETERS,) the 1-sigma of each error parameter under spec."""
+    return np.concatenate([np.full(n, getattr(spec, field)) for _, field, n in PARAMETERS])
+
+
+def perturbed(app: Apparatus, p: np.ndarray) -> Apparatus:
+    """The apparatus as it truly is when its measurement is off by the error parameters p
+    (N_PARAMETERS,) (`PARAMETERS`): the balls moved by the CMM's offset and each ball's own
+    error, each mount's frame by the camera's seating (a rotation, then a translation, in
+    the mount frame), the block's sources moved, scaled about their centroid and turned.
+    It is `draw_apparatus` with given values instead of drawn ones, for linear
+    propagation."""
+    p = np.asarray(p, dtype=float).reshape(N_PARAMETERS)
+    balls = app.balls_global + p[0:3] + p[3:39].reshape(4, 3, 3)
+    rot, trans = p[39:51].reshape(4, 3) * 1e-3, p[51:63].reshape(4, 3)
+    for k in range(4):
+        T = mount_frame(*balls[k])
+        balls[k] = T.compose(Transform(small_rotation(*rot[k]), trans[k])).apply(
+            T.inverse().apply(balls[k]))
+    xy = app.sources_xy_mm
+    c = xy.mean(axis=0)
+    xy = c + (xy - c) * (1 + p[71]) + p[63:71].reshape(4, 2)
+    return Apparatus(balls_global=balls, ranges_z_mm=app.ranges_z_mm, sources_xy_mm=xy,
+                     axis_direction=app.axis_direction,
+                     source_rotation_mrad=app.source_rotation_mrad + p[72],
+                     source_ids=app.source_ids)

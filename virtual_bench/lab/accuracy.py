@@ -64,21 +64,21 @@ class PredictedErrors:
 
 @dataclass(frozen=True)
 class AccuracyTest:
-    """One setup of the accuracy tests: each method's errors and the joint fit's
-    prediction. `to_json` is the record constants.json and the report keep."""
+    """One setup of the accuracy tests: each method's errors and what its covariance
+    predicts. `to_json` is the record constants.json and the report keep."""
 
     setup: str
     methods: dict  # method name -> BearingErrors
-    predicted_joint: PredictedErrors
+    predicted: dict  # method name -> PredictedErrors
 
     def to_json(self) -> dict:
-        return {**{m: e.to_json() for m, e in self.methods.items()},
-                "predicted_joint": self.predicted_joint.to_json()}
+        return {"measured": {m: e.to_json() for m, e in self.methods.items()},
+                "predicted": {m: p.to_json() for m, p in self.predicted.items()}}
 
     @classmethod
     def from_json(cls, setup: str, d: dict) -> "AccuracyTest":
-        return cls(setup, {m: BearingErrors(**v) for m, v in d.items() if m != "predicted_joint"},
-                   PredictedErrors(**d["predicted_joint"]))
+        return cls(setup, {m: BearingErrors(**v) for m, v in d["measured"].items()},
+                   {m: PredictedErrors(**v) for m, v in d["predicted"].items()})
 
 
 def freiburg_setups() -> dict:
@@ -98,11 +98,13 @@ def freiburg_setups() -> dict:
     return {"freiburg_4m": pairs4, "freiburg_16m": pairs16}
 
 
-def observe(renderer: BenchRenderer, pairs, *, pivot_mount_mm, n_rays: int, seed: int,
+def observe(renderer: BenchRenderer, pairs, *, pivot_mount_mm, spp: int, seed: int,
             noisy: bool, light_offset_mm=(0.0, 0.0)) -> dict:
-    """Render each distinct source of pairs; {"points": (n, 3) mount mm of the true light
-    centroids, "spots": (n, 2) um, "pairs": (m, 2) indices}. noisy: the field's analysis
-    of the exposed image; otherwise the noise-free fast centroid."""
+    """Render each distinct source of pairs with spp rays per pixel of its spot (as the
+    calibration's images are, so that their measured spot noise applies); {"points":
+    (n, 3) mount mm of the true light centroids, "spots": (n, 2) um, "pairs": (m, 2)
+    indices}. noisy: the field's analysis of the exposed image; otherwise the noise-free
+    fast centroid."""
     pts, index = [], {}
     pair_idx = []
     for near, far in pairs:
@@ -120,7 +122,8 @@ def observe(renderer: BenchRenderer, pairs, *, pivot_mount_mm, n_rays: int, seed
         hole_mount = np.asarray(pivot_mount_mm) + p
         hole = Hole.for_source(renderer.optics, hole_mount, R_mount_block,
                                renderer.hole_radius_mm)
-        sp = renderer.spot_of_hole(hole, n_rays=n_rays, seed=seed + i, pixels=noisy)
+        sp = renderer.spot_of_hole(hole, n_rays=renderer.rays_for_hole(hole, spp), seed=seed + i,
+                                   pixels=noisy)
         if noisy:
             full, bounds = renderer.full_frame([sp])
             counts, _ = expose(full, renderer.bench["exposure"],
@@ -177,3 +180,25 @@ def predicted(camera: Camera, covariance, obs: dict, *, spot_sigma_um: float
     spot = (spot_sigma_um * 1e-3 / camera.ccd_to_pivot_mm) ** 2  # rad^2 per axis
     return PredictedErrors(float(np.sqrt(np.mean(var_sag) + 2 * spot) * 1e6),
                            float(np.sqrt(np.mean(var_abs) + spot) * 1e6))
+
+
+def bearing_uncertainty(camera: Camera, covariance, setup: str = "freiburg_4m"
+                        ) -> PredictedErrors:
+    """What a camera's constants' covariance (9, 9) predicts for an accuracy test's sources
+    (freiburg_setups, placed from the camera's own pivot), without spot noise and without
+    rendering: the calibration's own share of the bearing errors, comparable between
+    methods and for a real camera."""
+    pairs = freiburg_setups()[setup]
+    pts, index, rows = [], {}, []
+    for near, far in pairs:
+        row = []
+        for p in (near, far):
+            key = tuple(np.round(p, 6))
+            if key not in index:
+                index[key] = len(pts)
+                pts.append(np.asarray(p, float))
+            row.append(index[key])
+        rows.append(row)
+    points = camera.pivot_mm + np.array(pts)
+    obs = {"spots": camera.image_of(points), "pairs": np.array(rows), "points": points}
+    return predicted(camera, covariance, obs, spot_sigma_um=0.0)

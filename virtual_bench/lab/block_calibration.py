@@ -49,11 +49,20 @@ def _line(x, y):
     return float(coef[1]), float(np.sqrt(cov[1, 1]))
 
 
+def _measured(spots: dict, shots: list[Shot]) -> list[Shot]:
+    """The shots whose spot was found (an image without a spot holds NaN)."""
+    return [s for s in shots if np.all(np.isfinite(spots[s.name]))]
+
+
 def magnifications(spots: dict, plan: list[Shot]) -> Magnifications:
-    """Image um per stage mm along CCD x (0 degrees) and y (90 degrees), signed."""
+    """Image um per stage mm along CCD x (0 degrees) and y (90 degrees), signed, from the
+    stage shots whose spot was found (at least 3 of each scan, else ValueError)."""
     out = []
     for o, axis in ((0, 0), (90, 1)):
-        shots = [s for s in plan if s.step == "stage" and s.orientation_deg == o]
+        shots = _measured(spots, [s for s in plan if s.step == "stage" and s.orientation_deg == o])
+        if len(shots) < 3:
+            raise ValueError(f"block calibration: the {o}-degree stage scan has {len(shots)} "
+                             "images with a spot, expected at least 3")
         x = np.array([s.stage_mm[0] for s in shots])
         v = np.array([spots[s.name][axis] for s in shots])
         out += _line(x, v)
@@ -69,6 +78,10 @@ def block_positions(spots: dict, plan: list[Shot], mags: Magnifications,
     90 degrees; the sign that turns it into image y per global y at 0 degrees comes from
     the two mount frames (the roll between them)."""
     shots = [s for s in plan if s.step == "block"]
+    missing = [s.name for s in shots if s not in _measured(spots, shots)]
+    if missing:
+        raise ValueError(f"block calibration: no spot in {', '.join(missing)}: the block's "
+                         "sources cannot be placed")
     xy = np.array([spots[s.name] for s in shots])  # (4, 2) um
     R0, R90 = apparatus.T_global_mount(0).R, apparatus.T_global_mount(1).R
     # image y follows mount y: the mount-y component of global y at 0 deg and of
@@ -99,7 +112,7 @@ def track_fit(points_um: np.ndarray) -> tuple[float, float]:
 
 def granite_track(spots: dict, plan: list[Shot]) -> tuple[np.ndarray, np.ndarray]:
     """Stage x (n,) mm and spots (n, 2) um of the granite-bar shots."""
-    shots = [s for s in plan if s.step == "granite"]
+    shots = _measured(spots, [s for s in plan if s.step == "granite"])
     return (np.array([s.stage_mm[0] for s in shots]),
             np.array([spots[s.name] for s in shots]))
 

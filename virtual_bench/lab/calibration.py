@@ -94,18 +94,19 @@ def _truth(bench: Bench, renderer: BenchRenderer, eps: float) -> dict:
 
 
 def _freiburg(renderer: BenchRenderer, cal: Calibration, truth: dict, *, seed: int,
-              noisy: bool) -> dict[str, AccuracyTest]:
-    """Both Freiburg setups for every method, and the joint fit's prediction."""
+              spp: int, noisy: bool) -> dict[str, AccuracyTest]:
+    """Both Freiburg setups for every method, and each method's prediction."""
     pupil = np.array(truth["entrance_pupil_mount_mm"])
-    joint = cal.fits["joint"]
-    sigma = joint.spot_sigma_um if noisy else 0.0
+    # the far range's spot noise, measured on the calibration's images, per axis
+    sigma = float(np.sqrt(np.mean(cal.spot_noise.sigma_um[1] ** 2))) if noisy else 0.0
     out = {}
     for name, pairs in freiburg_setups().items():
-        obs = observe(renderer, pairs, pivot_mount_mm=pupil, n_rays=2 ** 16, seed=seed,
+        obs = observe(renderer, pairs, pivot_mount_mm=pupil, spp=spp, seed=seed,
                       noisy=noisy, light_offset_mm=truth["light_centroid_offset_mm"])
         out[name] = AccuracyTest(
             name, {m: evaluate(f.camera, obs, pupil) for m, f in cal.fits.items()},
-            predicted(joint.camera, joint.covariance, obs, spot_sigma_um=sigma))
+            {m: predicted(f.camera, f.covariance, obs, spot_sigma_um=sigma)
+             for m, f in cal.fits.items()})
     return out
 
 
@@ -130,7 +131,7 @@ def run_calibration(bench: Bench, *, out_dir: str, seed: int, errors: ErrorSourc
     session = Session.open(out_dir, header, resume=resume)
     cal = calibrate_with_camera(
         camera, session, app_cmm, nominal_xy_mm=bench["source_block"]["sources_xy_global_mm"],
-        spec=_spec_for(errors), rng=np.random.default_rng([seed, 99]),
+        spec=_spec_for(errors), seed=seed,
         true_xy_mm=None if errors.block_calibration else truth["sources_xy_true_mm"],
         spot_source="field" if errors.spot_noise else "render",
         rotation_bias_mrad=rotation_bias_mrad, progress=progress, timings=timings)
@@ -138,7 +139,8 @@ def run_calibration(bench: Bench, *, out_dir: str, seed: int, errors: ErrorSourc
                          truth=truth, errors=asdict(errors), spp=spp, timings_s=timings)
     if freiburg:
         t0 = time.perf_counter()
-        run.freiburg = _freiburg(camera.renderer, cal, truth, seed=seed, noisy=errors.spot_noise)
+        run.freiburg = _freiburg(camera.renderer, cal, truth, seed=seed, spp=spp,
+                                 noisy=errors.spot_noise)
         timings["freiburg_s"] = time.perf_counter() - t0
     save_run(out_dir, run)
     return run

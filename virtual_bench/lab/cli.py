@@ -137,12 +137,21 @@ def cmd_calibrate(a) -> int:
         raise UsageError(f"rendering: {e}") from None
     finally:
         bar.close()
+    return _finish_calibrate(a, job, job_json)
+
+
+def _finish_calibrate(a, job, job_json) -> int:
+    """Print the job's JSON or its summary; exit 3 on a FAIL verdict under --strict."""
+    verdict = job.main.calibration.verdict
     if a.json:
         print(json.dumps(job_json(job)))
     else:
-        print(open(os.path.join(a.out, "report.md")).read())
+        print(f"verdict: {verdict.summary()}")
+        for c in verdict.checks:
+            if c.status != "PASS":
+                print(f"  {c.status} {c.name}: {c.detail}")
         print(f"written to {a.out} (report.md, constants.json, calibration.txt, images/)")
-    return 0
+    return 3 if a.strict and not verdict.passed else 0
 
 
 def cmd_report(a) -> int:
@@ -187,11 +196,7 @@ def _calibrate_camera(a, bench) -> int:
     except (SessionError, LWDAQError, ReplayError, OperatorAbort) as e:
         raise UsageError(f"{e} (the images taken so far are kept in {a.out}; go on with "
                          "--resume)") from None
-    if a.json:
-        print(json.dumps(job_json(job)))
-    else:
-        print(f"written to {a.out} (report.md, constants.json, calibration.txt, images/)")
-    return 0
+    return _finish_calibrate(a, job, job_json)
 
 
 def cmd_acquire(a) -> int:
@@ -381,6 +386,8 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--tracer", choices=("mitsuba", "mitsuba-ccd", "reference"), default="mitsuba")
     v.add_argument("--source", choices=("model", "uniform"), default="model")
     v.add_argument("--json", action="store_true")
+    v.add_argument("--strict", action="store_true",
+                   help="exit with code 3 when the verdict FAILs (default: report it, exit 0)")
     v.set_defaults(run=cmd_calibrate)
     rp = sub.add_parser("report", help="redraw report.md and its figures from a session")
     rp.add_argument("session", help="a session folder written by bcam-lab calibrate")

@@ -111,7 +111,9 @@ def job_json(job: Job) -> dict:
     """The `--json` object: for each method the constants, sigma, truth and the Freiburg
     figures (freiburg_4m, freiburg_16m: sagitta_rms_urad, absolute_rms_urad)."""
     main = job.main
-    out = {"seed": job.seed, "camera_id": job.camera_id, "methods": {}}
+    v = main.calibration.verdict
+    out = {"seed": job.seed, "camera_id": job.camera_id,
+           "verdict": None if v is None else v.to_json(), "methods": {}}
     for m, js in main.methods_json().items():
         entry = {"constants": {k: js[k] for k in ("pivot_mm", "axis_mrad", "ccd_to_pivot_mm",
                                                    "ccd_rotation_mrad", "distortion")},
@@ -138,7 +140,7 @@ def run_camera_job(camera, kind: str, bench: Bench, *, out_dir: str, seed: int,
     timings = {}
     cal = calibrate_with_camera(camera, session, apparatus,
                                 nominal_xy_mm=apparatus.sources_xy_mm, progress=progress,
-                                positioner=positioner, timings=timings)
+                                positioner=positioner, seed=seed, timings=timings)
     run = CalibrationRun(seed=seed, device_id=camera.describe()["id"], calibration=cal,
                          truth={"camera": None}, camera=camera.describe())
     save_run(out_dir, run)

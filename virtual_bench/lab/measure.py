@@ -3,7 +3,8 @@
 Order of calls: `spot_of(image)` measures one image's brightest spot with the field's
 analysis (`core.spots`, threshold `THRESHOLD`); `measure(session, plan)` reads every image
 of the plan back from the session and measures it again -> {shot name: (x_um, y_um)};
-`data_spots(spots, plan, source_ids)` picks the data step's 64 numbers out of them.
+`data_spots(spots, plan, source_ids)` picks the data step's 64 numbers out of them (NaN
+for an image without a spot); `image_warnings(session, plan)` the warnings of each image.
 It fits nothing.
 """
 from __future__ import annotations
@@ -14,7 +15,7 @@ from virtual_bench.core.apparatus import ORIENTATIONS_DEG, RANGE_NAMES
 from virtual_bench.core.spots import find_spots
 
 from .plan import Shot
-from .session import Session, SessionError
+from .session import Session
 
 THRESHOLD = "10 #"
 
@@ -48,9 +49,17 @@ def measure(session: Session, plan: list[Shot], *, threshold: str = THRESHOLD,
             out[shot.name] = tuple(meta["spots"][0]["centroid_um"])
             continue
         s = spot_of(img, threshold=threshold)
-        if s["x_um"] is None:
-            raise SessionError(f"session image {shot.name}: no spot: {'; '.join(s['warnings'])}")
-        out[shot.name] = (s["x_um"], s["y_um"])
+        # an image without a spot is a missing number (NaN), named by its sidecar's warnings
+        out[shot.name] = (np.nan, np.nan) if s["x_um"] is None else (s["x_um"], s["y_um"])
+    return out
+
+
+def image_warnings(session: Session, plan: list[Shot]) -> dict[str, list[str]]:
+    """{shot name: the warnings recorded with its image} for every shot the session has."""
+    out = {}
+    for shot in plan:
+        if session.done(shot.name):
+            out[shot.name] = list(session.load(shot.name)[1].get("spot", {}).get("warnings", []))
     return out
 
 

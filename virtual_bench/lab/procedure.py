@@ -8,8 +8,8 @@ Order of calls: `calibrate_with_camera(camera, session, apparatus_cmm, nominal_x
 4. the block calibration (`lab.block_calibration`): magnifications, source positions;
 5. the rotation bias by the note's method: joint fits at two trial rotations and the
    granite bar's track;
-6. every solver (`lab.fit`) with that apparatus, and what the apparatus's stated errors
-   add to each method's sigma (`lab.uncertainty`).
+6. every solver (`lab.fit`) with that apparatus, and each method's covariance from the
+   spot noise measured on the images and the apparatus's stated errors (`lab.uncertainty`).
 The camera reaches here as an object (`hardware.adapter.CameraAdapter`). There is no truth
 here: `lab.calibration` adds it for the virtual bench.
 """
@@ -23,14 +23,17 @@ import numpy as np
 from virtual_bench.core.apparatus import Apparatus, Measurements
 from virtual_bench.core.apparatus_errors import ApparatusSpec
 
+from solvers import linear
+
 from . import block_calibration as bc
 from .acquire import acquire
 from .fit import METHODS, run_method
-from .measure import data_spots, measure
+from .measure import data_spots, image_warnings, measure
 from .plan import acquisition_plan
 from .results import Calibration
 from .session import Session
-from .uncertainty import add_apparatus_sigma
+from .uncertainty import apparatus_covariance, assign, measured_spot_noise, residual_spot_noise
+from .verdict import judge
 
 
 def with_sources(app: Apparatus, xy, rotation_mrad: float) -> Apparatus:
@@ -59,14 +62,13 @@ def calibrate_with_camera(camera, session: Session, apparatus_cmm: Apparatus, *,
                           nominal_xy_mm, true_xy_mm=None, spot_source: str = "field",
                           rotation_bias_mrad: float | None = None, progress=None,
                           positioner=None, spec: ApparatusSpec | None = None,
-                          rng: np.random.Generator | None = None,
-                          timings: dict | None = None) -> Calibration:
+                          seed: int = 0, timings: dict | None = None) -> Calibration:
     """The procedure (module docstring). true_xy_mm replaces the block calibration; a
     given rotation_bias_mrad (from an earlier calibration, as the note applied its
     granite-bar result to all later ones) replaces the granite bar, which is not taken.
     spec: the apparatus's stated errors (default: the note's CMM, a kinematic mount, the
-    block calibration); each method's sigma then adds what they leave open, and the
-    rotation bias's own sigma. timings (a dict) receives the seconds of each stage."""
+    block calibration), to which the rotation bias's own sigma is added; seed: of the
+    apparatus Monte Carlo. timings (a dict) receives the seconds of each stage."""
     timings = {} if timings is None else timings
     plan = acquisition_plan(apparatus_cmm.source_ids)
     if rotation_bias_mrad is not None:
@@ -88,11 +90,23 @@ def calibrate_with_camera(camera, session: Session, apparatus_cmm: Apparatus, *,
     apparatus = with_sources(apparatus_cmm, xy, rho)
     timings["block_calibration_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    fits = {m: run_method(m, apparatus, meas) for m in METHODS}
+    fits, failed = {}, {}
+    for m in METHODS:  # the analytic and global methods need all 64 numbers
+        try:
+            fits[m] = run_method(m, apparatus, meas)
+        except (ValueError, np.linalg.LinAlgError) as e:
+            failed[m] = str(e)
+    if "joint" not in fits:
+        raise ValueError(f"the joint fit failed: {failed['joint']}")
     spec = replace(spec if spec is not None else ApparatusSpec(), rotation_mrad=rho_sigma)
-    for f in fits.values():  # without an rng, each method draws the same apparatus
-        add_apparatus_sigma(f, apparatus, meas, spec, rho_sigma,
-                            rng if rng is not None else np.random.default_rng(0))
+    joint = fits["joint"]
+    noise = measured_spot_noise(spots, plan) or residual_spot_noise(joint)
+    cov_app = apparatus_covariance(apparatus, joint.camera, joint.block_offset_mm, spec)
+    assign(fits, noise, cov_app, apparatus=apparatus, measurements=meas, spec=spec,
+           rng=np.random.default_rng([seed, 99]))
     timings["fits_s"] = time.perf_counter() - t0
-    return Calibration(plan, spots, taken, mags, xy, float(rho), float(rho_sigma),
-                       measured_track, apparatus, meas, fits)
+    cal = Calibration(plan, spots, taken, mags, xy, float(rho), float(rho_sigma),
+                      measured_track, apparatus, meas, fits, noise, spec)
+    cal.verdict = judge(cal, warnings=image_warnings(session, plan), failed=failed,
+                        cov_numbers=linear.diagonal(noise.per_number()) + cov_app)
+    return cal

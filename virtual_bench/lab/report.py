@@ -14,10 +14,15 @@ import numpy as np
 from virtual_bench.core import constants as nine
 from virtual_bench.core.atomic import write_text_atomic
 
+from .accuracy import bearing_uncertainty
 from .figures import draw_figures, truth_vector
 from .fit import compare_table, result_table
-from .results import CalibrationRun, Job
+from .results import PASS, CalibrationRun, Job
 from .session import Session, SessionError
+from .verdict import LIMITS, TABLE6_STD
+
+#: The note's Table 7 standard deviations (repeatability), `core.constants` order.
+TABLE7_STD = np.array([0.007, 0.007, 0.952, 0.006, 0.003, 0.105, 0.137, 0.104e-3, 0.071e-3])
 
 #: The image of the spot figure: the first source of the 0-degree near-range data.
 SPOT_SHOT = "data_near_o000_s"
@@ -56,6 +61,75 @@ def _md_table(title: str, header: list, rows: list, note: str = "") -> list:
     return out + [""]
 
 
+def _verdict_lines(run: CalibrationRun) -> list:
+    v = run.calibration.verdict
+    if v is None:
+        return []
+    rows = [[c.status, c.name, "" if c.value is None else f"{c.value:.3g}", c.limit, c.detail]
+            for c in v.checks]
+    out = _md_table(f"Verdict: {v.summary()}", ["", "check", "value", "limit", "detail"], rows,
+                    "Each check with its limit; a FAIL makes `bcam-lab calibrate --strict` "
+                    "exit with code 3.")
+    return out + ["Where the limits come from: " + "; ".join(
+        f"{k.replace('_', ' ')}: {why}" for k, (_, _, why) in LIMITS.items()) + ".", ""]
+
+
+def recommendation(run: CalibrationRun) -> tuple[str | None, str]:
+    """(method, why): the method whose covariance predicts the smallest absolute bearing
+    error at 4.4 m (the calibration's own share, no spot noise), among those whose
+    residuals and constants pass their checks."""
+    v, fits = run.calibration.verdict, run.calibration.fits
+    failing = {c.name.split()[-1] for c in (v.checks if v else []) if c.status != PASS
+               and c.name.split()[0] in ("residuals", "nominal")}
+    figures = {m: bearing_uncertainty(f.camera, f.covariance).absolute_rms_urad
+               for m, f in fits.items() if f.covariance is not None}
+    text = ", ".join(f"{m} {u:.2f}" for m, u in figures.items())
+    ok = {m: u for m, u in figures.items() if m not in failing}
+    if not ok:
+        return None, (f"no method passes its residual and range checks (predicted absolute "
+                      f"bearing rms at 4.4 m, urad: {text})")
+    best = min(ok, key=ok.get)
+    return best, (f"{best}: its covariance predicts the smallest absolute bearing error at "
+                  f"4.4 m from the calibration alone (urad, rms per axis: {text}), and its "
+                  "residuals are explained by the error model")
+
+
+def _quality_lines(run: CalibrationRun) -> list:
+    rows = []
+    for m, f in run.calibration.fits.items():
+        d = f.diagnostics
+        exp, ratio = d.get("residual_rms_expected_um"), d.get("residual_ratio")
+        rows.append([m, f"{f.rms_residual_um:.3f}", "" if exp is None else f"{exp:.3f}",
+                     "" if ratio is None else f"{ratio:.2f}",
+                     len(f.rejected_spots) if m == "joint" else ""])
+    out = _md_table("Fit quality: residuals against what the error model explains",
+                    ["method", "rms residual (um)", "explained (um)", "ratio",
+                     "rejected spots"], rows,
+                    "RMS per coordinate over the used spots. Explained: what the measured spot "
+                    "noise and the apparatus's stated errors leave in the residuals, to first "
+                    "order (the joint fit's residual Jacobian).")
+    j = run.calibration.fits.get("joint")
+    if j is not None:
+        out += [f"Joint fit: rejected spots: {', '.join(j.rejected_spots) or 'none'}."]
+        if j.observability:
+            out += [f"Observability: condition number {j.observability['condition_number']:.3g};"
+                    " weakest combinations: " + "; ".join(
+                        w["combination"] for w in j.observability["weakest"]) + "."]
+        out.append("")
+    noise = run.calibration.spot_noise
+    if noise is not None:
+        s = noise.sigma_um
+        out += [f"Spot noise, measured on the images ({noise.source}): near {s[0, 0]:.3f} "
+                f"(x) {s[0, 1]:.3f} (y) um, far {s[1, 0]:.3f} (x) {s[1, 1]:.3f} (y) um.", ""]
+    rows = [[f"{m} ({part})", *[f"{x:.4f}" for x in nine.printed(f.diagnostics[key])]]
+            for m, f in run.calibration.fits.items()
+            for part, key in (("spot noise", "sigma_spot_noise"), ("apparatus", "sigma_apparatus"))
+            if key in f.diagnostics]
+    if rows:
+        out += _md_table("Each method's sigma, by source", ["method", *nine.LABELS], rows)
+    return out
+
+
 def _block_lines(run: CalibrationRun) -> list:
     truth_xy = run.truth.get("sources_xy_true_mm")
     if truth_xy is None:
@@ -72,11 +146,14 @@ def _block_lines(run: CalibrationRun) -> list:
 def _note_tables(run: CalibrationRun) -> list:
     fits = run.calibration.fits
     out = []
-    for title, table in (("The global fit per orientation (the note's Table 3)",
-                          result_table(fits["global"])),
-                         ("Analytic minus global (the note's Table 6)",
-                          compare_table(fits["analytic"], fits["global"]))):
-        out += [f"## {title}", "", "```", table, "```", ""]
+    if "global" in fits:
+        out += ["## The global fit per orientation (the note's Table 3)", "", "```",
+                result_table(fits["global"]), "```", ""]
+    if {"analytic", "global"} <= set(fits):
+        out += ["## Analytic minus global (the note's Table 6)", "", "```",
+                compare_table(fits["analytic"], fits["global"]) + "\n"
+                + nine.table_row("note std", TABLE6_STD), "```", "",
+                "note std: the note's Table 6 standard deviation over 8 cameras.", ""]
     return out
 
 
@@ -86,14 +163,16 @@ def _freiburg_lines(run: CalibrationRun) -> list:
     note = {"freiburg_4m": "note: 7.2, 42", "freiburg_16m": "note: 2-6"}
     rows = [[f"{name} ({note[name]})", m, f"{t.methods[m].sagitta_rms_urad:.2f}",
              f"{t.methods[m].absolute_rms_urad:.2f}",
-             f"{t.predicted_joint.sagitta_rms_urad:.2f}",
-             f"{t.predicted_joint.absolute_rms_urad:.2f}"]
+             f"{t.predicted[m].sagitta_rms_urad:.2f}",
+             f"{t.predicted[m].absolute_rms_urad:.2f}"]
             for name, t in run.freiburg.items() for m in run.calibration.fits]
     return _md_table("Freiburg tests (note 5.2): RMS errors, urad",
                      ["setup", "method", "sagitta", "absolute", "predicted sagitta",
                       "predicted absolute"], rows,
-                     "Predicted: from the joint fit's covariance (scaled by its residuals) "
-                     "and the spot noise, to first order.")
+                     "RMS per axis over every sagitta or bearing of the setup (both image axes "
+                     "pooled). Predicted: from each method's covariance (spot noise and "
+                     "apparatus) and the far range's measured spot noise, to first order. The "
+                     "note's figures are in the setup column.")
 
 
 def _budget_lines(job: Job) -> list:
@@ -111,8 +190,11 @@ def _repeat_lines(job: Job) -> list:
     if not job.repeatability:
         return []
     rows = [[m] + [f"{v:.4f}" for v in nine.printed(d)] for m, d in job.repeatability.items()]
+    rows.append(["note std"] + [f"{v:.4f}" for v in nine.printed(TABLE7_STD)])
     return _md_table("Repeatability (the note's Table 7): second calibration minus first",
-                     ["method", *nine.LABELS], rows)
+                     ["method", *nine.LABELS], rows,
+                     "note std: the note's Table 7 standard deviation of the difference over "
+                     "8 cameras (analytic method).")
 
 
 def spot_image(session_dir: str, run: CalibrationRun) -> np.ndarray | None:
@@ -140,13 +222,17 @@ def write_report(session_dir: str, job: Job) -> str:
              f"(the rest resumed). Rotation bias from the granite bar: "
              f"{cal.rotation_bias_mrad:.3f} mrad. Magnifications: "
              f"{cal.magnifications.m_x_um_per_mm:.4f} and "
-             f"{cal.magnifications.m_y_um_per_mm:.4f} um/mm.", "",
-             "## Constants (the note's Table 5), truth beside them", "",
+             f"{cal.magnifications.m_y_um_per_mm:.4f} um/mm.", ""]
+    lines += _verdict_lines(run)
+    lines += ["## Recommended method", "", recommendation(run)[1] + ".", "",
+              "## Constants (the note's Table 5), truth beside them", "",
              "The truth: the exact constants for ideal optics; for a real lens the pivot's "
              "truth is the entrance pupil, found from the geometry (the other constants of a "
-             "real lens have no exact value). Sigma: each solver's stated uncertainty.", "",
+             "real lens have no exact value). Sigma: each method's covariance from the spot "
+             "noise measured on the images and the apparatus's stated errors, to first "
+             "order; never scaled by the residuals.", "",
              constants_table(run), ""]
-    lines += _block_lines(run) + _note_tables(run)
+    lines += _quality_lines(run) + _block_lines(run) + _note_tables(run)
     lines += _freiburg_lines(run) + _budget_lines(job) + _repeat_lines(job)
     lines += ["## Time per stage (s)", "", "| stage | s |", "|---|---|"]
     lines += [f"| {k} | {v:.1f} |" for k, v in job.timings_s.items()]

@@ -12,11 +12,12 @@ from __future__ import annotations
 
 import json
 import os
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
 from virtual_bench.core.apparatus import Apparatus, Measurements
+from virtual_bench.core.apparatus_errors import ApparatusSpec
 from virtual_bench.core.atomic import write_json_atomic
 
 from solvers.result import FitResult
@@ -25,8 +26,51 @@ from .accuracy import AccuracyTest
 from .block_calibration import Magnifications
 from .fit import result_json
 from .plan import Shot
+from .uncertainty import SpotNoise
 
 CALIBRATION_FILE, CONSTANTS_FILE, JOB_FILE = "calibration.json", "constants.json", "job.json"
+
+
+PASS, WARN, FAIL = "PASS", "WARN", "FAIL"
+
+
+@dataclass(frozen=True)
+class Check:
+    """One check of `lab.verdict`: its name, PASS/WARN/FAIL, the measured value, the limit, and what it says."""
+
+    name: str
+    status: str
+    value: float | None
+    limit: str
+    detail: str
+
+    def to_json(self) -> dict:
+        return {"name": self.name, "status": self.status, "value": self.value,
+                "limit": self.limit, "detail": self.detail}
+
+
+@dataclass
+class Verdict:
+    """All the checks of one calibration."""
+
+    checks: list[Check] = field(default_factory=list)
+
+    @property
+    def passed(self) -> bool:
+        return all(c.status != FAIL for c in self.checks)
+
+    def to_json(self) -> dict:
+        return {"pass": self.passed, "checks": [c.to_json() for c in self.checks]}
+
+    @classmethod
+    def from_json(cls, d: dict) -> "Verdict":
+        return cls([Check(**c) for c in d["checks"]])
+
+    def summary(self) -> str:
+        """One line: PASS or FAIL and the count of each status."""
+        n = {s: sum(c.status == s for c in self.checks) for s in (PASS, WARN, FAIL)}
+        return (f"{'PASS' if self.passed else 'FAIL'} ({n[PASS]} checks pass, {n[WARN]} warn, "
+                f"{n[FAIL]} fail)")
 
 
 class ResultsError(ValueError):
@@ -52,6 +96,9 @@ class Calibration:
     apparatus: Apparatus
     measurements: Measurements
     fits: dict[str, FitResult]
+    spot_noise: SpotNoise | None = None
+    spec: ApparatusSpec | None = None
+    verdict: Verdict | None = None
 
     def to_json(self) -> dict:
         return {"plan": [s.to_json() for s in self.plan],
@@ -64,7 +111,10 @@ class Calibration:
                 "apparatus": {"numbers": self.apparatus.to_numbers().tolist(),
                               "source_ids": list(self.apparatus.source_ids)},
                 "measurements_um": self.measurements.to_numbers().tolist(),
-                "fits": {m: f.to_json() for m, f in self.fits.items()}}
+                "fits": {m: f.to_json() for m, f in self.fits.items()},
+                "spot_noise": None if self.spot_noise is None else self.spot_noise.to_json(),
+                "apparatus_spec": None if self.spec is None else asdict(self.spec),
+                "verdict": None if self.verdict is None else self.verdict.to_json()}
 
     @classmethod
     def from_json(cls, d: dict) -> "Calibration":
@@ -80,7 +130,11 @@ class Calibration:
                    np.array(d["block_xy_mm"], float), float(d["rotation_bias_mrad"]),
                    float(d["rotation_bias_sigma_mrad"]), d["granite_track_mrad"], app,
                    Measurements.from_numbers(d["measurements_um"]),
-                   {m: FitResult.from_json(f, where=f"fit {m}") for m, f in d["fits"].items()})
+                   {m: FitResult.from_json(f, where=f"fit {m}") for m, f in d["fits"].items()},
+                   None if d.get("spot_noise") is None else SpotNoise.from_json(d["spot_noise"]),
+                   None if d.get("apparatus_spec") is None else ApparatusSpec(
+                       **d["apparatus_spec"]),
+                   None if d.get("verdict") is None else Verdict.from_json(d["verdict"]))
 
 
 @dataclass
@@ -111,7 +165,8 @@ class CalibrationRun:
     def constants_json(self) -> dict:
         """constants.json: the public result of the run."""
         cal = self.calibration
-        out = {"seed": self.seed}
+        out = {"seed": self.seed,
+               "verdict": None if cal.verdict is None else cal.verdict.to_json()}
         if self.errors is not None:
             out["errors"], out["spp"] = self.errors, self.spp
         if self.camera is not None:

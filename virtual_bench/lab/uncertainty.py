@@ -1,44 +1,190 @@
-"""What the apparatus's own errors add to a fit's uncertainty: Monte Carlo over its specs.
+"""Honest uncertainties: the spot noise the images have, and the apparatus's stated errors,
+carried to every method's constants.
 
-Order of calls: `apparatus_sigma(method, apparatus, measurements, spec, rng=...)` -> the
-standard deviation (9,) of the method's constants over `n` apparatus measurements drawn
-about the one used (`core.apparatus_errors.draw_apparatus`); `add_apparatus_sigma(fit,
-...)` folds it into a fit's sigma and covariance. A solver's covariance holds only what the
-64 spot positions say; this adds what the ball and block measurements leave open, from the
-stated specs, never from the truth. It refits the same measurements; it measures nothing.
+Order of calls: `measured_spot_noise(spots, plan)` -> `SpotNoise` from the residuals of
+what is noise only (the stage scan's and the granite bar's straight tracks: 42 images
+near, 15 far); `apparatus_covariance(apparatus, camera, offset_mm, spec)` -> (64, 64) um^2,
+the apparatus's errors (CMM, seating, block calibration, rotation bias; `core.
+apparatus_errors.PARAMETERS`) seen as correlated moves of the 64 numbers (first order:
+their move of the sources in each mount frame, projected by the camera);
+`apparatus_monte_carlo(fit, ...)` the same errors by refits with drawn apparatus (the
+joint fit responds to them at second order along its weak Pz-F direction, which first
+order misses); `assign(fits, ...)` gives each fit covariance = J (spot noise) J^T + the
+apparatus's Monte Carlo covariance, the parts and the apparatus's bias separately, and the
+ratio of its residual rms to the rms the error model explains. Nothing is scaled by the
+residuals: a ratio far above 1 says that the residuals hold something the error model
+does not.
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
-from virtual_bench.core.apparatus import Apparatus, Measurements
-from virtual_bench.core.apparatus_errors import ApparatusSpec, draw_apparatus
+from virtual_bench.core.apparatus import Apparatus, Measurements, RANGE_NAMES
+from virtual_bench.core.apparatus_errors import (N_PARAMETERS, ApparatusSpec, draw_apparatus,
+                                                 parameter_sigmas, perturbed)
+from virtual_bench.core.camera import Camera
 
+from solvers import linear
+from solvers.projection import project, to_internal
 from solvers.result import FitResult
 
 from .fit import run_method
+from .plan import Shot
+
+#: The tracks whose residuals are the spot noise: (step, orientation) -> range.
+TRACKS = {("stage", 0): "near", ("stage", 90): "near", ("granite", 0): "far"}
+STEP = 1e-6  # mm or mrad: the finite-difference step of the apparatus parameters
+MC_DRAWS = 64  # apparatus draws per method: a sigma known to ~9 %
+
+
+@dataclass(frozen=True)
+class SpotNoise:
+    """The images' spot noise: sigma_um (2, 2) [range near/far, axis x/y] 1-sigma per
+    coordinate, its degrees of freedom per range (2,), and what it was measured from."""
+
+    sigma_um: np.ndarray
+    dof: np.ndarray
+    source: str
+
+    def per_number(self) -> np.ndarray:
+        """(2, 4, 4, 2) um: each of the 64 numbers' sigma."""
+        return np.broadcast_to(self.sigma_um[:, None, None, :], (2, 4, 4, 2)).copy()
+
+    def to_json(self) -> dict:
+        return {"sigma_um": np.asarray(self.sigma_um).tolist(),
+                "dof": np.asarray(self.dof).tolist(), "source": self.source}
+
+    @classmethod
+    def from_json(cls, d: dict) -> "SpotNoise":
+        return cls(np.array(d["sigma_um"], float), np.array(d["dof"], float), d["source"])
+
+
+def measured_spot_noise(spots: dict, plan: list[Shot]) -> SpotNoise | None:
+    """The spot noise from the straight tracks of the plan (TRACKS): a line fitted to each
+    coordinate against the stage's position, the residuals pooled per range and axis.
+    None when the plan has no track at a range (it does not guess from other data)."""
+    ss, dof = np.zeros((2, 2)), np.zeros(2)
+    for (step, orientation), range_name in TRACKS.items():
+        shots = [s for s in plan if s.step == step and s.orientation_deg == orientation
+                 and s.name in spots]
+        if len(shots) < 4:
+            continue
+        x = np.array([s.stage_mm[0] for s in shots])
+        A = np.stack([np.ones_like(x), x], axis=1)
+        xy = np.array([spots[s.name] for s in shots], float)  # (n, 2)
+        r = xy - A @ np.linalg.lstsq(A, xy, rcond=None)[0]
+        k = RANGE_NAMES.index(range_name)
+        ss[k] += np.sum(r ** 2, axis=0)
+        dof[k] += len(shots) - 2
+    if np.any(dof == 0):
+        return None
+    return SpotNoise(np.sqrt(ss / dof[:, None]), dof,
+                     "residuals of the stage scans (near) and the granite bar (far) about "
+                     "straight lines")
+
+
+def residual_spot_noise(fit: FitResult) -> SpotNoise:
+    """A stand-in when the plan has no tracks: the fit's own residual rms for both ranges
+    and axes. It holds every systematic error as if it were noise: say so."""
+    r = fit.residuals_um[np.isfinite(fit.residuals_um)]
+    s = float(np.sqrt(np.mean(r ** 2) * r.size / max(r.size - 11, 1)))
+    return SpotNoise(np.full((2, 2), s), np.full(2, r.size - 11.0),
+                     "the joint fit's residuals (no straight tracks were taken: systematic "
+                     "errors count as noise)")
+
+
+def mount_source_jacobian(apparatus: Apparatus) -> np.ndarray:
+    """(96, N_PARAMETERS) d(sources in each mount frame (2, 4, 4, 3)) / d(error parameter)."""
+    base = apparatus.sources_mount().reshape(-1)
+    out = np.empty((base.size, N_PARAMETERS))
+    for i in range(N_PARAMETERS):
+        p = np.zeros(N_PARAMETERS)
+        p[i] = STEP
+        out[:, i] = (perturbed(apparatus, p).sources_mount().reshape(-1) - base) / STEP
+    return out
+
+
+def apparatus_covariance(apparatus: Apparatus, camera: Camera, offset_mm, spec: ApparatusSpec
+                         ) -> np.ndarray:
+    """(64, 64) um^2: the apparatus's stated errors as a covariance of the 64 numbers: each
+    error parameter moves the sources in the mount frames (mount_source_jacobian), which the
+    camera projects onto the CCD. First order; the block offset is taken as fitted."""
+    sig = parameter_sigmas(spec)
+    if not np.any(sig):
+        return np.zeros((64, 64))
+    moved = Apparatus(balls_global=apparatus.balls_global, ranges_z_mm=apparatus.ranges_z_mm,
+                      sources_xy_mm=apparatus.sources_xy_mm + np.asarray(offset_mm, float),
+                      source_rotation_mrad=apparatus.source_rotation_mrad,
+                      source_ids=apparatus.source_ids)
+    s_m = moved.sources_mount().reshape(-1, 3)  # (32, 3)
+    _, _, J_s = project(to_internal(camera), s_m, front=camera.front_facing,
+                        centre_um=camera.sensor.centre_um)  # (32, 2, 3) um per mm
+    P = np.zeros((64, 96))
+    for i in range(32):
+        P[2 * i:2 * i + 2, 3 * i:3 * i + 3] = J_s[i]
+    G = P @ mount_source_jacobian(moved) * sig  # (64, N_PARAMETERS) um per sigma
+    return G @ G.T
+
+
+def apparatus_monte_carlo(fit: FitResult, apparatus: Apparatus, measurements: Measurements,
+                          spec: ApparatusSpec, *, rng: np.random.Generator, n: int = MC_DRAWS
+                          ) -> tuple[np.ndarray, np.ndarray]:
+    """(mean shift (9,), covariance (9, 9)) of fit's method's constants when the same numbers
+    are refitted with n apparatus drawn about `apparatus` at spec (`draw_apparatus`). The
+    covariance is about the draws' mean; the mean shift is the method's bias under such
+    errors (second order: the joint fit's weak Pz-F direction has one of ~0.7 sigma under
+    the note's CMM), stated, not corrected."""
+    if spec.is_zero():
+        return np.zeros(9), np.zeros((9, 9))
+    kw = {"uncertainty": "scatter"} if fit.method == "analytic" else {}
+    sensor = fit.camera.sensor_code
+    d = np.array([run_method(fit.method, draw_apparatus(apparatus, spec, rng), measurements,
+                             sensor_code=sensor, **kw).constants() for _ in range(n)])
+    d -= fit.constants()
+    return d.mean(axis=0), np.cov(d, rowvar=False)
+
+
+def assign(fits: dict[str, FitResult], noise: SpotNoise, cov_app: np.ndarray, *,
+           apparatus: Apparatus, measurements: Measurements, spec: ApparatusSpec,
+           rng: np.random.Generator, draws: int = MC_DRAWS) -> None:
+    """Give every fit its covariance (in place): the spot noise carried through its
+    Jacobian, plus the apparatus's part from refits with drawn apparatus (Monte Carlo:
+    first order is not enough for the joint fit), the parts in diagnostics
+    (sigma_spot_noise, sigma_apparatus, apparatus_bias: the draws' mean shift), the spot
+    noise used, and the residual rms that spot noise and apparatus (cov_app, first order)
+    explain, with its ratio to the measured one (through the joint fit's residual Jacobian,
+    the least-squares residual of the same model)."""
+    cov_spot = linear.diagonal(noise.per_number())
+    R = next((f.residual_jacobian for f in fits.values() if f.residual_jacobian is not None),
+             None)
+    for f in fits.values():
+        J = f.jacobian_spots[:9]
+        bias, C_app = apparatus_monte_carlo(f, apparatus, measurements, spec, rng=rng, n=draws)
+        linear.set_covariance(f, cov_spot, kind="")
+        f.covariance = f.covariance + C_app
+        f.sigma = np.sqrt(np.clip(np.diag(f.covariance), 0.0, None))
+        f.diagnostics["sigma_kind"] = (f"spot noise measured on the images ({noise.source}), "
+                                       f"carried through the fit's Jacobian; the apparatus's "
+                                       f"stated errors by {draws} refits with drawn apparatus")
+        f.spot_sigma_um = float(np.sqrt(np.mean(noise.sigma_um ** 2)))  # the noise part only
+        f.diagnostics["sigma_spot_noise"] = np.sqrt(np.diag(J @ cov_spot @ J.T)).tolist()
+        f.diagnostics["sigma_apparatus"] = np.sqrt(np.clip(np.diag(C_app), 0, None)).tolist()
+        f.diagnostics["apparatus_bias"] = bias.tolist()
+        f.diagnostics["spot_noise"] = noise.to_json()
+        if R is not None:
+            expected = linear.expected_residual_rms(R, cov_spot + cov_app, linear.used(f))
+            f.diagnostics["residual_rms_expected_um"] = expected
+            f.diagnostics["residual_ratio"] = f.rms_residual_um / expected if expected else None
 
 
 def apparatus_sigma(method: str, apparatus: Apparatus, measurements: Measurements,
                     spec: ApparatusSpec, *, rng: np.random.Generator, n: int = 16) -> np.ndarray:
-    """Std (9,) of method's constants over n apparatus draws about `apparatus`."""
+    """Std (9,) of method's constants over n apparatus draws about `apparatus` (refits)."""
     if spec.is_zero():
         return np.zeros(9)
     kw = {"uncertainty": "scatter"} if method == "analytic" else {}
     out = [run_method(method, draw_apparatus(apparatus, spec, rng), measurements, **kw
                       ).constants() for _ in range(n)]
     return np.std(out, axis=0, ddof=1)
-
-
-def add_apparatus_sigma(fit: FitResult, apparatus: Apparatus, measurements: Measurements,
-                        spec: ApparatusSpec, rotation_sigma_mrad: float,
-                        rng: np.random.Generator) -> None:
-    """Fold what the apparatus's specs leave open into fit.sigma (and its covariance); the
-    parts are kept in fit.diagnostics (sigma_fit, sigma_apparatus)."""
-    s_app = apparatus_sigma(fit.method, apparatus, measurements, spec, rng=rng)
-    fit.diagnostics["sigma_fit"] = fit.sigma.tolist()
-    fit.diagnostics["sigma_apparatus"] = s_app.tolist()
-    fit.diagnostics["rotation_bias_sigma_mrad"] = rotation_sigma_mrad
-    fit.sigma[:] = np.hypot(fit.sigma, s_app)
-    if fit.covariance is not None:
-        fit.covariance = fit.covariance + np.diag(s_app ** 2)

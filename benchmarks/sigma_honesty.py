@@ -1,0 +1,120 @@
+"""Are the stated sigmas honest? z = (fit - truth) / sigma over many seeds of the ideal bench.
+
+Run: .venv/bin/python benchmarks/sigma_honesty.py [--seeds 20] [--jobs 2] [--spp 16]
+         [--errors all,spot_noise] [--out runs/sigma_honesty]
+Each seed is a whole virtual calibration (`virtual_bench.lab.calibration.run_calibration`:
+Mitsuba renders, the field's spot analysis, the block calibration, the three solvers, the
+Freiburg tests) of the ideal bench (thin lens, no filter, flat mirrors), whose nine
+constants are exact (`scenes.optics.Optics.ideal_camera`): the truth is independent of
+the fits. The seeds run on a Dask LocalCluster of --jobs worker processes. Prints, per
+error setting, method and constant: mean z (with its standard error), std z, max |z|;
+for D, whose truth is 0 and whose solution is folded (Dx >= 0), z is not Gaussian: the
+test is instead the mean of the quadratic form D^T C_D^-1 D, which is chi-square with 2
+degrees of freedom (mean 2, standard error 2 / sqrt(n)). Then the Freiburg figures: the
+RMS over seeds of each measured figure against the RMS of its prediction. Targets
+(issue 13): std z in 0.8-1.25, |mean z| < 3 standard errors, Freiburg predicted/measured
+in 0.67-1.5. Asserts nothing.
+"""
+import argparse
+import sys
+import tempfile
+import time
+
+import drjit as dr
+import numpy as np
+from dask.distributed import Client, LocalCluster
+
+from virtual_bench.core import constants as nine
+from virtual_bench.core.bench import default_bench
+from virtual_bench.lab.calibration import ErrorSources, run_calibration
+
+SETTINGS = ("all", "spot_noise")
+
+
+def one_run(setting: str, seed: int, spp: int) -> dict:
+    """One calibration's z, D quadratic forms and Freiburg figures (runs on a worker)."""
+    dr.set_thread_count(1)  # one core per worker
+    errors = ErrorSources() if setting == "all" else ErrorSources.only(setting)
+    with tempfile.TemporaryDirectory() as d:
+        r = run_calibration(default_bench().with_ideal_optics(), out_dir=d, seed=seed,
+                            errors=errors, spp=spp)
+    truth = nine.from_json(r.truth["camera"])
+    out = {"setting": setting, "seed": seed, "z": {}, "z_bias": {}, "d_chi2": {},
+           "freiburg": {}}
+    for m, f in r.calibration.fits.items():
+        out["z"][m] = ((f.constants() - truth) / f.sigma).tolist()
+        bias = np.array(f.diagnostics.get("apparatus_bias", np.zeros(9)))
+        out["z_bias"][m] = ((f.constants() - bias - truth) / f.sigma).tolist()
+        D, C = f.constants()[7:9], f.covariance[7:9, 7:9]
+        out["d_chi2"][m] = float(D @ np.linalg.solve(C, D))
+        out["freiburg"][m] = {
+            name: {"sagitta": (t.methods[m].sagitta_rms_urad, t.predicted[m].sagitta_rms_urad),
+                   "absolute": (t.methods[m].absolute_rms_urad,
+                                t.predicted[m].absolute_rms_urad)}
+            for name, t in r.freiburg.items()}
+    return out
+
+
+def report(results: list[dict]) -> None:
+    for setting in SETTINGS:
+        rows = [r for r in results if r["setting"] == setting]
+        if not rows:
+            continue
+        n = len(rows)
+        print(f"\n== errors: {setting}, {n} seeds ({', '.join(str(r['seed']) for r in rows)})")
+        print(f"{'method':9s} {'const':5s} {'mean z':>8s} {'(se)':>6s} {'std z':>7s} "
+              f"{'max|z|':>7s}  verdict   mean z less the stated apparatus bias")
+        for m in rows[0]["z"]:
+            z = np.array([r["z"][m] for r in rows])  # (n, 9)
+            zb = np.array([r["z_bias"][m] for r in rows])
+            for k, name in enumerate(nine.NAMES[:7]):
+                mean, std = z[:, k].mean(), z[:, k].std(ddof=1)
+                se = std / np.sqrt(n)
+                ok = 0.8 <= std <= 1.25 and abs(mean) < 3 * max(se, 1 / np.sqrt(n))
+                print(f"{m:9s} {name:5s} {mean:+8.2f} {se:6.2f} {std:7.2f} "
+                      f"{np.abs(z[:, k]).max():7.2f}  {'ok ' if ok else 'OUT'}      "
+                      f"{zb[:, k].mean():+.2f}")
+            q = np.array([r["d_chi2"][m] for r in rows])
+            ok = abs(q.mean() - 2) < 3 * 2 / np.sqrt(n)
+            why = ("  (the note's global method averages four folded D's: at a truth of 0 "
+                   "their mean is biased away from 0)" if m == "global" else "")
+            print(f"{m:9s} {'D':5s} mean D^T C^-1 D {q.mean():.2f} (expect 2 +- "
+                  f"{2 / np.sqrt(n):.2f})  {'ok' if ok else 'OUT'}{why}")
+        print(f"\n{'method':9s} {'setup':13s} {'figure':9s} {'measured':>9s} {'predicted':>9s} "
+              f"{'pred/meas':>9s}  (RMS over seeds, urad)")
+        for m in rows[0]["freiburg"]:
+            for setup in rows[0]["freiburg"][m]:
+                for fig in ("sagitta", "absolute"):
+                    v = np.array([r["freiburg"][m][setup][fig] for r in rows])  # (n, 2)
+                    meas, pred = np.sqrt(np.mean(v[:, 0] ** 2)), np.sqrt(np.mean(v[:, 1] ** 2))
+                    ratio = pred / meas
+                    print(f"{m:9s} {setup:13s} {fig:9s} {meas:9.2f} {pred:9.2f} {ratio:9.2f}"
+                          f"  {'ok' if 0.67 <= ratio <= 1.5 else 'OUT'}")
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", type=int, default=20)
+    ap.add_argument("--first-seed", type=int, default=1)
+    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--spp", type=int, default=16)
+    ap.add_argument("--errors", default=",".join(SETTINGS))
+    a = ap.parse_args()
+    settings = [s for s in a.errors.split(",") if s]
+    bad = [s for s in settings if s not in SETTINGS]
+    if bad:
+        sys.exit(f"--errors {bad[0]!r}: expected a list of {', '.join(SETTINGS)}")
+    seeds = range(a.first_seed, a.first_seed + a.seeds)
+    t0 = time.perf_counter()
+    with LocalCluster(n_workers=a.jobs, threads_per_worker=1, processes=True,
+                      dashboard_address=None) as cluster, Client(cluster) as client:
+        futures = [client.submit(one_run, s, seed, a.spp, pure=False)
+                   for s in settings for seed in seeds]
+        results = client.gather(futures)
+    print(f"sigma honesty: ideal bench, spp {a.spp}, seeds {seeds.start}-{seeds.stop - 1}, "
+          f"{a.jobs} Dask workers, {time.perf_counter() - t0:.0f} s")
+    report(results)
+
+
+if __name__ == "__main__":
+    main()
