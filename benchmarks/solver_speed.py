@@ -25,6 +25,7 @@ from solver_data import table5_like_camera  # noqa: E402
 from solvers.analytic import fit_analytic  # noqa: E402
 from solvers.global_fit import fit_global  # noqa: E402
 from solvers.joint import fit_joint  # noqa: E402
+from virtual_bench.core.apparatus_errors import ApparatusSpec  # noqa: E402
 from virtual_bench.core.database import calibration_text  # noqa: E402
 from virtual_bench.core.note_bench import note_apparatus  # noqa: E402
 from virtual_bench.core.synthetic import synthetic_measurements  # noqa: E402
@@ -67,7 +68,9 @@ def main():
     cases = [("analytic (sigma: propagated)", lambda m: fit_analytic(app, m)),
              ("analytic (sigma: scatter)", lambda m: fit_analytic(app, m, uncertainty="scatter")),
              ("global (sigma: propagated)", lambda m: fit_global(app, m)),
-             ("joint (sigma: propagated)", lambda m: fit_joint(app, m))]
+             ("joint (sigma: propagated)", lambda m: fit_joint(app, m)),
+             ("joint, apparatus as nuisances", lambda m: fit_joint(
+                 app, m, apparatus_prior=ApparatusSpec(rotation_mrad=0.05), spot_sigma_um=0.3))]
     for name, f in cases:
         f(data[0])  # warm
         ms = median_ms(f, data)

@@ -13,14 +13,16 @@ enters as one extra residual.
 from __future__ import annotations
 
 import numpy as np
-from scipy.optimize import least_squares
 
 from virtual_bench.core.apparatus import Apparatus, Measurements
+from virtual_bench.core.apparatus_errors import ApparatusSpec
 from virtual_bench.core.camera import Camera
 from virtual_bench.core.sensors import sensor_for_code
 
 from . import linear
 from .analytic import start_camera
+from .fitting import minimise, observability_report, reject_worst, spot_name
+from .joint_apparatus import fit_joint_apparatus
 from .projection import INTERNAL, constants_jacobian, from_internal, project, to_internal
 from .result import FitResult
 
@@ -73,7 +75,8 @@ class _Problem:
 def fit_joint(apparatus: Apparatus, measurements: Measurements, *, sensor_code: int = 1,
               fit_rotation: bool = False, rotation_prior_mrad: tuple[float, float] | None = None,
               reject_sigma: float = 4.0, max_reject: int = 4, initial: Camera | None = None,
-              device_id: str = "BCAM") -> FitResult:
+              device_id: str = "BCAM", apparatus_prior: ApparatusSpec | None = None,
+              spot_sigma_um=None) -> FitResult:
     """Least-squares fit of the nine constants and the block offset to all 64 numbers.
 
     fit_rotation: also fit the block's rotation (needs rotation_prior_mrad = (value,
@@ -82,8 +85,18 @@ def fit_joint(apparatus: Apparatus, measurements: Measurements, *, sensor_code: 
     repeated, at most max_reject spots. It does not model correlated spot errors.
     The result carries the covariance, the block offset, the rejected spots, the estimated
     spot sigma and `observability` (see `observability_report`); its diagnostics the
-    offset's sigma (and the rotation with its sigma).
+    offset's sigma (and the rotation with its sigma). With apparatus_prior (the apparatus's
+    stated errors) and spot_sigma_um (the numbers' noise), the errors-in-variables fit of
+    `solvers.joint_apparatus` instead.
     """
+    if apparatus_prior is not None:
+        if spot_sigma_um is None:
+            raise ValueError("apparatus_prior needs spot_sigma_um: the fit weighs the numbers "
+                             "against the priors")
+        return fit_joint_apparatus(apparatus, measurements, spec=apparatus_prior,
+                                   spot_sigma_um=spot_sigma_um, sensor_code=sensor_code,
+                                   reject_sigma=reject_sigma, max_reject=max_reject,
+                                   initial=initial, device_id=device_id)
     if fit_rotation and rotation_prior_mrad is None:
         raise ValueError("fit_rotation=True needs rotation_prior_mrad=(value, sigma): the "
                          "block's rotation is degenerate with psi")
@@ -97,15 +110,8 @@ def fit_joint(apparatus: Apparatus, measurements: Measurements, *, sensor_code: 
     while True:
         x = _solve(prob, x, free, use, rotation_prior_mrad if fit_rotation else None)
         r, _ = prob.residuals(x, use, want_jacobian=False)
-        lengths = np.hypot(*r.reshape(-1, 2).T)
-        scale = 1.4826 * np.median(lengths) / np.sqrt(np.log(4))  # Rayleigh median -> sigma
-        worst = int(np.argmax(lengths))
-        if (reject_sigma is None or len(rejected) >= max_reject or scale == 0
-                or lengths[worst] <= reject_sigma * max(scale, 1e-12)):
+        if not reject_worst(r, use, rejected, reject_sigma=reject_sigma, max_reject=max_reject):
             break
-        idx = np.flatnonzero(use)[worst]
-        use[idx] = False
-        rejected.append(int(idx))
     return _result(prob, x, free, use, rejected, sensor_code, device_id,
                    rotation_prior_mrad if fit_rotation else None)
 
@@ -128,40 +134,10 @@ def _solve(prob, x0, free, use, prior):
             J = np.vstack([J, row])
         return J
 
-    p = _gauss_newton(fun, jac, x0[free].copy())
-    if p is None:  # Gauss-Newton did not settle: Levenberg-Marquardt (MINPACK) instead
-        try:
-            p = least_squares(fun, x0[free], jac=jac, method="lm", xtol=1e-15, ftol=1e-15,
-                              gtol=1e-15, max_nfev=200).x
-        except (ValueError, np.linalg.LinAlgError) as e:  # non-finite model: no camera
-            raise ValueError(f"the joint fit did not converge: {e}") from None
-        if not np.all(np.isfinite(p)):
-            raise ValueError("the joint fit did not converge: non-finite constants")
+    p = minimise(fun, jac, x0[free].copy())
     x = x0.copy()
     x[free] = p
     return x
-
-
-def _gauss_newton(fun, jac, p, *, iterations: int = 12, tol: float = 1e-12):
-    """Gauss-Newton steps from p while each lowers the cost, until a step is below tol of
-    the parameters (the analytic start is close: three or four steps); None if a step
-    raises the cost or it does not settle."""
-    r = fun(p)
-    cost = float(r @ r)
-    for _ in range(iterations):
-        J = jac(p)
-        if not (np.all(np.isfinite(J)) and np.all(np.isfinite(r))):
-            return None
-        step = np.linalg.lstsq(J, r, rcond=None)[0]
-        trial = p - step
-        r_new = fun(trial)
-        c = float(r_new @ r_new)
-        if not c <= cost * (1 + 1e-12) + 1e-300:
-            return None
-        p, r, cost = trial, r_new, c
-        if np.all(np.abs(step) <= tol * (np.abs(p) + 1e-3)):
-            return p
-    return None
 
 
 def _result(prob, x, free, use, rejected, sensor_code, device_id, prior) -> FitResult:
@@ -196,7 +172,7 @@ def _result(prob, x, free, use, rejected, sensor_code, device_id, prior) -> FitR
         diag["block_rotation_sigma_mrad"] = float(sig_nuisance[2])
     fit = FitResult("joint", camera, np.zeros(9), residuals.reshape(2, 4, 4, 2),
                     block_offset_mm=x[9:11].copy(),
-                    rejected_spots=[_spot_name(i) for i in rejected],
+                    rejected_spots=[spot_name(i) for i in rejected],
                     observability=observability_report(J, [_param_names()[i] for i in free]),
                     diagnostics=diag, jacobian_spots=jac_spots, residual_jacobian=R)
     return linear.set_covariance(fit, None, dof=dof)
@@ -206,24 +182,5 @@ def _param_names():
     return list(INTERNAL) + list(NUISANCE)
 
 
-def _spot_name(i: int) -> str:
-    r, k, s = np.unravel_index(i, (2, 4, 4))
-    return f"{('near', 'far')[r]} {(0, 90, 180, 270)[k]} deg source index {s}"
-
-
-def observability_report(J: np.ndarray, names: list[str], *, n_weakest: int = 3) -> dict:
-    """The weakest parameter combinations: eigenvectors of the column-normalised J^T J with
-    the smallest eigenvalues, each as its three largest components. J: (n, p)."""
-    norms = np.linalg.norm(J, axis=0)
-    norms[norms == 0] = 1.0
-    Jn = J / norms
-    w, V = np.linalg.eigh(Jn.T @ Jn)
-    weakest = []
-    for i in range(min(n_weakest, len(w))):
-        v = V[:, i]
-        top = np.argsort(-np.abs(v))[:3]
-        weakest.append({"eigenvalue": float(w[i]),
-                        "combination": " ".join(f"{v[j]:+.2f}*{names[j]}" for j in top)})
-    return {"condition_number": float(np.sqrt(w[-1] / max(w[0], 1e-300))),
-            "weakest": weakest}
-
+def _param_names():
+    return list(INTERNAL) + list(NUISANCE)

@@ -193,3 +193,30 @@ def test_global_fixed_point_is_the_notes_alternation(rng):
         args = (s_m[:, k].reshape(-1, 3), meas.spots_um[:, k].reshape(-1, 2), True, (1720, 1220))
         again = _seven_step(_shape_step(x, *args), *args)
         assert np.allclose(again, x, rtol=0, atol=1e-9 * np.maximum(np.abs(x), 1e-3)), k
+
+
+@pytest.mark.slow
+def test_errors_in_variables_joint_fit_is_honest_under_apparatus_errors():
+    """Measurements made in a true apparatus that differs from the measured one by errors
+    drawn at the stated specs (CMM, seating, block, rotation): the joint fit with those
+    errors as nuisances states sigmas that cover its errors (z ~ N(0, 1)), where the plain
+    joint fit's own residual-based sigma does not."""
+    from virtual_bench.core.apparatus_errors import (N_PARAMETERS, ApparatusSpec,
+                                                     parameter_sigmas, perturbed)
+    rng = np.random.default_rng(21)
+    spec = ApparatusSpec(rotation_mrad=0.05)
+    z, z_plain = [], []
+    for _ in range(60):
+        cam, app = table5_like_camera(rng), note_apparatus(tilt_mrad=rng.normal(0, 3, 3))
+        true_app = perturbed(app, rng.normal(0, 1, N_PARAMETERS) * parameter_sigmas(spec))
+        meas, _ = synthetic_measurements(cam, true_app, seed=int(rng.integers(2**31)),
+                                         spot_sigma_um=0.15, block_offset_sigma_mm=0.3)
+        res = fit_joint(app, meas, apparatus_prior=spec, spot_sigma_um=0.15)
+        z.append((res.constants() - cam.constants()) / res.sigma)
+        plain = fit_joint(app, meas)
+        z_plain.append((plain.constants() - cam.constants()) / plain.sigma)
+    z = np.array(z)  # (60, 9)
+    # the plain fit scales its sigma by residuals that are the CMM's systematic errors
+    assert np.median(np.array(z_plain).std(axis=0, ddof=1)[[0, 1, 2, 5]]) < 0.5
+    assert np.all(np.abs(z.mean(axis=0)) < 3.5 / np.sqrt(len(z))), z.mean(axis=0)
+    assert np.all(np.abs(z.std(axis=0, ddof=1) - 1) < 0.3), z.std(axis=0, ddof=1)

@@ -90,20 +90,24 @@ def calibrate_with_camera(camera, session: Session, apparatus_cmm: Apparatus, *,
     apparatus = with_sources(apparatus_cmm, xy, rho)
     timings["block_calibration_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
+    spec = replace(spec if spec is not None else ApparatusSpec(), rotation_mrad=rho_sigma)
+    try:  # the nine-constant model with only the block's offset: its residuals' model
+        plain = run_method("joint", apparatus, meas)
+    except (ValueError, np.linalg.LinAlgError) as e:
+        raise ValueError(f"the joint fit failed: {e}") from None
+    noise = measured_spot_noise(spots, plan) or residual_spot_noise(plain)
+    options = {"joint": {"apparatus_prior": spec, "spot_sigma_um": noise.per_number()}}
     fits, failed = {}, {}
     for m in METHODS:  # the analytic and global methods need all 64 numbers
         try:
-            fits[m] = run_method(m, apparatus, meas)
+            fits[m] = run_method(m, apparatus, meas, **options.get(m, {}))
         except (ValueError, np.linalg.LinAlgError) as e:
             failed[m] = str(e)
     if "joint" not in fits:
         raise ValueError(f"the joint fit failed: {failed['joint']}")
-    spec = replace(spec if spec is not None else ApparatusSpec(), rotation_mrad=rho_sigma)
-    joint = fits["joint"]
-    noise = measured_spot_noise(spots, plan) or residual_spot_noise(joint)
-    cov_app = apparatus_covariance(apparatus, joint.camera, joint.block_offset_mm, spec)
-    assign(fits, noise, cov_app, apparatus=apparatus, measurements=meas, spec=spec,
-           rng=np.random.default_rng([seed, 99]))
+    cov_app = apparatus_covariance(apparatus, plain.camera, plain.block_offset_mm, spec)
+    assign(fits, noise, cov_app, residual_model=plain.residual_jacobian, apparatus=apparatus,
+           measurements=meas, spec=spec, rng=np.random.default_rng([seed, 99]))
     timings["fits_s"] = time.perf_counter() - t0
     cal = Calibration(plan, spots, taken, mags, xy, float(rho), float(rho_sigma),
                       measured_track, apparatus, meas, fits, noise, spec)

@@ -147,19 +147,26 @@ def apparatus_monte_carlo(fit: FitResult, apparatus: Apparatus, measurements: Me
 
 
 def assign(fits: dict[str, FitResult], noise: SpotNoise, cov_app: np.ndarray, *,
-           apparatus: Apparatus, measurements: Measurements, spec: ApparatusSpec,
-           rng: np.random.Generator, draws: int = MC_DRAWS) -> None:
-    """Give every fit its covariance (in place): the spot noise carried through its
-    Jacobian, plus the apparatus's part from refits with drawn apparatus (Monte Carlo:
-    first order is not enough for the joint fit), the parts in diagnostics
-    (sigma_spot_noise, sigma_apparatus, apparatus_bias: the draws' mean shift), the spot
-    noise used, and the residual rms that spot noise and apparatus (cov_app, first order)
-    explain, with its ratio to the measured one (through the joint fit's residual Jacobian,
-    the least-squares residual of the same model)."""
+           residual_model: np.ndarray, apparatus: Apparatus, measurements: Measurements,
+           spec: ApparatusSpec, rng: np.random.Generator, draws: int = MC_DRAWS) -> None:
+    """Give every fit its covariance (in place), unless it carries the apparatus itself
+    (the joint fit with the apparatus as nuisances: its residual Jacobian is its own): the
+    spot noise carried through its Jacobian, plus the apparatus's part from refits with
+    drawn apparatus, the parts in diagnostics (sigma_spot_noise, sigma_apparatus,
+    apparatus_bias: the draws' mean shift), the spot noise used; then for every fit the
+    residual rms that spot noise and apparatus (cov_app, first order) leave through its
+    residual model (residual_model (64, 64): the plain joint fit's, the least-squares
+    residual of the nine-constant model, for the methods that have none of their own),
+    with its ratio to the measured one."""
     cov_spot = linear.diagonal(noise.per_number())
-    R = next((f.residual_jacobian for f in fits.values() if f.residual_jacobian is not None),
-             None)
     for f in fits.values():
+        R = f.residual_jacobian if "nuisance" in f.diagnostics else residual_model
+        expected = linear.expected_residual_rms(R, cov_spot + cov_app, linear.used(f))
+        f.diagnostics["residual_rms_expected_um"] = expected
+        f.diagnostics["residual_ratio"] = f.rms_residual_um / expected if expected else None
+        f.diagnostics["spot_noise"] = noise.to_json()
+        if "nuisance" in f.diagnostics:
+            continue
         J = f.jacobian_spots[:9]
         bias, C_app = apparatus_monte_carlo(f, apparatus, measurements, spec, rng=rng, n=draws)
         linear.set_covariance(f, cov_spot, kind="")
@@ -172,11 +179,6 @@ def assign(fits: dict[str, FitResult], noise: SpotNoise, cov_app: np.ndarray, *,
         f.diagnostics["sigma_spot_noise"] = np.sqrt(np.diag(J @ cov_spot @ J.T)).tolist()
         f.diagnostics["sigma_apparatus"] = np.sqrt(np.clip(np.diag(C_app), 0, None)).tolist()
         f.diagnostics["apparatus_bias"] = bias.tolist()
-        f.diagnostics["spot_noise"] = noise.to_json()
-        if R is not None:
-            expected = linear.expected_residual_rms(R, cov_spot + cov_app, linear.used(f))
-            f.diagnostics["residual_rms_expected_um"] = expected
-            f.diagnostics["residual_ratio"] = f.rms_residual_um / expected if expected else None
 
 
 def apparatus_sigma(method: str, apparatus: Apparatus, measurements: Measurements,
