@@ -13,13 +13,16 @@ enters as one extra residual.
 from __future__ import annotations
 
 import numpy as np
-from scipy.optimize import least_squares
 
 from virtual_bench.core.apparatus import Apparatus, Measurements
+from virtual_bench.core.apparatus_errors import ApparatusSpec
 from virtual_bench.core.camera import Camera
 from virtual_bench.core.sensors import sensor_for_code
 
+from . import linear
 from .analytic import start_camera
+from .fitting import minimise, observability_report, reject_worst, spot_name
+from .joint_apparatus import fit_joint_apparatus
 from .projection import INTERNAL, constants_jacobian, from_internal, project, to_internal
 from .result import FitResult
 
@@ -72,20 +75,33 @@ class _Problem:
 def fit_joint(apparatus: Apparatus, measurements: Measurements, *, sensor_code: int = 1,
               fit_rotation: bool = False, rotation_prior_mrad: tuple[float, float] | None = None,
               reject_sigma: float = 4.0, max_reject: int = 4, initial: Camera | None = None,
-              fit_distortion: bool = True, device_id: str = "BCAM") -> FitResult:
-    """Least-squares fit of the nine constants and the block offset to all 64 numbers
-    (a spot left out, NaN, is not used).
+              device_id: str = "BCAM", apparatus_prior: ApparatusSpec | None = None,
+              spot_sigma_um=None, fit_distortion: bool = True) -> FitResult:
+    """Least-squares fit of the nine constants and the block offset to all 64 numbers (a
+    spot left out, NaN, is not used).
 
     fit_distortion=False fixes D at 0: the seven-constant camera of the field's software,
-    fitted to the same data (its D sigma is 0). fit_rotation: also fit the block's
-    rotation (needs rotation_prior_mrad = (value,
+    fitted to the same data (D's rows of the Jacobian are zero). fit_rotation: also fit
+    the block's rotation (needs rotation_prior_mrad = (value,
     sigma), otherwise it is degenerate with psi). reject_sigma: a spot whose residual
     length exceeds reject_sigma times the robust residual scale is dropped and the fit
     repeated, at most max_reject spots. It does not model correlated spot errors.
     The result carries the covariance, the block offset, the rejected spots, the estimated
     spot sigma and `observability` (see `observability_report`); its diagnostics the
-    offset's sigma (and the rotation with its sigma).
+    offset's sigma (and the rotation with its sigma). With apparatus_prior (the apparatus's
+    stated errors) and spot_sigma_um (the numbers' noise), the errors-in-variables fit of
+    `solvers.joint_apparatus` instead.
     """
+    if apparatus_prior is not None:
+        if not fit_distortion:
+            raise ValueError("fit_distortion=False is not available with apparatus_prior")
+        if spot_sigma_um is None:
+            raise ValueError("apparatus_prior needs spot_sigma_um: the fit weighs the numbers "
+                             "against the priors")
+        return fit_joint_apparatus(apparatus, measurements, spec=apparatus_prior,
+                                   spot_sigma_um=spot_sigma_um, sensor_code=sensor_code,
+                                   reject_sigma=reject_sigma, max_reject=max_reject,
+                                   initial=initial, device_id=device_id)
     if fit_rotation and rotation_prior_mrad is None:
         raise ValueError("fit_rotation=True needs rotation_prior_mrad=(value, sigma): the "
                          "block's rotation is degenerate with psi")
@@ -101,15 +117,8 @@ def fit_joint(apparatus: Apparatus, measurements: Measurements, *, sensor_code: 
     while True:
         x = _solve(prob, x, free, use, rotation_prior_mrad if fit_rotation else None)
         r, _ = prob.residuals(x, use, want_jacobian=False)
-        lengths = np.hypot(*r.reshape(-1, 2).T)
-        scale = 1.4826 * np.median(lengths) / np.sqrt(np.log(4))  # Rayleigh median -> sigma
-        worst = int(np.argmax(lengths))
-        if (reject_sigma is None or len(rejected) >= max_reject or scale == 0
-                or lengths[worst] <= reject_sigma * max(scale, 1e-12)):
+        if not reject_worst(r, use, rejected, reject_sigma=reject_sigma, max_reject=max_reject):
             break
-        idx = np.flatnonzero(use)[worst]
-        use[idx] = False
-        rejected.append(int(idx))
     return _result(prob, x, free, use, rejected, sensor_code, device_id,
                    rotation_prior_mrad if fit_rotation else None)
 
@@ -132,68 +141,53 @@ def _solve(prob, x0, free, use, prior):
             J = np.vstack([J, row])
         return J
 
-    sol = least_squares(fun, x0[free], jac=jac, method="lm", xtol=1e-15, ftol=1e-15,
-                        gtol=1e-15, max_nfev=200)
+    p = minimise(fun, jac, x0[free].copy())
     x = x0.copy()
-    x[free] = sol.x
+    x[free] = p
     return x
 
 
 def _result(prob, x, free, use, rejected, sensor_code, device_id, prior) -> FitResult:
     r, J = prob.residuals(x, use)
-    J = J[:, free]
+    J = J[:, free]  # (2 n, p) d(model - measured) / d parameters
     n, p = J.shape
     dof = max(n - p + (1 if prior is not None else 0), 1)
-    s2 = float(r @ r) / dof
     JtJ = J.T @ J
     if prior is not None:
         JtJ[-1, -1] += 1.0 / prior[1] ** 2
-    cov = np.linalg.pinv(JtJ) * s2
-    C = np.zeros((12, 12))
-    C[np.ix_(free, free)] = cov
+    inv = np.linalg.pinv(JtJ)
+    dx = np.zeros((12, n))
+    dx[free] = inv @ J.T  # d parameters / d measured numbers (the prior held fixed)
     Jc = np.eye(12)
     Jc[:9, :9] = constants_jacobian(x)
-    Jc[11, 11] = 1.0
-    cov_c = Jc @ C @ Jc.T
+    cols = np.flatnonzero(np.repeat(use, 2))  # the used coordinates among the 64
+    jac_spots = np.zeros((11, 64))
+    jac_spots[:, cols] = (Jc @ dx)[:11]
+    R = np.zeros((64, 64))
+    R[np.ix_(cols, cols)] = np.eye(n) - J @ dx[free]  # residual = measured - model
     camera = from_internal(x, sensor_code=sensor_code, id=device_id)
     residuals = np.full((32, 2), np.nan)
     full, _ = prob.residuals(x, np.ones(32, bool), want_jacobian=False)
     residuals[use] = -full.reshape(32, 2)[use]  # measured minus model
-    sig = np.sqrt(np.diag(cov_c))
-    diag = {"block_offset_sigma_mm": sig[9:11].tolist(), "dof": dof}
+    s2 = float(r @ r) / dof
+    C = np.zeros((12, 12))
+    C[np.ix_(free, free)] = inv * s2
+    sig_nuisance = np.sqrt(np.diag(Jc @ C @ Jc.T))[9:]  # from the residuals, prior included
+    diag = {"block_offset_sigma_mm": sig_nuisance[:2].tolist(), "dof": dof}
     if prior is not None:
         diag["block_rotation_mrad"] = float(x[11])
-        diag["block_rotation_sigma_mrad"] = float(sig[11])
-    return FitResult("joint", camera, sig[:9], residuals.reshape(2, 4, 4, 2),
-                     covariance=cov_c[:9, :9], spot_sigma_um=float(np.sqrt(s2)),
-                     block_offset_mm=x[9:11].copy(),
-                     rejected_spots=[_spot_name(i) for i in rejected],
-                     observability=observability_report(J, [_param_names()[i] for i in free]),
-                     diagnostics=diag)
+        diag["block_rotation_sigma_mrad"] = float(sig_nuisance[2])
+    fit = FitResult("joint", camera, np.zeros(9), residuals.reshape(2, 4, 4, 2),
+                    block_offset_mm=x[9:11].copy(),
+                    rejected_spots=[spot_name(i) for i in rejected],
+                    observability=observability_report(J, [_param_names()[i] for i in free]),
+                    diagnostics=diag, jacobian_spots=jac_spots, residual_jacobian=R)
+    return linear.set_covariance(fit, None, dof=dof)
 
 
 def _param_names():
     return list(INTERNAL) + list(NUISANCE)
 
 
-def _spot_name(i: int) -> str:
-    r, k, s = np.unravel_index(i, (2, 4, 4))
-    return f"{('near', 'far')[r]} {(0, 90, 180, 270)[k]} deg source index {s}"
-
-
-def observability_report(J: np.ndarray, names: list[str], *, n_weakest: int = 3) -> dict:
-    """The weakest parameter combinations: eigenvectors of the column-normalised J^T J with
-    the smallest eigenvalues, each as its three largest components. J: (n, p)."""
-    norms = np.linalg.norm(J, axis=0)
-    norms[norms == 0] = 1.0
-    Jn = J / norms
-    w, V = np.linalg.eigh(Jn.T @ Jn)
-    weakest = []
-    for i in range(min(n_weakest, len(w))):
-        v = V[:, i]
-        top = np.argsort(-np.abs(v))[:3]
-        weakest.append({"eigenvalue": float(w[i]),
-                        "combination": " ".join(f"{v[j]:+.2f}*{names[j]}" for j in top)})
-    return {"condition_number": float(np.sqrt(w[-1] / max(w[0], 1e-300))),
-            "weakest": weakest}
-
+def _param_names():
+    return list(INTERNAL) + list(NUISANCE)

@@ -154,7 +154,9 @@ def job_json(job: Job) -> dict:
     figures (freiburg_4m, freiburg_16m: sagitta_rms_urad, absolute_rms_urad); the field's
     camera string under "field"; the spots left out and the methods refused."""
     main = job.main
-    out = {"seed": job.seed, "camera_id": job.camera_id, "methods": {},
+    v = main.calibration.verdict
+    out = {"seed": job.seed, "camera_id": job.camera_id,
+           "verdict": None if v is None else v.to_json(), "methods": {},
            "excluded_spots": main.calibration.excluded_spots,
            "refused_methods": main.calibration.refused}
     for m, js in main.methods_json().items():
@@ -193,7 +195,7 @@ def run_camera_job(camera, kind: str, bench: Bench, *, out_dir: str, seed: int,
         return resolved["r"].sensor_code
     cal = calibrate_with_camera(camera, session, apparatus,
                                 nominal_xy_mm=apparatus.sources_xy_mm, progress=progress,
-                                positioner=positioner, timings=timings,
+                                positioner=positioner, seed=seed, timings=timings,
                                 stage_centres_mm=stage_centres_mm(bench), sensor_code_of=code_of)
     r = resolved["r"]
     run = CalibrationRun(seed=seed, device_id=r.device_id, calibration=cal,

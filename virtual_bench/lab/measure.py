@@ -5,8 +5,9 @@ the field's analysis (`core.spots`; the camera's threshold, default `THRESHOLD`)
 `measure(session, plan)` reads every image of the plan back from the session and
 measures it again -> ({shot name: (x_um, y_um)}, {shot name: why it is left out});
 `for_fits(spots, excluded)` gives the spots the fits use (NaN where left out);
-`camera_warnings(session, plan)` what the camera said about its images;
-`data_spots(spots, plan, source_ids)` picks the data step's 64 numbers out of them.
+`data_spots(spots, plan, source_ids)` picks the data step's 64 numbers out of them (NaN
+for an image without a spot); `image_warnings(session, plan)` the warnings of each image
+(the camera's own among them, e.g. a System Server's spot differing from the lab's).
 A spot that touches the analysis bounds is measured (and kept as measured) but left out
 of every fit: its centroid is biased. It fits nothing.
 """
@@ -18,7 +19,7 @@ from virtual_bench.core.apparatus import ORIENTATIONS_DEG, RANGE_NAMES
 from virtual_bench.core.spots import find_spots
 
 from .plan import Shot
-from .session import Session, SessionError
+from .session import Session
 
 THRESHOLD = "10 #"
 TOUCHES = "touches the analysis bounds: its centroid is biased"
@@ -57,22 +58,19 @@ def measure(session: Session, plan: list[Shot], *, threshold: str = THRESHOLD,
             out[shot.name] = tuple(meta["spots"][0]["centroid_um"])
             continue
         s = spot_of(img, threshold=threshold)
-        if s["x_um"] is None:
-            raise SessionError(f"session image {shot.name}: no spot: {'; '.join(s['warnings'])}")
-        out[shot.name] = (s["x_um"], s["y_um"])
-        if s["touches_bounds"]:
+        # an image without a spot is a missing number (NaN), named by its sidecar's warnings
+        out[shot.name] = (np.nan, np.nan) if s["x_um"] is None else (s["x_um"], s["y_um"])
+        if s.get("touches_bounds"):
             excluded[shot.name] = TOUCHES
     return out, excluded
 
 
-def camera_warnings(session: Session, plan: list[Shot]) -> dict:
-    """{shot name: [warning]} of the images whose camera warned when taking them (their
-    sidecars' `warnings`, e.g. the System Server's spot differing from the lab's)."""
+def image_warnings(session: Session, plan: list[Shot]) -> dict[str, list[str]]:
+    """{shot name: the warnings recorded with its image} for every shot the session has."""
     out = {}
     for shot in plan:
-        _, meta = session.load(shot.name)
-        if meta.get("warnings"):
-            out[shot.name] = list(meta["warnings"])
+        if session.done(shot.name):
+            out[shot.name] = list(session.load(shot.name)[1].get("spot", {}).get("warnings", []))
     return out
 
 

@@ -13,8 +13,9 @@ Order of calls: `calibrate_with_camera(camera, session, apparatus_cmm, nominal_x
 6. the rotation bias by the note's method: joint fits at two trial rotations and the
    granite bar's track;
 7. every solver (`lab.fit`, and the seven-constant `field` fit) with that apparatus, and
-   what the apparatus's stated errors add to each method's sigma (`lab.uncertainty`). A
-   method that needs every spot (the analytic one) and lacks one is refused, by name.
+   each method's covariance from the spot noise measured on the images and the
+   apparatus's stated errors (`lab.uncertainty`); a method that needs every spot (the
+   analytic one) and lacks one is refused, by name.
 The camera reaches here as an object (`hardware.adapter.CameraAdapter`). There is no truth
 here: `lab.calibration` adds it for the virtual bench.
 """
@@ -30,16 +31,17 @@ from virtual_bench.core.apparatus import Apparatus, Measurements
 from virtual_bench.core.apparatus_errors import ApparatusSpec
 from virtual_bench.core.sensors import sensor_by_name
 
-from solvers.result import MissingSpotsError
+from solvers import linear
 
 from . import block_calibration as bc
 from .acquire import acquire
 from .fit import ALL_METHODS, run_method
-from .measure import THRESHOLD, camera_warnings, data_spots, for_fits, measure
+from .measure import THRESHOLD, data_spots, for_fits, image_warnings, measure
 from .plan import acquisition_plan
 from .results import Calibration
 from .session import Session
-from .uncertainty import add_apparatus_sigma
+from .uncertainty import apparatus_covariance, assign, measured_spot_noise, residual_spot_noise
+from .verdict import judge
 
 
 def with_sources(app: Apparatus, xy, rotation_mrad: float) -> Apparatus:
@@ -74,36 +76,19 @@ def images_sensor(session: Session, plan) -> str:
     return img.sensor
 
 
-def fit_all(apparatus: Apparatus, meas: Measurements, sensor_code: int, spec, rho_sigma,
-            rng) -> tuple[dict, dict]:
-    """({method: FitResult}, {method: why it was refused}) of every method, each with the
-    apparatus's sigma added."""
-    fits, refused = {}, {}
-    for m in ALL_METHODS:
-        try:
-            fits[m] = run_method(m, apparatus, meas, sensor_code=sensor_code)
-        except MissingSpotsError as e:
-            refused[m] = str(e)
-    for f in fits.values():  # without an rng, each method draws the same apparatus
-        add_apparatus_sigma(f, apparatus, meas, spec, rho_sigma,
-                            rng if rng is not None else np.random.default_rng(0))
-    return fits, refused
-
-
 def calibrate_with_camera(camera, session: Session, apparatus_cmm: Apparatus, *,
                           nominal_xy_mm, true_xy_mm=None, spot_source: str = "field",
                           rotation_bias_mrad: float | None = None, progress=None,
                           positioner=None, spec: ApparatusSpec | None = None,
-                          rng: np.random.Generator | None = None,
-                          stage_centres_mm: dict | None = None,
+                          seed: int = 0, stage_centres_mm: dict | None = None,
                           sensor_code_of: Callable[[str], int] | None = None,
                           timings: dict | None = None) -> Calibration:
     """The procedure (module docstring). true_xy_mm replaces the block calibration; a
     given rotation_bias_mrad (from an earlier calibration, as the note applied its
     granite-bar result to all later ones) replaces the granite bar, which is not taken.
     spec: the apparatus's stated errors (default: the note's CMM, a kinematic mount, the
-    block calibration); each method's sigma then adds what they leave open, and the
-    rotation bias's own sigma. stage_centres_mm: the stage scan's centres (`lab.plan`).
+    block calibration), to which the rotation bias's own sigma is added; seed: of the
+    apparatus Monte Carlo. stage_centres_mm: the stage scan's centres (`lab.plan`).
     sensor_code_of(sensor name) -> the signed sensor code of the fits (default: the
     images' sensor, front-facing). timings (a dict) receives the seconds of each stage."""
     timings = {} if timings is None else timings
@@ -116,27 +101,45 @@ def calibrate_with_camera(camera, session: Session, apparatus_cmm: Apparatus, *,
                     threshold=threshold)
     timings["acquisition_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    spots, excluded = measure(session, plan, source=spot_source, threshold=threshold)
-    usable = for_fits(spots, excluded)
+    measured, excluded = measure(session, plan, source=spot_source, threshold=threshold)
+    spots = for_fits(measured, excluded)  # NaN where left out
     timings["spot_analysis_s"] = time.perf_counter() - t0
     sensor = images_sensor(session, plan)
     code = sensor_code_of(sensor) if sensor_code_of else sensor_by_name(sensor).code
     t0 = time.perf_counter()
-    mags = bc.magnifications(usable, plan)
-    xy = bc.block_positions(usable, plan, mags, apparatus_cmm, nominal_centre_xy_mm=np.mean(
+    mags = bc.magnifications(spots, plan)
+    xy = bc.block_positions(spots, plan, mags, apparatus_cmm, nominal_centre_xy_mm=np.mean(
         nominal_xy_mm, axis=0)) if true_xy_mm is None else np.asarray(true_xy_mm, float)
-    meas = Measurements(data_spots(usable, plan, apparatus_cmm.source_ids))
+    meas = Measurements(data_spots(spots, plan, apparatus_cmm.source_ids))
     measured_track, rho, rho_sigma = None, rotation_bias_mrad, 0.0
     if rotation_bias_mrad is None:
-        measured_track, rho, rho_sigma = rotation_bias(usable, plan, apparatus_cmm, xy, meas,
+        measured_track, rho, rho_sigma = rotation_bias(spots, plan, apparatus_cmm, xy, meas,
                                                        code)
     apparatus = with_sources(apparatus_cmm, xy, rho)
     timings["block_calibration_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     spec = replace(spec if spec is not None else ApparatusSpec(), rotation_mrad=rho_sigma)
-    fits, refused = fit_all(apparatus, meas, code, spec, rho_sigma, rng)
+    try:  # the nine-constant model with only the block's offset: its residuals' model
+        plain = run_method("joint", apparatus, meas, sensor_code=code)
+    except (ValueError, np.linalg.LinAlgError) as e:
+        raise ValueError(f"the joint fit failed: {e}") from None
+    noise = measured_spot_noise(spots, plan) or residual_spot_noise(plain)
+    options = {"joint": {"apparatus_prior": spec, "spot_sigma_um": noise.per_number()}}
+    fits, failed = {}, {}
+    for m in ALL_METHODS:  # the analytic method needs all 64 numbers
+        try:
+            fits[m] = run_method(m, apparatus, meas, sensor_code=code, **options.get(m, {}))
+        except (ValueError, np.linalg.LinAlgError) as e:
+            failed[m] = str(e)
+    if "joint" not in fits:
+        raise ValueError(f"the joint fit failed: {failed['joint']}")
+    cov_app = apparatus_covariance(apparatus, plain.camera, plain.block_offset_mm, spec)
+    assign(fits, noise, cov_app, residual_model=plain.residual_jacobian, apparatus=apparatus,
+           measurements=meas, spec=spec, rng=np.random.default_rng([seed, 99]))
     timings["fits_s"] = time.perf_counter() - t0
-    return Calibration(plan, spots, taken, mags, xy, float(rho), float(rho_sigma),
-                       measured_track, apparatus, meas, fits, excluded_spots=excluded,
-                       refused=refused, threshold=threshold,
-                       camera_warnings=camera_warnings(session, plan))
+    cal = Calibration(plan, measured, taken, mags, xy, float(rho), float(rho_sigma),
+                      measured_track, apparatus, meas, fits, noise, spec,
+                      excluded_spots=excluded, refused=failed, threshold=threshold)
+    cal.verdict = judge(cal, warnings=image_warnings(session, plan), failed=failed,
+                        cov_numbers=linear.diagonal(noise.per_number()) + cov_app)
+    return cal

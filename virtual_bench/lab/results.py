@@ -12,11 +12,12 @@ from __future__ import annotations
 
 import json
 import os
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
 from virtual_bench.core.apparatus import Apparatus, Measurements
+from virtual_bench.core.apparatus_errors import ApparatusSpec
 from virtual_bench.core.atomic import write_json_atomic
 
 from solvers.result import FitResult
@@ -26,8 +27,51 @@ from .block_calibration import Magnifications
 from .fit import result_json
 from .measure import data_spots
 from .plan import Shot
+from .uncertainty import SpotNoise
 
 CALIBRATION_FILE, CONSTANTS_FILE, JOB_FILE = "calibration.json", "constants.json", "job.json"
+
+
+PASS, WARN, FAIL = "PASS", "WARN", "FAIL"
+
+
+@dataclass(frozen=True)
+class Check:
+    """One check of `lab.verdict`: its name, PASS/WARN/FAIL, the measured value, the limit, and what it says."""
+
+    name: str
+    status: str
+    value: float | None
+    limit: str
+    detail: str
+
+    def to_json(self) -> dict:
+        return {"name": self.name, "status": self.status, "value": self.value,
+                "limit": self.limit, "detail": self.detail}
+
+
+@dataclass
+class Verdict:
+    """All the checks of one calibration."""
+
+    checks: list[Check] = field(default_factory=list)
+
+    @property
+    def passed(self) -> bool:
+        return all(c.status != FAIL for c in self.checks)
+
+    def to_json(self) -> dict:
+        return {"pass": self.passed, "checks": [c.to_json() for c in self.checks]}
+
+    @classmethod
+    def from_json(cls, d: dict) -> "Verdict":
+        return cls([Check(**c) for c in d["checks"]])
+
+    def summary(self) -> str:
+        """One line: PASS or FAIL and the count of each status."""
+        n = {s: sum(c.status == s for c in self.checks) for s in (PASS, WARN, FAIL)}
+        return (f"{'PASS' if self.passed else 'FAIL'} ({n[PASS]} checks pass, {n[WARN]} warn, "
+                f"{n[FAIL]} fail)")
 
 
 class ResultsError(ValueError):
@@ -38,14 +82,13 @@ class ResultsError(ValueError):
 class Calibration:
     """The procedure's arrows for one camera, from the plan to the fits.
 
-    spots: {shot name: (x_um, y_um)} of every shot, as measured; excluded_spots: {shot
-    name: why} of those left out of every fit (they touch the analysis bounds);
-    measurements: what the fits were given (NaN where left out); refused: {method: why}
-    of the methods that could not fit; block_xy_mm: (4, 2) the sources as the block
-    calibration placed them (or the truth where that step was off); apparatus: what the
-    fits were given (the CMM's balls, the block, the rotation bias); threshold: the
-    analysis threshold of every spot; camera_warnings: {shot name: [what the camera said
-    about it]}."""
+    spots: {shot name: (x_um, y_um)} of every shot, as measured (NaN: no spot);
+    excluded_spots: {shot name: why} of those left out of every fit (they touch the
+    analysis bounds); measurements: what the fits were given (NaN where left out);
+    refused: {method: why} of the methods that could not fit; block_xy_mm: (4, 2) the
+    sources as the block calibration placed them (or the truth where that step was off);
+    apparatus: what the fits were given (the CMM's balls, the block, the rotation bias);
+    threshold: the analysis threshold of every spot."""
 
     plan: list[Shot]
     spots: dict[str, tuple[float, float]]
@@ -58,10 +101,12 @@ class Calibration:
     apparatus: Apparatus
     measurements: Measurements
     fits: dict[str, FitResult]
+    spot_noise: SpotNoise | None = None
+    spec: ApparatusSpec | None = None
+    verdict: Verdict | None = None
     excluded_spots: dict[str, str] = field(default_factory=dict)
     refused: dict[str, str] = field(default_factory=dict)
     threshold: str = "10 #"
-    camera_warnings: dict[str, list] = field(default_factory=dict)
 
     def raw_measurements(self) -> Measurements:
         """The 64 numbers as measured, those left out of the fits included (what a
@@ -80,8 +125,11 @@ class Calibration:
                               "source_ids": list(self.apparatus.source_ids)},
                 "measurements_um": self.measurements.to_numbers().tolist(),
                 "fits": {m: f.to_json() for m, f in self.fits.items()},
+                "spot_noise": None if self.spot_noise is None else self.spot_noise.to_json(),
+                "apparatus_spec": None if self.spec is None else asdict(self.spec),
+                "verdict": None if self.verdict is None else self.verdict.to_json(),
                 "excluded_spots": dict(self.excluded_spots), "refused": dict(self.refused),
-                "threshold": self.threshold, "camera_warnings": dict(self.camera_warnings)}
+                "threshold": self.threshold}
 
     @classmethod
     def from_json(cls, d: dict) -> "Calibration":
@@ -92,14 +140,20 @@ class Calibration:
                         sources_xy_mm=app.sources_xy_mm, axis_direction=app.axis_direction,
                         source_rotation_mrad=app.source_rotation_mrad,
                         source_ids=tuple(d["apparatus"]["source_ids"]))
-        return cls(plan, {k: tuple(v) for k, v in d["spots"].items()}, int(d["taken"]),
+        spots = {k: tuple(np.nan if x is None else float(x) for x in v)
+                 for k, v in d["spots"].items()}
+        return cls(plan, spots, int(d["taken"]),
                    Magnifications.from_json(d["magnifications"]),
                    np.array(d["block_xy_mm"], float), float(d["rotation_bias_mrad"]),
                    float(d["rotation_bias_sigma_mrad"]), d["granite_track_mrad"], app,
                    Measurements.from_numbers(np.array(d["measurements_um"], float)),
                    {m: FitResult.from_json(f, where=f"fit {m}") for m, f in d["fits"].items()},
+                   None if d.get("spot_noise") is None else SpotNoise.from_json(d["spot_noise"]),
+                   None if d.get("apparatus_spec") is None else ApparatusSpec(
+                       **d["apparatus_spec"]),
+                   None if d.get("verdict") is None else Verdict.from_json(d["verdict"]),
                    dict(d.get("excluded_spots", {})), dict(d.get("refused", {})),
-                   str(d.get("threshold", "10 #")), dict(d.get("camera_warnings", {})))
+                   str(d.get("threshold", "10 #")))
 
 
 @dataclass
@@ -130,7 +184,8 @@ class CalibrationRun:
     def constants_json(self) -> dict:
         """constants.json: the public result of the run."""
         cal = self.calibration
-        out = {"seed": self.seed}
+        out = {"seed": self.seed,
+               "verdict": None if cal.verdict is None else cal.verdict.to_json()}
         if self.errors is not None:
             out["errors"], out["spp"] = self.errors, self.spp
         if self.camera is not None:
