@@ -123,7 +123,11 @@ def test_calibrate_command_json(tmp_path, capsys, mitsuba_variant):
     # the session's database file is the field's format: bcam-lab fit reads it
     assert main(["fit", str(out / "calibration.txt"), "--json"]) == 0
     fit = json.loads(capsys.readouterr().out)
-    assert np.isclose(fit["ccd_to_pivot_mm"], js["methods"]["joint"]["constants"]["ccd_to_pivot_mm"])
+    # the command's joint fit has no apparatus priors, the session's has (errors in
+    # variables): the same data, the two within a fraction of the session's sigma
+    joint = js["methods"]["joint"]
+    assert abs(fit["ccd_to_pivot_mm"] - joint["constants"]["ccd_to_pivot_mm"]) \
+        < joint["sigma"]["ccd_to_pivot_mm"]
 
 
 @pytest.mark.slow

@@ -8,7 +8,7 @@ limit, with where it comes from):
 - residuals: each method's residual rms against the rms its error model explains;
 - orientation pairs: the global fit's vertical (0/180) minus horizontal (90/270) solution
   against its own sigma;
-- methods: analytic minus global against the note's Table 6 spread;
+- methods: analytic minus global against the note's Table 6 spread (D where measured);
 - nominal range: each constant inside the range of a BCAM (`NOMINAL`);
 - bounds: no data spot touching its image's analysis bounds;
 - rejected spots: each spot the joint fit left out, named, with its image's warnings;
@@ -88,12 +88,20 @@ def _orientation_pairs(cal: Calibration, cov_numbers: np.ndarray | None) -> list
 
 
 def _methods(cal: Calibration) -> list[Check]:
+    """|analytic - global| against the note's Table 6 spread; D's two rows only where both
+    methods measure D (|D| above 3 of its sigma): at D near 0 its direction is undefined
+    and the fold Dx >= 0 makes its components meaningless (as for the orientation pairs)."""
     if not {"analytic", "global"} <= set(cal.fits):
         return []
-    d = np.abs(cal.fits["analytic"].constants() - cal.fits["global"].constants()) / TABLE6_STD
+    a, g = cal.fits["analytic"], cal.fits["global"]
+    d = np.abs(a.constants() - g.constants()) / TABLE6_STD
+    measured = all(np.hypot(*f.constants()[7:]) > 3 * np.hypot(*f.sigma[7:]) for f in (a, g))
+    if not measured:
+        d = d[:7]
     k = int(np.argmax(d))
     return [_graded("methods", d[k], "methods_table6",
-                    f"largest |analytic - global| / Table 6 std: {nine.NAMES[k]}")]
+                    f"largest |analytic - global| / Table 6 std: {nine.NAMES[k]}"
+                    + ("" if measured else " (D not compared: not above 3 sigma)"))]
 
 
 def _nominal(cal: Calibration) -> list[Check]:
