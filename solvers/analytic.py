@@ -28,6 +28,7 @@ from virtual_bench.core.apparatus import Apparatus, Measurements, predict_spots
 from virtual_bench.core.camera import Camera, undistort
 
 from . import linear
+from .checks import check_data, check_result
 from .analytic_stages import distortion_from_rolls, e_to_D, pair_vectors, solve_stages
 from .result import FitResult, MissingSpotsError
 
@@ -171,6 +172,7 @@ def fit_analytic(apparatus: Apparatus, measurements: Measurements, *, sensor_cod
         raise ValueError(f"uncertainty must be one of {UNCERTAINTIES}, got {uncertainty!r}")
     if d_method not in D_METHODS:
         raise ValueError(f"d_method must be one of {D_METHODS}, got {d_method!r}")
+    check_data(apparatus, measurements, method="analytic")
     spots = measurements.spots_um
     if measurements.missing():
         raise MissingSpotsError(f"analytic: the note's staged solution needs all 64 numbers "
@@ -200,7 +202,7 @@ def fit_analytic(apparatus: Apparatus, measurements: Measurements, *, sensor_cod
         diag["appendix2_distortion"] = [
             distortion_appendix2(apparatus, spots, k, start=camera.distortion).tolist()
             for k in range(4)]
-    return fit
+    return check_result(fit, apparatus)
 
 
 __all__ = ["fit_analytic", "distortion_appendix2"]

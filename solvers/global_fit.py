@@ -30,6 +30,7 @@ from virtual_bench.core.sensors import sensor_for_code
 
 from .analytic import start_camera
 from . import linear
+from .checks import check_data, check_result
 from .projection import constants_jacobian, from_internal, project, to_internal
 from .result import FitResult
 
@@ -144,6 +145,7 @@ def fit_global(apparatus: Apparatus, measurements: Measurements, *, sensor_code:
     depend on the start). The returned camera is the `Average` row; its residuals are
     those of the whole set against it and the block offset its rows imply. A spot left out
     (NaN) is left out of its orientation's fit (module docstring)."""
+    check_data(apparatus, measurements, method="global")
     spots = measurements.spots_um
     if initial is None:
         initial = start_camera(apparatus, measurements, sensor_code=sensor_code)
@@ -180,7 +182,7 @@ def fit_global(apparatus: Apparatus, measurements: Measurements, *, sensor_code:
     linear.set_covariance(fit, np.eye(64) * s2, kind="spot noise from the pooled residual "
                           "variance of the four orientation fits (systematic errors count "
                           "as noise)")
-    return fit
+    return check_result(fit, apparatus)
 
 
 def _offset_operator(apparatus: Apparatus) -> np.ndarray:

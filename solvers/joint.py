@@ -20,6 +20,7 @@ from virtual_bench.core.camera import Camera
 from virtual_bench.core.sensors import sensor_for_code
 
 from . import linear
+from .checks import check_data, check_result
 from .analytic import start_camera
 from .fitting import minimise, observability_report, reject_worst, spot_name
 from .joint_apparatus import fit_joint_apparatus
@@ -92,6 +93,7 @@ def fit_joint(apparatus: Apparatus, measurements: Measurements, *, sensor_code: 
     stated errors) and spot_sigma_um (the numbers' noise), the errors-in-variables fit of
     `solvers.joint_apparatus` instead.
     """
+    check_data(apparatus, measurements, method="joint")
     if apparatus_prior is not None:
         if not fit_distortion:
             raise ValueError("fit_distortion=False is not available with apparatus_prior")
@@ -119,8 +121,8 @@ def fit_joint(apparatus: Apparatus, measurements: Measurements, *, sensor_code: 
         r, _ = prob.residuals(x, use, want_jacobian=False)
         if not reject_worst(r, use, rejected, reject_sigma=reject_sigma, max_reject=max_reject):
             break
-    return _result(prob, x, free, use, rejected, sensor_code, device_id,
-                   rotation_prior_mrad if fit_rotation else None)
+    return check_result(_result(prob, x, free, use, rejected, sensor_code, device_id,
+                                rotation_prior_mrad if fit_rotation else None), apparatus)
 
 
 def _solve(prob, x0, free, use, prior):
@@ -183,10 +185,6 @@ def _result(prob, x, free, use, rejected, sensor_code, device_id, prior) -> FitR
                     observability=observability_report(J, [_param_names()[i] for i in free]),
                     diagnostics=diag, jacobian_spots=jac_spots, residual_jacobian=R)
     return linear.set_covariance(fit, None, dof=dof)
-
-
-def _param_names():
-    return list(INTERNAL) + list(NUISANCE)
 
 
 def _param_names():

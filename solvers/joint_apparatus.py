@@ -23,6 +23,7 @@ from virtual_bench.core.camera import Camera
 from virtual_bench.core.sensors import sensor_for_code
 
 from .analytic import start_camera
+from .checks import check_data, check_result
 from .fitting import minimise, observability_report, reject_worst, spot_name
 from .nuisance import ApparatusNuisance
 from .projection import INTERNAL, constants_jacobian, from_internal, project, to_internal
@@ -67,6 +68,10 @@ def fit_joint_apparatus(apparatus: Apparatus, measurements: Measurements, *,
     noise, a number or (2, 4, 4, 2) um per coordinate; spec: the apparatus's stated errors.
     reject_sigma: a spot whose whitened residual length exceeds reject_sigma times their
     robust scale is left out and the fit repeated, at most max_reject spots."""
+    check_data(apparatus, measurements, method="joint")
+    sig = np.asarray(spot_sigma_um, float)
+    if not (np.all(np.isfinite(sig)) and np.all(sig > 0)):
+        raise ValueError("joint: spot_sigma_um must be finite and positive")
     if initial is None:
         initial = start_camera(apparatus, measurements, sensor_code=sensor_code)
     prob = _Problem(apparatus, measurements.spots_um, spot_sigma_um, sensor_code, spec)
@@ -78,7 +83,7 @@ def fit_joint_apparatus(apparatus: Apparatus, measurements: Measurements, *,
         r = prob.residuals(x, use)[:2 * int(use.sum())]
         if not reject_worst(r, use, rejected, reject_sigma=reject_sigma, max_reject=max_reject):
             break
-    return _result(prob, x, use, rejected, sensor_code, device_id)
+    return check_result(_result(prob, x, use, rejected, sensor_code, device_id), apparatus)
 
 
 def _result(prob: _Problem, x, use, rejected, sensor_code, device_id) -> FitResult:

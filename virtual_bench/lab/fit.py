@@ -2,7 +2,9 @@
 
 Order of calls: `run_method(name, apparatus, measurements, ...)` -> solvers.FitResult;
 `result_json(result, device_id)` for `fit --json` and constants.json; `result_table(result)`
-for the note-style table; `compare_table(analytic, global)` for the note's Table 6. A new
+for the note-style table; `compare_table(analytic, global)` for the note's Table 6. A fit that refuses its data or
+finds no physical camera raises `solvers.checks.FitRefusedError` naming the method and
+why (`solvers.checks`). A new
 solver goes in `solvers/` (named in `solvers.METHODS`) and is mapped here, in SOLVERS. It
 computes no uncertainty beyond the solver's own (see `lab.uncertainty`).
 
@@ -15,14 +17,17 @@ seven-constant camera than this fit), so no nine-constant result is given a came
 """
 from __future__ import annotations
 
+import numpy as np
+
 from virtual_bench.core import constants as nine
 from virtual_bench.core.apparatus import Apparatus, Measurements
 
 from solvers import METHODS
 from solvers.analytic import fit_analytic
+from solvers.checks import FitRefusedError
 from solvers.global_fit import fit_global
 from solvers.joint import fit_joint
-from solvers.result import FitResult
+from solvers.result import FitResult, MissingSpotsError
 
 FIELD = "field"
 
@@ -43,8 +48,15 @@ def run_method(method: str, apparatus: Apparatus, measurements: Measurements, *,
     """Run one solver by name (options go to it). Raises ValueError listing the names."""
     if method not in SOLVERS:
         raise ValueError(f"unknown method {method!r}: expected one of {', '.join(SOLVERS)}")
-    return SOLVERS[method](apparatus, measurements, sensor_code=sensor_code,
-                           device_id=device_id, **options)
+    try:
+        return SOLVERS[method](apparatus, measurements, sensor_code=sensor_code,
+                               device_id=device_id, **options)
+    except (FitRefusedError, MissingSpotsError) as e:
+        text = str(e)
+        raise type(e)(f"{method}:{text.split(':', 1)[1]}" if text.startswith("joint:")
+                      else text) from None
+    except (ValueError, np.linalg.LinAlgError, FloatingPointError) as e:  # mid-fit
+        raise FitRefusedError(f"{method}: no camera fits these data ({e})") from None
 
 
 def result_json(result: FitResult, device_id: str) -> dict:
