@@ -1,28 +1,36 @@
 """A camera that serves images captured earlier: re-run an analysis offline, test with real data.
 
 Order of calls: `ReplayCamera(folder)` indexes the folder: a session's `images/` (each
-image's sidecar says its pose), or files named `o090_near_s5.daq` (orientation, range,
-source; `.daq`, `.png`, `.gif`), as `bcam-lab render` writes them; then `take_image(...)`
-returns the image of that pose, or says clearly that the folder has none. A pose taken
-several times (the block calibration's stage at 0 and the data both see source 5 at the
-near range) is served in the order it was taken: the n-th request gets the n-th image.
+image's sidecar says its shot and pose), or files named `o090_near_s5.daq` (orientation,
+range, source; `.daq`, `.png`, `.gif`), as `bcam-lab render` writes them; then
+`take_image(shot=..., ...)` returns the image the plan asks for, or says clearly that the
+folder has none:
+- in a session, the image recorded under that shot's name, exactly (never another shot
+  of the same pose), its pose checked against the one asked for and its bytes against the
+  SHA-256 its sidecar recorded;
+- in a folder of named files, the one image of that pose (such a folder holds one image per
+  pose, so every shot of the pose gets it).
+It reads only inside its folder: a sidecar's file names are plain names of files in the
+sidecar's own folder (no path, no `..`, no link leading out); crash leftovers (`.tmp-*`)
+and other hidden files are ignored.
 """
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import re
 from collections.abc import Sequence
 
-from virtual_bench.core.images import read_image
+from virtual_bench.core.images import ImageFileError, read_image
 
-from .adapter import CameraAdapter
+from .adapter import CameraAdapter, check_shot
 
 NAME = re.compile(r"^o(\d{3})_(near|far)_s(\d+)\.(daq|png|gif)$", re.IGNORECASE)
 
 
 class ReplayError(LookupError):
-    """The folder holds no image for the pose asked for, or cannot be read."""
+    """The folder holds no image for the shot asked for, or cannot be read."""
 
 
 def _key(orientation_deg, range_name, source_ids, stage_mm):
@@ -30,8 +38,27 @@ def _key(orientation_deg, range_name, source_ids, stage_mm):
             tuple(round(float(v), 4) for v in stage_mm))
 
 
+def _inside(root: str, name, where: str) -> str:
+    """The path of file `name` of a sidecar in root, refused unless it is a plain name of a
+    file inside root (its real path too: no link out of the folder)."""
+    if not isinstance(name, str) or not name or name in (".", "..") or "/" in name \
+            or "\\" in name or "\0" in name:
+        raise ReplayError(f"{where}: file {name!r}: expected a plain file name in the "
+                          "sidecar's own folder; refused, nothing outside it is read")
+    path = os.path.join(root, name)
+    real, top = os.path.realpath(path), os.path.realpath(root)
+    if os.path.commonpath([real, top]) != top:
+        raise ReplayError(f"{where}: file {name!r} leads outside {root} (a link?); refused")
+    return path
+
+
+def _sha256(path: str) -> str:
+    with open(path, "rb") as f:
+        return hashlib.sha256(f.read()).hexdigest()
+
+
 class ReplayCamera(CameraAdapter):
-    """Images of a folder, by pose (module docstring)."""
+    """Images of a folder, by shot or by pose (module docstring)."""
 
     def __init__(self, folder: str):
         self.folder = folder
@@ -39,49 +66,99 @@ class ReplayCamera(CameraAdapter):
             raise ReplayError(f"replay:{folder}: not a folder")
         root = os.path.join(folder, "images") if os.path.isdir(
             os.path.join(folder, "images")) else folder
-        self.index: dict = {}  # key -> [(order, path)]
-        self._served: dict = {}
+        self.root = root
+        self._described: dict | None = None
+        self.shots: dict = {}  # shot name -> (pose key, path, sha256)
+        self.poses: dict = {}  # pose key -> path (a folder of named files)
         for name in sorted(os.listdir(root)):
+            if name.startswith("."):  # crash leftovers (.tmp-*), hidden files
+                continue
             path = os.path.join(root, name)
             if name.endswith(".json"):
-                try:
-                    meta = json.load(open(path))
-                except ValueError as e:
-                    raise ReplayError(f"{path}: corrupt sidecar: {e}") from None
-                shot = meta.get("shot")
-                files = [f for f in meta.get("files", []) if f.endswith(".daq")] or \
-                    meta.get("files", [])
-                if shot and files:
-                    key = _key(shot["orientation_deg"], shot["range"], [shot["source_id"]],
-                               shot["stage_mm"])
-                    self.index.setdefault(key, []).append(
-                        (shot.get("index", 0), os.path.join(root, files[0])))
+                self._index_sidecar(root, path)
             elif (m := NAME.match(name)):
                 key = _key(int(m.group(1)), m.group(2).lower(), [int(m.group(3))], (0, 0))
-                self.index.setdefault(key, []).append((0, path))
-        for v in self.index.values():
-            v.sort()
-        if not self.index:
+                if key in self.poses:
+                    raise ReplayError(f"replay:{folder}: two images of orientation "
+                                      f"{key[0]}, range {key[1]}, source {key[2][0]}: "
+                                      f"{os.path.basename(self.poses[key])} and {name}")
+                self.poses[key] = path
+        if not (self.shots or self.poses):
             raise ReplayError(f"replay:{folder}: no images (expected a session's images/ "
                               "with sidecars, or files like o000_near_s5.daq)")
 
+    def _index_sidecar(self, root: str, path: str) -> None:
+        try:
+            with open(path, encoding="utf-8") as f:
+                meta = json.load(f)
+        except (OSError, ValueError) as e:
+            raise ReplayError(f"{path}: corrupt sidecar: {e}") from None
+        shot = meta.get("shot") if isinstance(meta, dict) else None
+        if not isinstance(shot, dict) or not isinstance(meta.get("files"), list):
+            return  # not an image's sidecar (truth.json, a render's sidecar: by its name)
+        try:
+            files = [f for f in meta["files"] if str(f).endswith(".daq")] or meta["files"]
+            key = _key(shot["orientation_deg"], shot["range"], [shot["source_id"]],
+                       shot["stage_mm"])
+            name = check_shot(shot["name"])
+        except (KeyError, TypeError, ValueError) as e:
+            raise ReplayError(f"{path}: malformed shot in the sidecar: {e}") from None
+        file = _inside(root, files[0], path)
+        want = (meta.get("sha256") or {}).get(files[0])
+        if want is None:
+            raise ReplayError(f"{path}: no SHA-256 of {files[0]}: the image cannot be "
+                              "checked, so it is not replayed")
+        if name in self.shots:
+            raise ReplayError(f"{path}: shot {name} is recorded twice in {root}")
+        self.shots[name] = (key, file, want)
+
     def describe(self) -> dict:
         """What it is; the sensor and pitch of its first image (from the image's size)."""
-        first = read_image(min(p for v in self.index.values() for _, p in v))
+        if self._described is None:
+            self._described = self._describe()
+        return dict(self._described)
+
+    def _describe(self) -> dict:
+        paths = sorted([p for _, p, _ in self.shots.values()] + list(self.poses.values()))
+        try:
+            first = read_image(paths[0])
+        except ImageFileError as e:
+            raise ReplayError(f"replay:{self.folder}: {e}") from None
         return {"kind": "replay", "id": os.path.basename(os.path.abspath(self.folder)),
-                "folder": self.folder, "images": sum(map(len, self.index.values())),
+                "folder": self.folder, "images": len(paths),
                 "sensor": first.sensor, "pitch_um": first.pitch_um}
 
-    def take_image(self, *, orientation_deg: int, range_name: str, source_ids: Sequence[int],
-                   stage_mm=(0.0, 0.0)):
-        key = _key(orientation_deg, range_name, source_ids, stage_mm)
-        if key not in self.index:
-            raise ReplayError(f"replay:{self.folder}: no image of orientation {orientation_deg}, "
-                              f"range {range_name}, sources {list(source_ids)}, stage {list(stage_mm)}")
-        n = self._served.get(key, 0)
-        images = self.index[key]
-        path = images[min(n, len(images) - 1)][1]  # asked more often: the last one again
-        self._served[key] = n + 1
-        img = read_image(path)
-        img.metadata.update({"camera": self.describe(), "replayed_from": path})
+    def _path(self, shot: str, key) -> str:
+        """The file of shot `shot` at pose key, checked (module docstring)."""
+        if self.shots:
+            if shot not in self.shots:
+                raise ReplayError(f"replay:{self.folder}: no image of shot {shot} (the "
+                                  f"session holds {len(self.shots)} other shots)")
+            recorded, path, want = self.shots[shot]
+            if recorded != key:
+                raise ReplayError(f"replay:{self.folder}: shot {shot} was taken at "
+                                  f"{recorded}, the plan asks for it at {key}: another plan?")
+            try:
+                ok = _sha256(path) == want
+            except OSError as e:
+                raise ReplayError(f"{path}: cannot read: {e.strerror}") from None
+            if not ok:
+                raise ReplayError(f"{path}: its content differs from the SHA-256 its sidecar "
+                                  "recorded: truncated or changed since it was taken")
+            return path
+        if key not in self.poses:
+            raise ReplayError(f"replay:{self.folder}: no image of orientation {key[0]}, "
+                              f"range {key[1]}, sources {list(key[2])}, stage {list(key[3])}")
+        return self.poses[key]
+
+    def take_image(self, *, shot: str, orientation_deg: int, range_name: str,
+                   source_ids: Sequence[int], stage_mm=(0.0, 0.0)):
+        path = self._path(check_shot(shot), _key(orientation_deg, range_name, source_ids,
+                                                 stage_mm))
+        try:
+            img = read_image(path)
+        except ImageFileError as e:
+            raise ReplayError(f"replay: {e}") from None
+        img.metadata.update({"camera": self.describe(), "replayed_from": path,
+                             "shot_name": shot})
         return img

@@ -1,13 +1,15 @@
 """The simulated BCAM: the camera adapter backed by the Mitsuba renders of `scenes`.
 
 Order of calls: `SimulatedCamera(bench, seed=..., spp=...)` loads the scene once;
-`take_image(...)` renders the lit sources and applies the sensor model. Every image's
-seed is derived from the camera's seed, the pose, the sources and how many images of
-that pose were taken before, and is recorded in its metadata with the truth.
+`take_image(shot=..., ...)` renders the lit sources and applies the sensor model. Every
+image's seed is derived from the camera's seed, the shot's name (its identity in the
+plan) and its pose, never from how many images the camera has taken, so that the same
+shot gives the same image in any process (a resumed session is the session it resumes);
+the seed is recorded in its metadata with the truth.
 """
 from __future__ import annotations
 
-from collections import Counter
+import hashlib
 from collections.abc import Sequence
 
 import numpy as np
@@ -17,7 +19,7 @@ from virtual_bench.core.apparatus import RANGE_NAMES
 from virtual_bench.core.bench import Bench
 from virtual_bench.core.images import Image
 
-from .adapter import CameraAdapter
+from .adapter import CameraAdapter, check_shot
 
 
 class SimulatedCamera(CameraAdapter):
@@ -35,7 +37,6 @@ class SimulatedCamera(CameraAdapter):
         self.stage_scale = float(stage_scale)  # true stage travel per nominal mm
         self.renderer = BenchRenderer(bench, tracer=tracer, variant=variant, source=source,
                                       apparatus=apparatus)
-        self._taken: Counter = Counter()
 
     def describe(self) -> dict:
         s = self.renderer.optics.sensor
@@ -44,27 +45,26 @@ class SimulatedCamera(CameraAdapter):
                 "variant": self.renderer.variant, "seed": self.seed, "spp": self.spp,
                 "bench": self.bench["name"] if "name" in self.bench.data else None}
 
-    def image_seed(self, orientation_deg: int, range_name: str, source_ids, repeat: int,
+    def image_seed(self, shot: str, orientation_deg: int, range_name: str, source_ids,
                    stage_mm=(0.0, 0.0)) -> int:
-        """The seed of one image: a function of the camera's seed and the image's pose."""
-        ss = np.random.SeedSequence([self.seed, int(orientation_deg),
-                                     RANGE_NAMES.index(range_name), *map(int, source_ids),
-                                     int(repeat), *(int(round(v * 1e4)) & 0xFFFFFFFF
-                                                    for v in stage_mm)])
+        """The seed of one image: a function of the camera's seed, the shot's name and the
+        image's pose only (no count of earlier images)."""
+        name = hashlib.sha256(check_shot(shot).encode("ascii")).digest()
+        ss = np.random.SeedSequence([self.seed, *np.frombuffer(name[:16], np.uint32),
+                                     int(orientation_deg), RANGE_NAMES.index(range_name),
+                                     *map(int, source_ids),
+                                     *(int(round(v * 1e4)) & 0xFFFFFFFF for v in stage_mm)])
         return int(ss.generate_state(1)[0] & 0x7FFFFFFF)
 
-    def take_image(self, *, orientation_deg: int, range_name: str,
+    def take_image(self, *, shot: str, orientation_deg: int, range_name: str,
                    source_ids: Sequence[int], stage_mm=(0.0, 0.0)) -> Image:
         ids = tuple(int(i) for i in source_ids)
         stage = tuple(float(v) for v in stage_mm)
-        key = (orientation_deg, range_name, ids, stage)
-        repeat = self._taken[key]
-        seed = self.image_seed(orientation_deg, range_name, ids, repeat, stage)
+        seed = self.image_seed(shot, orientation_deg, range_name, ids, stage)
         n = self.n_rays or max(self.renderer.rays_for_spp(orientation_deg, range_name, i,
                                                           self.spp) for i in ids)
         img, _ = self.renderer.image(orientation_deg, range_name, ids, n_rays=n, seed=seed,
                                      shift_global_mm=(*(np.array(stage) * self.stage_scale), 0.0))
-        self._taken[key] += 1
-        img.metadata.update({"camera": self.describe(), "repeat": repeat, "spp": self.spp,
+        img.metadata.update({"camera": self.describe(), "shot_name": shot, "spp": self.spp,
                              "stage_mm": list(stage)})
         return img

@@ -1,6 +1,8 @@
 """A camera for tests of the procedure that needs no renderer: each image is a Gaussian
 spot at the nine-constant model's image of the lit source, on the sensor's pixel grid,
-with the driver's analysis bounds, seeded noise and 8-bit counts."""
+with the driver's analysis bounds, noise seeded by the shot's name and 8-bit counts."""
+import hashlib
+
 import numpy as np
 
 from hardware.adapter import CameraAdapter
@@ -16,17 +18,16 @@ class ModelCamera(CameraAdapter):
     def __init__(self, camera, apparatus, *, seed=0, sigma_px=2.0, peak=180.0, cut=()):
         self.camera, self.apparatus, self.seed = camera, apparatus, seed
         self.sigma_px, self.peak, self.cut = sigma_px, peak, set(cut)
-        self.n = 0
 
     def describe(self):
         s = self.camera.sensor
         return {"kind": "model", "id": "M1", "sensor": s.name, "pitch_um": s.pitch_um}
 
-    def take_image(self, *, orientation_deg, range_name, source_ids, stage_mm=(0.0, 0.0)):
+    def take_image(self, *, shot, orientation_deg, range_name, source_ids, stage_mm=(0.0, 0.0)):
         s = self.camera.sensor
         k, r = ORIENTATIONS_DEG.index(orientation_deg), RANGE_NAMES.index(range_name)
-        rng = np.random.default_rng([self.seed, self.n])
-        self.n += 1
+        name = np.frombuffer(hashlib.sha256(shot.encode()).digest()[:8], np.uint32)
+        rng = np.random.default_rng([self.seed, *name])
         jj, ii = np.mgrid[0:s.rows, 0:s.columns]
         v = 20.0 + rng.normal(0, 0.8, (s.rows, s.columns))
         bounds = s.driver_bounds

@@ -67,8 +67,8 @@ def test_an_icx424_camera_is_fitted_as_one(tmp_path):
     so the check can fail."""
     truth = note_cameras()[0].with_(sensor_code=2)
     cam = ModelCamera(truth, note_apparatus())
-    assert cam.take_image(orientation_deg=0, range_name="near", source_ids=[5]).pixels.shape \
-        == (520, 700)
+    img = cam.take_image(shot="s", orientation_deg=0, range_name="near", source_ids=[5])
+    assert img.pixels.shape == (520, 700)
     cal = calibrate(cam, tmp_path)
     for m, f in cal.fits.items():
         assert f.camera.sensor_code == 2, m

@@ -41,16 +41,20 @@ def test_simulated_camera_implements_the_adapter(mitsuba_variant):
     assert isinstance(cam, CameraAdapter)
     d = cam.describe()
     assert d["kind"] == "simulated" and d["sensor"] == "TC255P" and d["seed"] == 4
-    a = cam.take_image(orientation_deg=180, range_name="far", source_ids=[5, 8])
-    b = cam.take_image(orientation_deg=180, range_name="far", source_ids=[5, 8])
-    assert a.metadata["repeat"] == 0 and b.metadata["repeat"] == 1
+    pose = dict(orientation_deg=180, range_name="far", source_ids=[5, 8])
+    a = cam.take_image(shot="first", **pose)
+    b = cam.take_image(shot="second", **pose)  # another shot of the same pose: new noise
+    assert a.metadata["shot_name"] == "first" and b.metadata["shot_name"] == "second"
     assert a.metadata["seed"] != b.metadata["seed"] and not np.array_equal(a.pixels, b.pixels)
+    # the same shot is the same image, in this camera or a new one (a resumed process):
+    # its seed comes from the shot, not from how many images were taken before
     again = SimulatedCamera(ideal_bench(), seed=4, spp=2, source="uniform").take_image(
-        orientation_deg=180, range_name="far", source_ids=[5, 8])
-    assert np.array_equal(again.pixels, a.pixels)  # seeded: the same image again
+        shot="first", **pose)
+    assert np.array_equal(again.pixels, a.pixels)
+    assert np.array_equal(cam.take_image(shot="first", **pose).pixels, a.pixels)
     assert [s["source_id"] for s in a.metadata["spots"]] == [5, 8]
     with pytest.raises(ValueError, match="expected one of 0, 90, 180, 270"):
-        cam.take_image(orientation_deg=45, range_name="far", source_ids=[5])
+        cam.take_image(shot="x", orientation_deg=45, range_name="far", source_ids=[5])
 
 
 def test_render_command_writes_images_sidecars_and_truth(tmp_path, capsys, mitsuba_variant):

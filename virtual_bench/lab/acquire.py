@@ -2,8 +2,9 @@
 
 Order of calls: `acquire(camera, session, plan, positioner=...)` takes every shot of the
 plan (`lab.plan`) that the session (`lab.session`) lacks, asks the positioner for each new
-pose first, and records each image with its spot (`lab.measure.spot_of`) before the next
-is taken (with the camera's own warnings about it, e.g. a System Server whose spot differs
+pose first, names each image's shot to the camera (its identity: a resumed session takes
+exactly the shots it lacks, each the same image it would have been) and records each image
+with its spot (`lab.measure.spot_of`) before the next is taken (with the camera's own warnings about it, e.g. a System Server whose spot differs
 from the lab's). The camera is any `hardware.adapter.CameraAdapter`, reaching here as an
 object.
 It analyses nothing beyond the one spot it records with each image.
@@ -33,7 +34,9 @@ def acquire(camera, session: Session, plan: list[Shot], *, positioner=None,
         if skip and here == pose:
             continue
         if not session.done(shot.name):
-            img = camera.take_image(orientation_deg=shot.orientation_deg,
+            if positioner is not None:
+                positioner.announce(shot.name)
+            img = camera.take_image(shot=shot.name, orientation_deg=shot.orientation_deg,
                                     range_name=shot.range_name, source_ids=[shot.source_id],
                                     stage_mm=shot.stage_mm)
             img.metadata["shot"] = {**shot.to_json(), "index": index}

@@ -136,7 +136,7 @@ def run_job(bench: Bench, *, out_dir: str, seed: int, resume: bool = False,
     main = run_calibration(bench, out_dir=out_dir, seed=seed, **kw)
     _write_outputs(out_dir, bench, seed, main, resolved, append_to=record.append_to)
     job = Job(seed, resolved.device_id, bench["name"], "simulated", main,
-              timings_s=dict(main.timings_s))
+              timings_s=dict(main.timings_s), images_taken=main.calibration.taken)
     if repeat:
         t0 = time.perf_counter()
         job.repeatability = _repeat(bench, main, out_dir, seed, kw, resolved)
@@ -203,5 +203,6 @@ def run_camera_job(camera, kind: str, bench: Bench, *, out_dir: str, seed: int,
     save_run(out_dir, run)
     _write_outputs(out_dir, bench, seed, run, r, append_to=record.append_to, kind=kind)
     timings["total_s"] = time.perf_counter() - t0
-    job = Job(seed, r.device_id, bench["name"], kind, run, timings_s=timings)
+    job = Job(seed, r.device_id, bench["name"], kind, run, timings_s=timings,
+              images_taken=cal.taken)
     return _finish(out_dir, job)

@@ -236,8 +236,9 @@ def write_report(session_dir: str, job: Job) -> str:
     title = ("Virtual calibration" if job.kind == "simulated"
              else f"Calibration ({job.kind} camera)")
     lines = [f"# {title} of {job.camera_id} (seed {job.seed})", "",
-             f"Bench: {job.bench_name}. Images: {cal.taken} taken in this run "
-             f"(the rest resumed). Rotation bias from the granite bar: "
+             f"Bench: {job.bench_name}. Images: {len(cal.plan)} in the session, "
+             f"{'?' if job.images_taken is None else job.images_taken} taken by the run that "
+             f"wrote this report (the rest resumed). Rotation bias from the granite bar: "
              f"{cal.rotation_bias_mrad:.3f} mrad. Magnifications: "
              f"{cal.magnifications.m_x_um_per_mm:.4f} and "
              f"{cal.magnifications.m_y_um_per_mm:.4f} um/mm.", ""]

@@ -7,6 +7,11 @@ fits) and a `CalibrationRun` (the calibration with its truth, accuracy tests and
 calibration.json (every arrow: plan, spots, apparatus, measurements, each fit with its
 covariance and residuals) and constants.json (the public result); `load_run(folder)` and
 `load_job(folder)` read them back. Nothing here computes a result.
+
+Those two files hold only what the session's images and settings determine, so that a
+resumed session writes them byte for byte as an uninterrupted one would; what belongs to
+one process (the seconds each stage took, how many images this run took) goes to
+job.json (`save_job`).
 """
 from __future__ import annotations
 
@@ -88,11 +93,13 @@ class Calibration:
     refused: {method: why} of the methods that could not fit; block_xy_mm: (4, 2) the
     sources as the block calibration placed them (or the truth where that step was off);
     apparatus: what the fits were given (the CMM's balls, the block, the rotation bias);
-    threshold: the analysis threshold of every spot."""
+    threshold: the analysis threshold of every spot. taken: the images this process took
+    (the rest were in the session already; not saved with the calibration, see the module
+    docstring; None when loaded)."""
 
     plan: list[Shot]
     spots: dict[str, tuple[float, float]]
-    taken: int
+    taken: int | None
     magnifications: Magnifications
     block_xy_mm: np.ndarray
     rotation_bias_mrad: float
@@ -115,7 +122,7 @@ class Calibration:
 
     def to_json(self) -> dict:
         return {"plan": [s.to_json() for s in self.plan],
-                "spots": {k: list(v) for k, v in self.spots.items()}, "taken": self.taken,
+                "spots": {k: list(v) for k, v in self.spots.items()},
                 "magnifications": self.magnifications.to_json(),
                 "block_xy_mm": np.asarray(self.block_xy_mm).tolist(),
                 "rotation_bias_mrad": self.rotation_bias_mrad,
@@ -142,7 +149,7 @@ class Calibration:
                         source_ids=tuple(d["apparatus"]["source_ids"]))
         spots = {k: tuple(np.nan if x is None else float(x) for x in v)
                  for k, v in d["spots"].items()}
-        return cls(plan, spots, int(d["taken"]),
+        return cls(plan, spots, None,
                    Magnifications.from_json(d["magnifications"]),
                    np.array(d["block_xy_mm"], float), float(d["rotation_bias_mrad"]),
                    float(d["rotation_bias_sigma_mrad"]), d["granite_track_mrad"], app,
@@ -194,13 +201,11 @@ class CalibrationRun:
                     "block_xy_mm": np.asarray(cal.block_xy_mm).tolist(),
                     "rotation_bias_mrad": cal.rotation_bias_mrad,
                     "rotation_bias_sigma_mrad": cal.rotation_bias_sigma_mrad,
-                    "images_taken": cal.taken, "threshold": cal.threshold,
+                    "threshold": cal.threshold,
                     "excluded_spots": cal.excluded_spots, "refused_methods": cal.refused,
                     "methods": self.methods_json()})
         if self.freiburg is not None:
             out["freiburg"] = {k: v.to_json() for k, v in self.freiburg.items()}
-        if self.timings_s:
-            out["timings_s"] = self.timings_s
         return out
 
 
@@ -209,7 +214,8 @@ class Job:
     """The main job: the run, and (virtual bench) its repeat and error budget.
 
     repeatability: {method: (9,) second calibration minus first}; budget: {row label:
-    {setup: {"sagitta_rms_urad", "absolute_rms_urad"}}} of the joint fit."""
+    {setup: {"sagitta_rms_urad", "absolute_rms_urad"}}} of the joint fit. timings_s and
+    images_taken: this process's (the run that wrote job.json)."""
 
     seed: int
     camera_id: str
@@ -219,12 +225,14 @@ class Job:
     repeatability: dict | None = None
     budget: dict | None = None
     timings_s: dict = field(default_factory=dict)
+    images_taken: int | None = None
 
     def to_json(self) -> dict:
-        """job.json: what the report needs beyond the main run's own files."""
+        """job.json: what the report needs beyond the main run's own files, and what
+        belongs to the process that wrote it (its timings, the images it took)."""
         return {"seed": self.seed, "camera_id": self.camera_id, "bench_name": self.bench_name,
                 "kind": self.kind, "repeatability": self.repeatability, "budget": self.budget,
-                "timings_s": self.timings_s}
+                "timings_s": self.timings_s, "images_taken": self.images_taken}
 
 
 def save_run(folder: str, run: CalibrationRun) -> None:
@@ -238,11 +246,14 @@ def _read(folder: str, name: str) -> dict:
     path = os.path.join(folder, name)
     try:
         with open(path, encoding="utf-8") as f:
-            return json.load(f)
+            data = json.load(f)
+        if not isinstance(data, dict):
+            raise ValueError(f"a JSON {type(data).__name__}, expected an object")
+        return data
     except FileNotFoundError:
         raise ResultsError(f"{path}: missing: is {folder} a finished calibration "
                            "session?") from None
-    except (OSError, ValueError) as e:
+    except (OSError, ValueError, RecursionError) as e:
         raise ResultsError(f"{path}: unreadable: {e}") from None
 
 
@@ -259,7 +270,7 @@ def load_run(folder: str) -> CalibrationRun:
             freiburg=None if fr is None else {k: AccuracyTest.from_json(k, v)
                                               for k, v in fr.items()},
             timings_s=c.get("timings_s", {}))
-    except (KeyError, TypeError, ValueError) as e:
+    except (KeyError, TypeError, ValueError, AttributeError, IndexError) as e:
         raise ResultsError(f"{folder}: malformed result files: {e}") from None
 
 
@@ -273,6 +284,7 @@ def load_job(folder: str) -> Job:
     j = _read(folder, JOB_FILE)
     try:
         return Job(int(j["seed"]), j["camera_id"], j["bench_name"], j["kind"], load_run(folder),
-                   j.get("repeatability"), j.get("budget"), j.get("timings_s", {}))
-    except (KeyError, TypeError, ValueError) as e:
+                   j.get("repeatability"), j.get("budget"), j.get("timings_s", {}),
+                   j.get("images_taken"))
+    except (KeyError, TypeError, ValueError, AttributeError, IndexError) as e:
         raise ResultsError(f"{os.path.join(folder, JOB_FILE)}: malformed: {e}") from None

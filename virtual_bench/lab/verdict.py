@@ -55,8 +55,8 @@ def _images(cal: Calibration) -> list[Check]:
     ok = int(np.sum(np.all(np.isfinite(cal.raw_measurements().spots_um), axis=-1)))
     status = PASS if ok == len(data) == 32 else FAIL
     return [Check("images", status, float(ok), "all 32 data spots",
-                  f"{ok} of {len(data)} data spots measured; {cal.taken} images taken in this "
-                  f"run of {len(cal.plan)} planned")]
+                  f"{ok} of {len(data)} data spots measured; {len(cal.plan)} images in "
+                  "the session")]
 
 
 def _residuals(cal: Calibration) -> list[Check]:
