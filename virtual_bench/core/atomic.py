@@ -2,7 +2,11 @@
 reader never sees a half-written file and an interrupted write leaves the old one.
 
 Order of calls: `write_bytes_atomic`, `write_text_atomic` or `write_json_atomic(path,
-data)` (through `jsonable`, which turns numpy values and NaN into plain JSON).
+data)` (through `jsonable`, which turns numpy values and NaN into plain JSON);
+`overwrite=False` links the file into place instead of renaming it, so an existing file is
+never replaced (FileExistsError), atomically. A write that fails (a full disk, a read-only
+folder) removes its temporary file and raises the OSError; a killed process leaves a
+`.tmp-*` file (TMP_PREFIX), which a resumed session removes (`lab.outdir`).
 """
 from __future__ import annotations
 
@@ -14,11 +18,14 @@ import tempfile
 import numpy as np
 
 
-def write_bytes_atomic(path: str | os.PathLike, data: bytes) -> None:
-    """Write data to path atomically."""
+TMP_PREFIX = ".tmp-"
+
+
+def write_bytes_atomic(path: str | os.PathLike, data: bytes, *, overwrite: bool = True) -> None:
+    """Write data to path atomically (overwrite=False: FileExistsError if path exists)."""
     path = os.fspath(path)
     folder = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp-", suffix=os.path.basename(path))
+    fd, tmp = tempfile.mkstemp(dir=folder, prefix=TMP_PREFIX, suffix=os.path.basename(path))
     try:
         with os.fdopen(fd, "wb") as f:
             f.write(data)
@@ -27,16 +34,20 @@ def write_bytes_atomic(path: str | os.PathLike, data: bytes) -> None:
         umask = os.umask(0)
         os.umask(umask)
         os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; give the file normal modes
-        os.replace(tmp, path)
+        if overwrite:
+            os.replace(tmp, path)
+        else:
+            os.link(tmp, path)  # FileExistsError where path exists: nothing is replaced
+            os.unlink(tmp)
     except BaseException:
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
 
 
-def write_text_atomic(path: str | os.PathLike, text: str) -> None:
-    """Write UTF-8 text to path atomically."""
-    write_bytes_atomic(path, text.encode("utf-8"))
+def write_text_atomic(path: str | os.PathLike, text: str, *, overwrite: bool = True) -> None:
+    """Write UTF-8 text to path atomically (overwrite as for `write_bytes_atomic`)."""
+    write_bytes_atomic(path, text.encode("utf-8"), overwrite=overwrite)
 
 
 def jsonable(obj):

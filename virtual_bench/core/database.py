@@ -47,6 +47,8 @@ REQUIRED = {DEVICE: ("device_id", "calibration_type", "apparatus_version"),
             APPARATUS: ("calibration_type", "apparatus_version")}
 TIME_LABELS = {DEVICE: ("calibration_time",), APPARATUS: ("measurement_time", "calibration_time")}
 COUNTS = {DEVICE: 64, APPARATUS: 48}
+#: The largest database file read (the field's files hold thousands of entries of ~1 kB).
+MAX_FILE_BYTES = 64 << 20
 
 
 class CalibrationFileError(ValueError):
@@ -81,11 +83,12 @@ class Entry:
 
     @property
     def time_s(self) -> float | None:
-        """The time as UNIX seconds where it is a number, else None."""
+        """The time as UNIX seconds where it is a finite number, else None."""
         try:
-            return float(self.time)
+            t = float(self.time)
         except (TypeError, ValueError):
             return None
+        return t if np.isfinite(t) else None
 
 
 def _strip_comments(text: str, path: str) -> str:
@@ -204,9 +207,12 @@ def read_database(path: str | os.PathLike) -> list[Entry]:
     path = os.fspath(path)
     try:
         with open(path, encoding="utf-8") as f:
+            if os.fstat(f.fileno()).st_size > MAX_FILE_BYTES:
+                raise CalibrationFileError(f"{path}: larger than {MAX_FILE_BYTES} bytes: not a "
+                                           "calibration database file")
             text = f.read()
     except OSError as e:
-        raise CalibrationFileError(f"{path}: cannot read: {e.strerror}") from None
+        raise CalibrationFileError(f"{path}: cannot read: {e.strerror or e}") from None
     except UnicodeDecodeError:
         raise CalibrationFileError(f"{path}: not a text file (expected UTF-8 or ASCII)") from None
     return parse_database(text, path)
@@ -367,26 +373,34 @@ def write_atomic(path: str | os.PathLike, text: str) -> None:
 
 def append_entries(path: str | os.PathLike, text: str) -> list[Entry]:
     """Append the entries of text to the database file path (created if absent), keeping
-    every byte already there, atomically. An apparatus_measurement identical to one the
-    file holds (type, version, numbers) is not added twice. The file must parse first:
-    nothing is written to a file this lab cannot read. Returns the entries appended."""
+    every byte already there, atomically. An entry identical to one the file holds (an
+    apparatus_measurement's type, version and numbers; a device_calibration's fields and
+    numbers) is not added twice, so that appending the same calibration again (a resumed
+    session) changes nothing. The file must parse first: nothing is written to a file this
+    lab cannot read. Returns the entries appended."""
     path = os.fspath(path)
     old = ""
     if os.path.exists(path):
         read_database(path)  # refuse to append to a file that does not parse
         with open(path, encoding="utf-8") as f:
             old = f.read()
-    have = {_apparatus_key(e) for e in parse_database(old, path) if e.title == APPARATUS}
+    have = {_entry_key(e) for e in parse_database(old, path)}
     blocks = _entry_blocks(text)
-    kept = [(b, e) for b, e in blocks if e.title != APPARATUS or _apparatus_key(e) not in have]
+    kept = [(b, e) for b, e in blocks if _entry_key(e) not in have]
+    if not kept:
+        return []
     sep = "" if not old or old.endswith("\n\n") else ("\n" if old.endswith("\n") else "\n\n")
     write_text_atomic(path, old + sep + "\n".join(b for b, _ in kept))
     return [e for _, e in kept]
 
 
-def _apparatus_key(e: Entry) -> tuple:
-    return (e.fields["calibration_type"], e.fields["apparatus_version"],
-            tuple(np.round(e.data, 9)))
+def _entry_key(e: Entry) -> tuple:
+    """What makes two entries the same calibration (module docstring of append_entries)."""
+    if e.title == APPARATUS:
+        fields = (e.fields["calibration_type"], e.fields["apparatus_version"])
+    else:
+        fields = tuple(sorted(e.fields.items()))
+    return (e.title, fields, tuple(np.round(e.data, 9)))
 
 
 def _entry_blocks(text: str) -> list[tuple[str, Entry]]:

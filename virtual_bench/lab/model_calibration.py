@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import json
 import os
-import time
 
 import numpy as np
 
@@ -23,7 +22,9 @@ from virtual_bench.core.note_bench import note_apparatus, note_cameras
 from virtual_bench.core.synthetic import synthetic_measurements
 
 from .fit import ALL_METHODS, result_json, run_method
+from .outdir import claim
 from .records import DeviceRecord, write_database
+from .session import now_unix_s
 
 
 def run_model_calibration(out_dir: str, *, seed: int = 1, camera_id: str = "41",
@@ -31,7 +32,7 @@ def run_model_calibration(out_dir: str, *, seed: int = 1, camera_id: str = "41",
                           record: DeviceRecord = DeviceRecord()) -> dict:
     """Calibrate note camera `camera_id` (Table 5) from model data; returns the summary.
 
-    Writes to out_dir: calibration.txt (the field's format, with the record's device id,
+    Writes to out_dir (a new or empty folder, `lab.outdir`): calibration.txt (the field's format, with the record's device id,
     operator and type; also appended to record.append_to), truth.json, and per method
     <method>.json; summary.json holds all of it with the seed."""
     cams = {c.id.removeprefix("BCAM"): c for c in note_cameras()}
@@ -45,11 +46,11 @@ def run_model_calibration(out_dir: str, *, seed: int = 1, camera_id: str = "41",
     meas, truth = synthetic_measurements(truth_cam, apparatus, seed=seed,
                                          spot_sigma_um=spot_sigma_um,
                                          block_offset_sigma_mm=block_offset_sigma_mm)
-    os.makedirs(out_dir, exist_ok=True)
+    claim(out_dir, "model")
     db = os.path.join(out_dir, "calibration.txt")
     text = calibration_text(apparatus, meas, device_id=resolved.device_id,
                             calibration_type=resolved.calibration_type,
-                            time_s=int(time.time()), operator_name=resolved.operator_name,
+                            time_s=now_unix_s(), operator_name=resolved.operator_name,
                             provenance=f"bcam-lab calibrate-model: note camera {camera_id}, "
                                        f"seed {seed}, spot sigma {spot_sigma_um} um")
     write_database(out_dir, text, record.append_to)

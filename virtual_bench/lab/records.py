@@ -25,7 +25,8 @@ from virtual_bench.core.atomic import write_text_atomic
 from virtual_bench.core.calibration_types import (camera_type, check_calibration_type,
                                                    default_calibration_type,
                                                    resolve_sensor_code)
-from virtual_bench.core.database import append_entries, calibration_text, check_word
+from virtual_bench.core.database import (append_entries, calibration_text, check_word,
+                                         read_database)
 from virtual_bench.core.sensors import sensor_by_name, sensor_for_code
 
 
@@ -62,9 +63,23 @@ class DeviceRecord:
                                 where="--calibration-type")
         elif self.sensor_code is not None:
             sensor_for_code(self.sensor_code)
-        if self.append_to is not None and os.path.isdir(self.append_to):
-            raise ValueError(f"--append-to {self.append_to}: a folder, expected a database file")
+        if self.append_to is not None:
+            self._check_append_to()
         return self
+
+    def _check_append_to(self) -> None:
+        """--append-to: a database file that parses (or a new file in a writable folder),
+        checked before anything is taken: nothing is ever appended to a file this lab
+        cannot read."""
+        path = self.append_to
+        if not path or os.path.isdir(path):
+            raise ValueError(f"--append-to {path!r}: expected a database file, not a folder")
+        if os.path.exists(path):
+            read_database(path)
+            if not os.access(path, os.W_OK):
+                raise ValueError(f"--append-to {path}: not writable")
+        elif not os.access(os.path.dirname(os.path.abspath(path)), os.W_OK):
+            raise ValueError(f"--append-to {path}: its folder is not writable")
 
     def type_and_code(self, sensor_name: str) -> tuple[str, int, list[str]]:
         """(calibration type, signed sensor code, warnings) for a camera whose images are

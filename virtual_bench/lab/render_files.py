@@ -23,6 +23,7 @@ from scenes.pupil import entrance_pupil_mount, radiance_centroid_mm
 from scenes.rays import source_rays
 from scenes.reference import centroid_um, trace_reference
 
+from .outdir import claim
 from .session import write_image_files
 
 TRUTH_RAYS = 2 ** 18
@@ -40,9 +41,10 @@ def image_stem(orientation_deg: int, range_name: str, source_id: int) -> str:
 def render_to_folder(bench: Bench, *, orientation_deg: int, range_name: str,
                      source_ids, spp: int, seed: int, out_dir: str, tracer: str = "mitsuba",
                      source: str = "model", progress=None) -> dict:
-    """Render one image per source into out_dir; returns (and writes) the truth."""
-    os.makedirs(out_dir, exist_ok=True)
+    """Render one image per source into out_dir (a new or empty folder, `lab.outdir`);
+    returns (and writes) the truth. Each image's shot is its file stem."""
     camera = SimulatedCamera(bench, seed=seed, spp=spp, tracer=tracer, source=source)
+    claim(out_dir, "render")
     renderer = camera.renderer
     pupil = entrance_pupil_mount(renderer.optics)
     light = radiance_centroid_mm(renderer.radiance, renderer.hole_radius_mm)
@@ -61,10 +63,10 @@ def render_to_folder(bench: Bench, *, orientation_deg: int, range_name: str,
              "entrance_pupil_mount_mm": pupil.tolist(),
              "light_centroid_offset_block_mm": light.tolist(), "sources": {}}
     for sid in source_ids:
-        img = camera.take_image(orientation_deg=orientation_deg, range_name=range_name,
-                                source_ids=[sid])
         stem = image_stem(orientation_deg, range_name, sid)
-        write_image_files(img, out_dir, stem)
+        img = camera.take_image(shot=stem, orientation_deg=orientation_deg,
+                                range_name=range_name, source_ids=[sid])
+        write_image_files(img, out_dir, stem, overwrite=False)
         spot = img.metadata["spots"][0]
         hole = renderer.hole(orientation_deg, range_name, sid)
         ref = trace_reference(renderer.optics, source_rays(

@@ -18,27 +18,35 @@ import time
 
 import numpy as np
 
-from virtual_bench.core.atomic import write_json_atomic, write_text_atomic
+from virtual_bench.core.atomic import jsonable, write_json_atomic, write_text_atomic
 from virtual_bench.core.images import Image, ImageFileError, read_image, write_daq, write_png
 
-HEADER = "session.json"
+from .outdir import SESSION_HEADER, OutDirError, claim, clean_leftovers
+
+HEADER = SESSION_HEADER
+#: Header keys that may differ in a resumed session: the camera's description (a server's
+#: address, what a replay holds) and the start time (kept from the first).
+FREE_KEYS = ("camera", "started_unix_s")
 
 
-def write_image_files(image: Image, folder: str, stem: str, **extra) -> list[str]:
+def write_image_files(image: Image, folder: str, stem: str, *, overwrite: bool = True,
+                      **extra) -> list[str]:
     """stem.daq (8-bit images only), stem.png, then stem.json: the sidecar (the image's
-    metadata, bounds, pitch, files with their SHA-256 and `extra`), each atomically.
-    Returns the paths."""
+    metadata, bounds, pitch, files with their SHA-256 and `extra`), each atomically
+    (overwrite=False: FileExistsError rather than over an existing file). Returns the
+    paths."""
     paths = []
     if image.pixels.dtype == np.uint8:
         paths.append(os.path.join(folder, stem + ".daq"))
-        write_daq(image, paths[-1])
+        write_daq(image, paths[-1], overwrite=overwrite)
     paths.append(os.path.join(folder, stem + ".png"))
-    write_png(image, paths[-1])
+    write_png(image, paths[-1], overwrite=overwrite)
     side = dict(image.metadata, bounds=list(image.bounds), pitch_um=image.pitch_um,
                 files=[os.path.basename(p) for p in paths],
                 sha256={os.path.basename(p): _sha256(p) for p in paths}, **extra)
     paths.append(os.path.join(folder, stem + ".json"))
-    write_text_atomic(paths[-1], json.dumps(side, indent=1) + "\n")
+    write_text_atomic(paths[-1], json.dumps(jsonable(side), indent=1, allow_nan=False) + "\n",
+                      overwrite=overwrite)
     return paths
 
 
@@ -51,36 +59,75 @@ class SessionError(RuntimeError):
     """A session directory that cannot be used or resumed; the message names the file."""
 
 
+def now_unix_s() -> int:
+    """The time a new session starts: $SOURCE_DATE_EPOCH where set (module docstring),
+    else now (UNIX seconds)."""
+    text = os.environ.get("SOURCE_DATE_EPOCH")
+    if text is None:
+        return int(time.time())
+    if not (text.isascii() and text.isdigit()) or len(text) > 12:
+        raise SessionError(f"SOURCE_DATE_EPOCH={text!r}: expected UNIX seconds, a "
+                           "non-negative integer")
+    return int(text)
+
+
 class Session:
     """One session directory (see the module docstring). Images live in images/."""
 
     def __init__(self, root: str):
         self.root = root
         self.images = os.path.join(root, "images")
+        self.lock = None
 
     @classmethod
     def open(cls, root: str, header: dict, *, resume: bool) -> "Session":
-        """Create the session (an existing non-empty one needs resume) or resume it."""
+        """Create the session or resume it (module docstring)."""
         s = cls(root)
+        try:
+            s.lock = claim(root, "session", resume=resume)
+        except OutDirError as e:
+            raise SessionError(str(e)) from None
         path = os.path.join(root, HEADER)
         if os.path.exists(path):
-            if not resume:
-                raise SessionError(f"{root}: a session exists here; use --resume to go on "
-                                   "with it or choose another --out")
-            try:
-                old = json.load(open(path))
-            except (OSError, ValueError) as e:
-                raise SessionError(f"{path}: unreadable session header: {e}") from None
-            for key in ("bench", "seed", "camera_kind"):
-                if old.get(key) != header.get(key):
-                    raise SessionError(f"{path}: the session was started with another "
-                                       f"{key}; resume it with the same settings")
+            s._check_header(path, header)
+            for folder in (root, s.images, os.path.join(root, "figures")):
+                clean_leftovers(folder)
+            s.verify()
         else:
-            os.makedirs(s.images, exist_ok=True)
-            header = {**header, "started_unix_s": int(time.time())}
+            header = {**header, "started_unix_s": now_unix_s()}
             write_text_atomic(path, json.dumps(header, indent=1) + "\n")
         os.makedirs(s.images, exist_ok=True)
         return s
+
+    def _check_header(self, path: str, header: dict) -> None:
+        try:
+            with open(path, encoding="utf-8") as f:
+                old = json.load(f)
+            if not isinstance(old, dict):
+                raise ValueError("not a JSON object")
+        except (OSError, ValueError) as e:
+            raise SessionError(f"{path}: unreadable session header: {e}") from None
+        for key in sorted(set(old) | set(header)):
+            if key not in FREE_KEYS and old.get(key) != header.get(key):
+                raise SessionError(f"{path}: the session was started with another "
+                                   f"{key}; resume it with the same settings")
+
+    def close(self) -> None:
+        """Drop the session's lock (it is dropped when the process ends anyway)."""
+        if self.lock is not None:
+            self.lock.release()
+            self.lock = None
+
+    def verify(self) -> int:
+        """Check every image taken so far (each sidecar's files against their SHA-256);
+        SessionError naming the first that differs. Returns how many were checked."""
+        if not os.path.isdir(self.images):
+            return 0
+        names = sorted(n[:-5] for n in os.listdir(self.images)
+                       if n.endswith(".json") and not n.startswith("."))
+        for name in names:
+            self._checked_meta(name)
+        return len(names)
 
     def started_unix_s(self) -> int:
         """When the session was started (UNIX seconds, from its header): the time its
@@ -89,7 +136,7 @@ class Session:
             with open(os.path.join(self.root, HEADER)) as f:
                 return int(json.load(f)["started_unix_s"])
         except (OSError, ValueError, KeyError, TypeError):
-            return int(time.time())  # a session of an older lab: now
+            return now_unix_s()  # a session of an older lab: now
 
     def _paths(self, name: str) -> tuple[str, str, str]:
         b = os.path.join(self.images, name)
@@ -106,21 +153,41 @@ class Session:
             raise SessionError(f"{side}: image {name} was taken already; it is never rewritten")
         write_image_files(image, self.images, name, spot=spot)
 
-    def load(self, name: str) -> tuple[Image, dict]:
-        """The image `name` and its sidecar; SessionError naming the file if missing or
-        corrupt."""
+    def _checked_meta(self, name: str) -> tuple[dict, str]:
+        """(sidecar, path of its image file) of image `name`, its bytes checked against
+        the SHA-256 its sidecar recorded; SessionError naming the file otherwise."""
         daq, png, side = self._paths(name)
         try:
-            meta = json.load(open(side))
+            with open(side, encoding="utf-8") as f:
+                meta = json.load(f)
         except FileNotFoundError:
             raise SessionError(f"{side}: missing: image {name} was not taken") from None
-        except ValueError as e:
+        except (OSError, ValueError) as e:
             raise SessionError(f"{side}: corrupt sidecar of image {name}: {e}") from None
-        path = daq if os.path.basename(daq) in meta.get("files", []) else png
-        want = meta.get("sha256", {}).get(os.path.basename(path))
-        if want is not None and os.path.exists(path) and _sha256(path) != want:
+        files = meta.get("files") if isinstance(meta, dict) else None
+        sums = meta.get("sha256") if isinstance(meta, dict) else None
+        if not isinstance(files, list) or not isinstance(sums, dict):
+            raise SessionError(f"{side}: corrupt sidecar of image {name}: no files with "
+                               "their SHA-256")
+        path = daq if os.path.basename(daq) in files else png
+        want = sums.get(os.path.basename(path))
+        if want is None:
+            raise SessionError(f"{side}: no SHA-256 of {os.path.basename(path)}: the image "
+                               "cannot be checked")
+        try:
+            got = _sha256(path)
+        except OSError as e:
+            raise SessionError(f"{path}: cannot read image {name}: {e.strerror}") from None
+        if got != want:
             raise SessionError(f"{path}: its content differs from what was written (SHA-256 "
                                f"in {side}): truncated or changed since it was taken")
+        return meta, path
+
+    def load(self, name: str) -> tuple[Image, dict]:
+        """The image `name` and its sidecar; SessionError naming the file if missing or
+        corrupt (its SHA-256 checked)."""
+        meta, path = self._checked_meta(name)
+        side = self._paths(name)[2]
         try:
             img = read_image(path, pitch_um=meta.get("pitch_um"))
         except ImageFileError as e:
