@@ -15,12 +15,17 @@ Order of calls: `LWDAQCamera.from_url("lwdaq://HOST:PORT?driver=IP[:PORT]&socket
 5. the lab's analysis of the fetched image with the same threshold, compared with the
    server's: a difference above SPOT_CHECK_UM is recorded in the image's warnings.
 
-The line protocol: every command ends with a marker, because the server sends no line for
-an empty result; an answer may span lines (read up to the marker). After any protocol
-error (an `ERROR:` answer, garbage, a missing marker, a timeout, a broken connection) the
-connection is closed and the next command opens a new one, so that no answer is ever read
-as the reply to a later command. A command that only reads or sets is retried once on a
-new connection; `LWDAQ_acquire` is not (it flashes the LEDs). The default answer timeout
+The line protocol: every command ends with a marker that carries the command's sequence
+number (`<bcam-lab N>`), because the server sends no line for an empty result; an answer
+may span lines (read up to the marker). An answer that ends with another command's marker
+is a late answer to that command and is dropped, never taken for this one's. After any
+protocol error (an `ERROR:` answer, garbage, a missing marker, a timeout, a broken
+connection) the connection is closed and the next command opens a new one. A command that
+only reads or sets is retried once on a new connection; `LWDAQ_acquire` is not (it flashes
+the LEDs). The fetch is safe to retry: the image stays in the server's memory, and its
+temporary file is deleted with `file delete`, which succeeds whether or not the file is
+there (an idempotent delete: a retried fetch never fails on a file a lost answer already
+removed). The default answer timeout
 (40 s) outlasts the server's own driver timeout (about 28 s measured on a real server), so
 the server's reason reaches the user.
 
@@ -42,10 +47,11 @@ from virtual_bench.core.images import ImageFileError, image_from_daq_bytes
 from virtual_bench.core.sensors import sensor_by_name
 from virtual_bench.core.spots import find_spots, parse_threshold
 
-from .adapter import CameraAdapter
+from .adapter import CameraAdapter, check_shot
 from .tcl import ConfigValueError, tcl_word
 
-MARKER = "<bcam-lab>"
+MARKER = "<bcam-lab {seq}>"  # the answer's end, with the command's sequence number
+MARKER_RE = re.compile(r"<bcam-lab (\d+)>$")
 CLOSE = b"\x04\n"
 DEFAULT_PORT = 1090
 #: Outlasts the System Server's own driver timeout (about 28 s measured), so that the
@@ -58,6 +64,11 @@ CONTINUATION_S = 2.0
 FLASH_LIMITS_S = (0.0, 1.0)
 #: A server spot and the lab's spot of the same image differing by more is reported (um).
 SPOT_CHECK_UM = 0.05
+#: Answer timeouts accepted (the URL's timeout=), s.
+TIMEOUT_LIMITS_S = (0.1, 600.0)
+#: The field's usual driver address, which a URL must still name (driver=): no silent
+#: default address.
+FIELD_DRIVER_ADDRESS = "10.0.0.37"
 
 
 class LWDAQError(RuntimeError):
@@ -73,6 +84,7 @@ class SystemServerClient:
         self.connect_timeout_s, self.answer_timeout_s = connect_timeout_s, answer_timeout_s
         self._sock: socket.socket | None = None
         self._buf = b""
+        self._seq = 0  # the last command's sequence number
 
     def connect(self) -> None:
         """Open the connection (a refused or unreachable server raises LWDAQError)."""
@@ -116,34 +128,43 @@ class SystemServerClient:
         line, self._buf = self._buf.split(b"\n", 1)
         return line.decode("latin-1").rstrip("\r")
 
-    def _answer(self, step: str) -> str:
-        """One whole answer: lines up to the one ending with the marker, or an `ERROR:`
-        line; LWDAQError for garbage or silence."""
-        first = self._line(step, self.answer_timeout_s)
-        if first is None:
-            raise LWDAQError(f"{step}: no answer within {self.answer_timeout_s:g} s")
-        if first.startswith("ERROR:"):
-            raise LWDAQError(f"{step}: the server says {first}")
-        lines = [first]
-        while not lines[-1].endswith(MARKER):
-            more = self._line(step, min(CONTINUATION_S, self.answer_timeout_s))
-            if more is None:
-                raise LWDAQError(f"{step}: unexpected answer {first[:80]!r} (no end marker): "
-                                 "is this an LWDAQ System Server in execute mode?")
-            lines.append(more)
-        return "\n".join(lines)[: -len(MARKER)].rstrip(" ")
+    def _answer(self, step: str, seq: int) -> str:
+        """One whole answer of command `seq`: lines up to the one ending with its marker,
+        or an `ERROR:` line; an earlier command's late answer is dropped; LWDAQError for
+        garbage or silence."""
+        deadline = time.monotonic() + self.answer_timeout_s
+        mine = MARKER.format(seq=seq)
+        while True:
+            first = self._line(step, max(deadline - time.monotonic(), 0.0))
+            if first is None:
+                raise LWDAQError(f"{step}: no answer within {self.answer_timeout_s:g} s")
+            if first.startswith("ERROR:"):
+                raise LWDAQError(f"{step}: the server says {first}")
+            lines = [first]
+            while not MARKER_RE.search(lines[-1]):
+                more = self._line(step, min(CONTINUATION_S, self.answer_timeout_s))
+                if more is None:
+                    raise LWDAQError(f"{step}: unexpected answer {first[:80]!r} (no end "
+                                     "marker): is this an LWDAQ System Server in execute "
+                                     "mode?")
+                lines.append(more)
+            if lines[-1].endswith(mine):
+                return "\n".join(lines)[: -len(mine)].rstrip(" ")
+            # another command's marker: a late answer, never this command's
 
     def command(self, tcl: str, *, step: str, retry: bool = True) -> str:
         """Run one Tcl command; returns its result (the marker removed). An `ERROR:`
         answer, a garbage answer or a broken connection raises LWDAQError naming step and
         closes the connection first."""
-        wrapped = f"set bcamlab_r [{tcl}]; append bcamlab_r {{ {MARKER}}}"
         for attempt in (0, 1):
+            self._seq += 1
+            wrapped = (f"set bcamlab_r [{tcl}]; append bcamlab_r "
+                       f"{{ {MARKER.format(seq=self._seq)}}}")
             try:
                 if self._sock is None:
                     self.connect()
                 self._sock.sendall(wrapped.encode("latin-1") + b"\n")
-                return self._answer(step)
+                return self._answer(step, self._seq)
             except LWDAQError as e:
                 self.close()  # no later reply may be read as this one's
                 said = "the server says" in str(e)
@@ -205,17 +226,34 @@ class LWDAQCamera(CameraAdapter):
     def from_url(cls, url: str) -> "LWDAQCamera":
         """lwdaq://HOST:PORT?driver=IP[:PORT]&socket=N&element=N&source_socket=N&flash=S&
         threshold=T&elements=5:1,6:2,7:3,8:4&timeout=S&id=NAME&sensor=TC255P|ICX424"""
-        u = urlparse(url)
-        if u.scheme != "lwdaq" or not u.hostname:
-            raise ConfigValueError(f"camera {url!r}: expected lwdaq://HOST:PORT?...")
-        q = {k: v[-1] for k, v in parse_qs(u.query).items()}
+        try:
+            u = urlparse(url)
+            port = u.port
+        except ValueError as e:
+            raise ConfigValueError(f"camera {url!r}: {e}; expected lwdaq://HOST:PORT?...") from None
+        if u.scheme != "lwdaq" or not u.hostname or port == 0:
+            raise ConfigValueError(f"camera {url!r}: expected lwdaq://HOST:PORT?... (port "
+                                   "1 to 65535)")
+        pairs = parse_qs(u.query, keep_blank_values=True)
+        twice = sorted(k for k, v in pairs.items() if len(v) > 1)
+        if twice:
+            raise ConfigValueError(f"camera {url!r}: option {twice[0]!r} given twice")
+        q = {k: v[0] for k, v in pairs.items()}
+        empty = sorted(k for k, v in q.items() if not v.strip())
+        if empty:
+            raise ConfigValueError(f"camera {url!r}: option {empty[0]!r} is empty; give it a "
+                                   "value or leave it out")
         known = {"driver", "socket", "mux", "element", "source_socket", "source_mux",
                  "flash", "threshold", "elements", "timeout", "id", "sensor"}
         bad = sorted(set(q) - known)
         if bad:
             raise ConfigValueError(f"camera {url!r}: unknown option {bad[0]!r}; expected "
                                    + ", ".join(sorted(known)))
-        config = {"daq_ip_addr": q.get("driver", "10.0.0.37"),
+        if "driver" not in q:
+            raise ConfigValueError(f"camera {url!r}: no driver=IP[:PORT]: the LWDAQ driver's "
+                                   f"address is never guessed (the field's usual one is "
+                                   f"driver={FIELD_DRIVER_ADDRESS})")
+        config = {"daq_ip_addr": q["driver"],
                   "daq_driver_socket": q.get("socket", "1"), "daq_mux_socket": q.get("mux", "1"),
                   "daq_device_element": q.get("element", "2"),
                   "daq_source_driver_socket": q.get("source_socket", "2"),
@@ -232,7 +270,14 @@ class LWDAQCamera(CameraAdapter):
             raise ConfigValueError(f"camera {url!r}: {e} (elements: SOURCE:ELEMENT pairs "
                                    "like 5:1,6:2; timeout: seconds; sensor: TC255P or ICX424)"
                                    ) from None
-        client = SystemServerClient(u.hostname, u.port or DEFAULT_PORT, answer_timeout_s=timeout)
+        lo, hi = TIMEOUT_LIMITS_S
+        if not lo <= timeout <= hi:  # NaN and inf too
+            raise ConfigValueError(f"camera {url!r}: timeout={q['timeout']}: expected {lo:g} "
+                                   f"to {hi:g} s")
+        if not elements or not all(0 < k < 1000 and 0 < v < 1000 for k, v in elements.items()):
+            raise ConfigValueError(f"camera {url!r}: elements: expected SOURCE:ELEMENT pairs of "
+                                   "positive integers below 1000, like 5:1,6:2")
+        client = SystemServerClient(u.hostname, port or DEFAULT_PORT, answer_timeout_s=timeout)
         return cls(client, config, elements, id=q.get("id", "BCAM"), sensor=sensor)
 
     def describe(self) -> dict:
@@ -294,8 +339,11 @@ class LWDAQCamera(CameraAdapter):
                                                abs(numbers[1] - a.spots[0].y_um)))
         return check
 
-    def take_image(self, *, orientation_deg: int, range_name: str, source_ids: Sequence[int],
-                   stage_mm=(0.0, 0.0)):
+    def take_image(self, *, shot: str, orientation_deg: int, range_name: str,
+                   source_ids: Sequence[int], stage_mm=(0.0, 0.0)):
+        """The image of shot `shot` (recorded in its metadata: the real server knows no
+        shots) through steps 1-5 of the module docstring."""
+        check_shot(shot)
         try:
             flash = " ".join(str(self.elements[int(s)]) for s in source_ids)
         except KeyError as e:
@@ -313,7 +361,8 @@ class LWDAQCamera(CameraAdapter):
                             f"(threshold {check['threshold']!r})")
         img.metadata.update({"camera": self.describe(), "lwdaq_image": name,
                              "lwdaq_spots": numbers, "lwdaq_spot_check": check,
-                             "warnings": warnings, "orientation_deg": orientation_deg,
+                             "warnings": warnings, "shot_name": shot,
+                             "orientation_deg": orientation_deg,
                              "range": range_name, "sources": list(source_ids),
                              "stage_mm": list(stage_mm)})
         return img

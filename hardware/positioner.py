@@ -31,7 +31,13 @@ class ManualPositioner(Positioner):
                   f"cage, the source block at the {range_name} range{stage}. "
                   "[Enter/c] confirm, [s] skip, [r] repeat this, [a] abort: ")
         while True:
-            choice = self.CHOICES.get(self.ask(prompt).strip().lower())
+            try:
+                answer = self.ask(prompt)
+            except EOFError:  # stdin closed: nobody can answer
+                raise OperatorAbort("no operator to answer (standard input is closed); the "
+                                    "images taken so far are kept: resume with --resume "
+                                    "from a terminal, or choose --positioner none") from None
+            choice = self.CHOICES.get(str(answer).strip().lower())
             if choice == "abort":
                 raise OperatorAbort("the operator aborted the session; resume it with --resume")
             if choice in ("confirm", "skip"):

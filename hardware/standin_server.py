@@ -28,9 +28,16 @@ that passes against it would pass against the real one:
 Order of calls: `StandInServer(camera)` (any CameraAdapter: the simulated camera or a
 replay folder) -> `server.start()` -> `server.port`; the pose (orientation, range, stage)
 is set by `StandInPositioner(server)` in-process or `StandInNetworkPositioner` over a
-connection (a stand-in-only command), as an operator would move the real camera;
+connection (a stand-in-only command), as an operator would move the real camera, and
+each image's shot is announced to it the same way (`bcamlab_standin_shot NAME`, so that
+its simulated camera renders that shot: a resumed session through the stand-in is the
+session it resumes; without a stand-in positioner each image is its own
+`lwdaq_image_N`);
 `server.fault = "close" | "silent" | "garbage" | "error" | "multiline" | "multiline_error"
-| "hung_driver" | "write_error"` makes the next answer fail; `server.stop()`.
+| "hung_driver" | "write_error" | "lost" | "late"` makes the next answer fail ("silent":
+the command is not run and not answered; "lost": it is run, its answer lost, as on a
+dropped connection; "late": a stale answer with an earlier command's marker comes first);
+`server.stop()`.
 """
 from __future__ import annotations
 
@@ -48,13 +55,13 @@ from virtual_bench.core.images import daq_bytes
 from virtual_bench.core.sensors import sensor_for_size
 from virtual_bench.core.spots import find_spots
 
-from .adapter import Positioner
+from .adapter import Positioner, check_shot
 from .lwdaq import SystemServerClient
 from .replay import ReplayCamera
 
 #: The real server's driver timeout, about 28 s as measured.
 DRIVER_TIMEOUT_S = 28.0
-MARK = re.compile(r"^set bcamlab_r \[(?P<cmd>.*)\]; append bcamlab_r \{ (?P<m><bcam-lab>)\}$",
+MARK = re.compile(r"^set bcamlab_r \[(?P<cmd>.*)\]; append bcamlab_r \{ (?P<m><bcam-lab \d+>)\}$",
                   re.S)
 SET = re.compile(r"^set (LWDAQ_(?:config|info)_BCAM)\((\w+)\) \{([^{}]*)\}$")
 GET = re.compile(r"^set (LWDAQ_(?:config|info)_BCAM)\((\w+)\)$")
@@ -68,8 +75,10 @@ FETCH = re.compile(
     r"lindex \[list \$(?P=t)_d \[unset (?P=t)_d (?P=t)_e (?P=t)_m (?P=t)_p\]\] 0$")
 # stand-in only (no LWDAQ command): where the "operator" has put the camera and block
 POSE = re.compile(r"^bcamlab_standin_pose (0|90|180|270) (near|far) (-?[\d.]+) (-?[\d.]+)$")
+# stand-in only: the shot the next acquisition is of (its camera renders that shot)
+SHOT = re.compile(r"^bcamlab_standin_shot ([A-Za-z0-9_.-]{1,64})$")
 FAULTS = ("close", "silent", "garbage", "error", "multiline", "multiline_error", "hung_driver",
-          "write_error")
+          "write_error", "lost", "late")
 
 
 class StandInServer:
@@ -82,6 +91,7 @@ class StandInServer:
         self.info = {"daq_image_width": "344", "daq_image_height": "244"}
         self.images: dict[str, object] = {}
         self.pose = {"orientation_deg": 0, "range_name": "near", "stage_mm": (0.0, 0.0)}
+        self.shot: str | None = None  # announced by a stand-in positioner, else its own name
         self.fault: str | None = None
         self.driver_timeout_s = DRIVER_TIMEOUT_S
         self.commands: list[str] = []
@@ -141,7 +151,11 @@ class StandInServer:
         try:
             result = self._run(m.group("cmd"), fault)
         except Exception as e:  # the real server reports a Tcl error the same way
-            return f"ERROR: {e}"
+            return None if fault == "lost" else f"ERROR: {e}"
+        if fault == "lost":
+            return None
+        if fault == "late":
+            result = f"a stale answer <bcam-lab 0>\n{result}"
         if fault == "multiline":
             result = f"{result}\nthe stand-in's second line of this answer"
         return (result + " " + m.group("m")) if result is not None else None
@@ -160,6 +174,9 @@ class StandInServer:
             self.pose = {"orientation_deg": int(m.group(1)), "range_name": m.group(2),
                          "stage_mm": (float(m.group(3)), float(m.group(4)))}
             return "pose"
+        if (m := SHOT.match(cmd)):
+            self.shot = m.group(1)
+            return "shot"
         if cmd == "LWDAQ_acquire BCAM":
             return self._acquire(hung=fault == "hung_driver")
         if (m := FETCH.match(cmd)):
@@ -189,7 +206,8 @@ class StandInServer:
                                f"{self.config.get('daq_ip_addr', '?')} (stand-in)")
         els = [int(e) for e in self.config.get("daq_source_device_element", "").split()]
         ids = [self.elements[e] for e in els]
-        img = self.camera.take_image(source_ids=ids, **self.pose)
+        shot, self.shot = self.shot or f"lwdaq_image_{self._n + 1}", None
+        img = self.camera.take_image(shot=shot, source_ids=ids, **self.pose)
         sensor = sensor_for_size(img.pixels.shape[1], img.pixels.shape[0])
         if sensor is not None:  # a real acquisition analyses the driver's bounds
             img = dataclasses.replace(img, bounds=sensor.driver_bounds)
@@ -220,6 +238,9 @@ class StandInPositioner(Positioner):
                             "stage_mm": tuple(stage_mm)}
         return "confirm"
 
+    def announce(self, shot: str) -> None:
+        self.server.shot = shot
+
 
 class StandInNetworkPositioner(Positioner):
     """The stand-in's pose set over its own connection (`--positioner standin`): the
@@ -234,6 +255,10 @@ class StandInNetworkPositioner(Positioner):
                             f"{'near' if range_name == 'near' else 'far'} {x:.6f} {y:.6f}",
                             step="set the stand-in's pose")
         return "confirm"
+
+    def announce(self, shot: str) -> None:
+        self.client.command(f"bcamlab_standin_shot {check_shot(shot)}",
+                            step="tell the stand-in the shot")
 
 
 def main(argv=None) -> int:

@@ -80,9 +80,12 @@ def test_acquire_through_the_server_gives_the_simulated_image(server):
     from hardware.simulated import SimulatedCamera
     cam = LWDAQCamera.from_url(URL.format(port=server.port))
     server.pose = {"orientation_deg": 90, "range_name": "far", "stage_mm": (0.0, 0.0)}
-    img = cam.take_image(orientation_deg=90, range_name="far", source_ids=[6])
+    from hardware.standin_server import StandInPositioner
+    StandInPositioner(server).announce("data_far_o090_s6")
+    img = cam.take_image(shot="data_far_o090_s6", orientation_deg=90, range_name="far",
+                         source_ids=[6])
     direct = SimulatedCamera(ideal_bench(), seed=3, spp=1, source="uniform").take_image(
-        orientation_deg=90, range_name="far", source_ids=[6])
+        shot="data_far_o090_s6", orientation_deg=90, range_name="far", source_ids=[6])
     assert np.array_equal(img.pixels[1:], direct.pixels[1:]) and img.bounds == direct.bounds
     assert img.bounds == (1, 20, 243, 343) and img.sensor == "TC255P"
     assert len(img.metadata["lwdaq_spots"]) == 6
@@ -116,7 +119,7 @@ def test_a_server_spot_unlike_the_labs_is_reported(model_server, monkeypatch):
         return a
     monkeypatch.setattr(sis, "find_spots", shifted)
     img = LWDAQCamera.from_url(URL.format(port=model_server.port)).take_image(
-        orientation_deg=0, range_name="near", source_ids=[5])
+        shot="s", orientation_deg=0, range_name="near", source_ids=[5])
     assert abs(img.metadata["lwdaq_spot_check"]["difference_um"] - 0.2) < 0.01
     assert "differ by more than 0.05 um" in img.metadata["warnings"][0]
 
@@ -127,13 +130,13 @@ def test_the_image_name_is_the_memory_name_and_analysis_is_enabled(tmp_path):
     from hardware.replay import ReplayCamera
     from hardware.standin_server import StandInServer
     img = ModelCamera(note_cameras()[0], note_apparatus()).take_image(
-        orientation_deg=0, range_name="near", source_ids=[5])
+        shot="s", orientation_deg=0, range_name="near", source_ids=[5])
     write_daq(img, tmp_path / "o000_near_s5.daq")
     srv = StandInServer(ReplayCamera(str(tmp_path))).start()
     try:
         srv.config["analysis_enable"] = "0"
         cam = LWDAQCamera.from_url(URL.format(port=srv.port))
-        got = cam.take_image(orientation_deg=0, range_name="near", source_ids=[5])
+        got = cam.take_image(shot="s", orientation_deg=0, range_name="near", source_ids=[5])
         assert got.metadata["lwdaq_image"] == "lwdaq_image_1"
         assert np.array_equal(got.pixels[1:], img.pixels[1:])
         answer = cam.client.command("LWDAQ_acquire BCAM", step="acquire", retry=False)
@@ -175,7 +178,7 @@ def test_faults_each_get_a_clear_error(model_server):
     sis.daq_bytes = lambda image, **kw: b"\x00\x05"  # a damaged image file
     try:
         with pytest.raises(LWDAQError, match="fetch the image file: .*too short"):
-            cam.take_image(orientation_deg=0, range_name="near", source_ids=[5])
+            cam.take_image(shot="s", orientation_deg=0, range_name="near", source_ids=[5])
     finally:
         sis.daq_bytes = real
 
@@ -205,12 +208,12 @@ def test_the_remote_file_is_unique_and_removed_even_after_an_error(model_server)
     a = LWDAQCamera.from_url(URL.format(port=model_server.port))
     b = LWDAQCamera.from_url(URL.format(port=model_server.port))
     assert a.token != b.token and "file tempfile" in a.fetch_script("x")
-    a.take_image(orientation_deg=0, range_name="near", source_ids=[5])
+    a.take_image(shot="s", orientation_deg=0, range_name="near", source_ids=[5])
     model_server.fault = "write_error"
     with pytest.raises(LWDAQError, match="fetch the image file: the server says ERROR: .*no space"):
         a._fetch("lwdaq_image_1")
     assert os.listdir(model_server.folder) == []
-    assert a.take_image(orientation_deg=0, range_name="near", source_ids=[6]).sensor == "TC255P"
+    assert a.take_image(shot="t", orientation_deg=0, range_name="near", source_ids=[6]).sensor == "TC255P"
 
 
 def test_session_through_faults_resumes_with_nothing_lost(model_server, tmp_path):
