@@ -4,6 +4,10 @@ Order of calls: `load_bench(path)` (or `default_bench()`, the note's apparatus, 
 the packaged `core/default_bench.toml`) -> `Bench`; `bench.apparatus()` gives the true
 `Apparatus` of the roll cage and block; `bench.to_dict()` is what sidecars record.
 Every dimension has its unit in its name (mm, mrad, deg, nm, waves at `wavelength_nm`).
+Every number is checked when the bench is loaded, with the file and the field named: of
+its kind and shape, finite, inside its RANGES (or within GENERIC_LIMIT), so that no NaN,
+infinity, 1e308 or a mesh of a billion vertices reaches the renderer; and every value the
+field's database files carry (the camera's id) is one word they can hold.
 This module validates and holds numbers; it builds no geometry (see `scenes.optics`).
 """
 from __future__ import annotations
@@ -16,6 +20,7 @@ from importlib import resources
 import numpy as np
 
 from .apparatus import Apparatus
+from .database import check_word
 from .note_bench import note_apparatus
 from .sensors import sensor_by_name
 
@@ -73,6 +78,24 @@ POSITIVE = {"wavelength_nm", "focal_length_mm", "radius_front_mm", "radius_back_
             "hole_large_diameter_mm", "hole_depth_mm", "die_size_mm",
             "distance_behind_opal_mm", "opal_transmittance", "peak_electrons",
             "full_well_electrons", "gain_electrons_per_count"}
+
+
+#: The range (low, high), inclusive, of the numbers of a field ("table.key", each element of
+#: an array); a number of a field not named here lies within +-GENERIC_LIMIT (mm, mrad,
+#: waves: 100 m, 100 rad, far beyond any bench). Limits of what the renderer can hold, not
+#: of a good design: grid (the mirror mesh has grid^2 vertices) and the exposure's counts.
+GENERIC_LIMIT = 1e5
+RANGES: dict[str, tuple[float, float]] = {
+    "wavelength_nm": (100.0, 20000.0), "source_block.led.wavelength_nm": (100.0, 20000.0),
+    "camera.lens.index": (1.0, 4.0), "camera.filter.index": (1.0, 4.0),
+    "camera.mirror1.grid": (3, 1001), "camera.mirror2.grid": (3, 1001),
+    "camera.mirror1.cylinder_axis_deg": (-360.0, 360.0),
+    "camera.mirror2.cylinder_axis_deg": (-360.0, 360.0),
+    "source_block.source_ids": (0, 9999), "source_block.led.opal_transmittance": (0.0, 1.0),
+    "exposure.peak_electrons": (0.0, 1e9), "exposure.full_well_electrons": (0.0, 1e9),
+    "exposure.gain_electrons_per_count": (1e-3, 1e6), "exposure.dark_counts": (0.0, 65535.0),
+    "exposure.read_noise_electrons": (0.0, 1e6),
+}
 
 
 class BenchError(ValueError):
@@ -217,14 +240,28 @@ def _table(data, table, source) -> dict:
     return node
 
 
+def _in_range(value, where: str, source: str) -> None:
+    """BenchError naming the field for a number that is not finite or outside its range
+    (RANGES, else +-GENERIC_LIMIT)."""
+    lo, hi = RANGES.get(where, (-GENERIC_LIMIT, GENERIC_LIMIT))
+    if not (np.isfinite(value) and lo <= value <= hi):
+        raise BenchError(f"{source}: {where} = {value!r}: expected a finite number from {lo:g} "
+                         f"to {hi:g}")
+
+
 def _check(value, kind, shape, where, source):
-    """value as kind with the given array shape, or BenchError."""
+    """value as kind with the given array shape, finite and in its range, or BenchError."""
     names = {float: "a number", int: "an integer", str: "a string", bool: "true or false"}
     if shape is None:
         ok = (isinstance(value, kind) and not (kind is not bool and isinstance(value, bool))) \
             or (kind is float and isinstance(value, int) and not isinstance(value, bool))
         if not ok:
             raise BenchError(f"{source}: {where} = {value!r}: expected {names[kind]}")
+        if kind is str and (len(value) > 200 or not value.isprintable()):
+            raise BenchError(f"{source}: {where} = {value[:40]!r}...: expected printable text "
+                             "of at most 200 characters")
+        if kind in (int, float):
+            _in_range(value, where, source)
         value = kind(value)
         if where.split(".")[-1] in POSITIVE and value <= 0:
             raise BenchError(f"{source}: {where} = {value!r}: expected a positive number")
@@ -234,6 +271,8 @@ def _check(value, kind, shape, where, source):
                                      for v in arr.ravel()):
         raise BenchError(f"{source}: {where} = {value!r}: expected an array of shape "
                          f"{list(shape)} of {'integers' if kind is int else 'numbers'}")
+    for v in arr.ravel():
+        _in_range(v, where, source)
     return np.asarray(value, dtype=kind).tolist()
 
 
@@ -246,6 +285,17 @@ def _check_relations(d, source):
         sensor_by_name(d["camera"]["sensor"])
     except ValueError as e:
         raise BenchError(f"{source}: camera.sensor: {e}") from None
+    try:  # written as the database entries' device_id: one word the field's files hold
+        check_word(d["camera"]["id"], "camera.id")
+    except ValueError as e:
+        raise BenchError(f"{source}: {e}") from None
+    near, far = d["source_block"]["ranges_z_global_mm"]
+    if not d["roll_cage"]["pivot_z_global_mm"] < near < far:
+        raise BenchError(f"{source}: source_block.ranges_z_global_mm = {[near, far]}: expected "
+                         "the near range before the far one, both beyond "
+                         "roll_cage.pivot_z_global_mm")
+    if len(set(d["source_block"]["source_ids"])) != 4:
+        raise BenchError(f"{source}: source_block.source_ids: expected four distinct ids")
     if stop["diameter_mm"] / 2 + np.hypot(*stop["offset_mm"]) > lens["clear_radius_mm"]:
         raise BenchError(f"{source}: camera.stop: the stop (diameter_mm, offset_mm) must lie "
                          "within camera.lens.clear_radius_mm")

@@ -77,6 +77,10 @@ class Camera:
         object.__setattr__(self, "distortion",
                            np.asarray(self.distortion, dtype=float).reshape(2))
         sensor_for_code(self.sensor_code)  # validates the code
+        values = np.r_[self.pivot_mm, self.axis_mrad, self.ccd_to_pivot_mm,
+                       self.ccd_rotation_mrad, self.distortion]
+        if not np.all(np.isfinite(values)):
+            raise ValueError(f"the nine constants must be finite numbers, got {values.tolist()}")
         if np.hypot(*self.axis_mrad) >= 1000:
             raise ValueError(f"axis {self.axis_mrad} mrad is not inside the unit circle")
         if not self.ccd_to_pivot_mm > 0:

@@ -13,13 +13,17 @@ this lab's 8-bit PNGs carry one); the sensor, and so the pixel pitch, follows fr
 size (344 x 244 TC255P 10 um, 700 x 520 ICX424 7.4 um), and an image of any other size is
 refused unless the caller names the sensor. An image without a header gets its sensor's
 driver bounds (`core.sensors`). Every malformed file raises `ImageFileError` naming the
-file and what is wrong. It analyses nothing (see `core.spots`).
+file and what is wrong. Limits are checked before anything is decoded or allocated: a
+file of at most MAX_FILE_BYTES, an image of at most MAX_PIXELS pixels and MAX_SIDE on a
+side, whatever its header or its PNG/GIF/TIFF size claims (an 85-byte PNG can claim
+gigapixels). It analyses nothing (see `core.spots`).
 """
 from __future__ import annotations
 
 import io
 import os
 import struct
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -29,6 +33,19 @@ from .atomic import write_bytes_atomic
 from .sensors import Sensor, sensor_by_name, sensor_for_size, unknown_size_message
 
 HEADER_BYTES = 12  # j_max, i_max, top, left, bottom, right: big-endian int16
+#: The largest image read: 1 Mpixel, 4096 on a side (the BCAMs' sensors: 84 and 364
+#: kpixel; the spot analysis of a 1 Mpixel image takes about 0.6 GB at worst,
+#: benchmarks/spot_speed.py); and the largest file (a 1 Mpixel 16-bit TIFF is 2 MB).
+MAX_PIXELS, MAX_SIDE = 1 << 20, 4096
+MAX_FILE_BYTES = 16 << 20
+
+
+def check_size(name: str, rows: int, columns: int) -> None:
+    """ImageFileError naming `name` for an image larger than MAX_PIXELS or MAX_SIDE."""
+    if rows > MAX_SIDE or columns > MAX_SIDE or rows * columns > MAX_PIXELS:
+        raise ImageFileError(f"{name}: {columns} x {rows} pixels: larger than this lab reads "
+                             f"(at most {MAX_PIXELS} pixels, {MAX_SIDE} on a side; a BCAM's "
+                             "sensor has 344 x 244 or 700 x 520)")
 
 
 class ImageFileError(ValueError):
@@ -91,6 +108,7 @@ def _daq(path: str, data: bytes) -> tuple[np.ndarray, tuple, str]:
                              "j_max >= 1 and i_max >= 0")
     if i_max + 1 < HEADER_BYTES + 1:
         raise ImageFileError(f"{path}: width {i_max + 1} cannot hold the 12-byte header")
+    check_size(path, j_max + 1, i_max + 1)
     n = (j_max + 1) * (i_max + 1)
     full = data[:n].ljust(n, b"\0")  # the field drops trailing zero bytes
     pix = np.frombuffer(full, dtype=np.uint8).reshape(j_max + 1, i_max + 1).copy()
@@ -142,6 +160,8 @@ def image_from_daq_bytes(data: bytes, name: str, *, sensor: Sensor | str | None 
     `name` as they would a file. Sensor and pitch as for `read_image`."""
     if not data:
         raise ImageFileError(f"{name}: empty .daq data")
+    if len(data) > MAX_FILE_BYTES:
+        raise ImageFileError(f"{name}: {len(data)} bytes, more than {MAX_FILE_BYTES}")
     pix, bounds, results = _daq(name, data)
     return _image(name, pix, bounds, results, "daq", sensor, pitch_um)
 
@@ -157,15 +177,20 @@ def read_image(path: str | os.PathLike, *, sensor: Sensor | str | None = None,
     path = os.fspath(path)
     try:
         with open(path, "rb") as f:
-            data = f.read()
+            if os.fstat(f.fileno()).st_size > MAX_FILE_BYTES:
+                raise ImageFileError(f"{path}: larger than {MAX_FILE_BYTES} bytes: not a BCAM "
+                                     "image")
+            data = f.read(MAX_FILE_BYTES + 1)
     except OSError as e:
-        raise ImageFileError(f"{path}: cannot read: {e.strerror}") from None
+        raise ImageFileError(f"{path}: cannot read: {e.strerror or e}") from None
+    if len(data) > MAX_FILE_BYTES:
+        raise ImageFileError(f"{path}: larger than {MAX_FILE_BYTES} bytes: not a BCAM image")
     if not data:
         raise ImageFileError(f"{path}: empty file")
     if path.lower().endswith(".daq"):
         pix, bounds, results = _daq(path, data)
         return _image(path, pix, bounds, results, "daq", sensor, pitch_um)
-    pix, fmt = _pillow(path)
+    pix, fmt = _pillow(path, data)
     head = _row0_header(pix)
     bounds, results = head if head is not None else (None, "")
     img = _image(path, pix, bounds, results, fmt, sensor, pitch_um)
@@ -173,23 +198,39 @@ def read_image(path: str | os.PathLike, *, sensor: Sensor | str | None = None,
     return img
 
 
-def _pillow(path: str) -> tuple[np.ndarray, str]:
+def _pillow(path: str, data: bytes) -> tuple[np.ndarray, str]:
+    """The pixels of a PNG, GIF or TIFF file's content, its claimed size checked first."""
     try:
-        with PILImage.open(path) as im:
-            im.load()
-            fmt = im.format
-            if im.mode in ("I;16", "I;16B", "I;16L", "I"):
-                arr = np.asarray(im, dtype=np.int64)
-                if arr.min() < 0 or arr.max() > 65535:
-                    raise ImageFileError(f"{path}: pixel values outside 0..65535")
-                arr = arr.astype(np.uint16)
-            else:
-                arr = np.asarray(im.convert("L"), dtype=np.uint8)
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", PILImage.DecompressionBombWarning)
+            im = PILImage.open(io.BytesIO(data))
+    except (PILImage.DecompressionBombError, PILImage.DecompressionBombWarning):
+        raise ImageFileError(f"{path}: claims more pixels than this lab reads (at most "
+                             f"{MAX_PIXELS})") from None
     except UnidentifiedImageError:
         raise ImageFileError(f"{path}: not an image file (expected .daq, PNG, GIF or TIFF)") from None
     except (OSError, SyntaxError, ValueError) as e:
-        if isinstance(e, ImageFileError):
-            raise
+        raise ImageFileError(f"{path}: damaged image file: {e}") from None
+    with im:
+        check_size(path, im.size[1], im.size[0])
+        return _decoded(path, im)
+
+
+def _decoded(path: str, im) -> tuple[np.ndarray, str]:
+    """The greyscale pixels of an opened Pillow image, 16 bits kept."""
+    try:
+        im.load()
+        fmt = im.format
+        if im.mode in ("I;16", "I;16B", "I;16L", "I"):
+            arr = np.asarray(im, dtype=np.int64)
+            if arr.size and (arr.min() < 0 or arr.max() > 65535):
+                raise ImageFileError(f"{path}: pixel values outside 0..65535")
+            arr = arr.astype(np.uint16)
+        else:
+            arr = np.asarray(im.convert("L"), dtype=np.uint8)
+    except ImageFileError:
+        raise
+    except (OSError, SyntaxError, ValueError, EOFError, MemoryError) as e:
         raise ImageFileError(f"{path}: damaged image file: {e}") from None
     if arr.ndim != 2 or arr.shape[0] < 2:
         raise ImageFileError(f"{path}: {arr.shape} pixels: expected a greyscale image of "
@@ -215,15 +256,15 @@ def daq_bytes(image: Image, *, short: bool = False) -> bytes:
     return data.rstrip(b"\0").ljust(HEADER_BYTES, b"\0") if short else data
 
 
-def write_daq(image: Image, path: str | os.PathLike) -> None:
-    """Write an 8-bit image as .daq, atomically."""
-    write_bytes_atomic(os.fspath(path), daq_bytes(image))
+def write_daq(image: Image, path: str | os.PathLike, *, overwrite: bool = True) -> None:
+    """Write an 8-bit image as .daq, atomically (overwrite=False: never over a file)."""
+    write_bytes_atomic(os.fspath(path), daq_bytes(image), overwrite=overwrite)
 
 
-def write_png(image: Image, path: str | os.PathLike) -> None:
+def write_png(image: Image, path: str | os.PathLike, *, overwrite: bool = True) -> None:
     """Write an image as 8- or 16-bit greyscale PNG, atomically (its 16-bit twin
-    `pixels16` when it has one). An 8-bit PNG carries the .daq header in row 0, as the
-    field's do; a 16-bit one has none."""
+    `pixels16` when it has one; overwrite=False: never over a file). An 8-bit PNG carries
+    the .daq header in row 0, as the field's do; a 16-bit one has none."""
     buf = io.BytesIO()
     p = image.pixels if image.pixels16 is None else image.pixels16
     if p.dtype == np.uint8 and p.shape[1] > HEADER_BYTES:
@@ -231,4 +272,4 @@ def write_png(image: Image, path: str | os.PathLike) -> None:
     im = PILImage.fromarray(p) if p.dtype == np.uint8 else \
         PILImage.fromarray(p.astype(np.uint16))
     im.save(buf, format="PNG")
-    write_bytes_atomic(os.fspath(path), buf.getvalue())
+    write_bytes_atomic(os.fspath(path), buf.getvalue(), overwrite=overwrite)

@@ -62,7 +62,7 @@ def sensor_for_code(code: int) -> Sensor:
     """The sensor of a signed sensor code (the sign says front or rear facing)."""
     try:
         return SENSORS[abs(int(code))]
-    except (KeyError, ValueError):
+    except (KeyError, ValueError, TypeError, OverflowError):
         valid = ", ".join(f"{c} ({s.name})" for c, s in SENSORS.items())
         raise ValueError(f"unknown sensor code {code!r}: expected +-{valid}") from None
 

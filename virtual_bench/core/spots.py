@@ -36,6 +36,9 @@ EIGHT = np.ones((3, 3), dtype=bool)
 #: placeholder; this lab writes x -1, y -1, 0 pixels, peak 0, accuracy -1, threshold 0
 #: (no real spot has a negative position, accuracy or zero pixels).
 MISSING_SPOT = (-1.0, -1.0, 0, 0, -1.0, 0)
+#: The largest bounding box (pixels) of a saturated spot that the censored Gaussian fit
+#: takes on (a BCAM's spot: a few hundred; the fit's memory grows with the box).
+CENSORED_FIT_MAX_PIXELS = 1 << 16
 
 
 @dataclass
@@ -200,7 +203,12 @@ def _measure(image, roi, lab, label, box, T, sat, read_noise, gain) -> Spot:
     bg = float(np.median(below)) if below.size else float(T)
     xy_bg, _ = _centroid(sub, bg, r0, c0, p)
     ell = _ellipse(sub, T, r0, c0, p)
-    xy_sat = _censored_fit(sub, bg, sat, r0, c0, p, xy_bg, ell) if nsat else xy_bg
+    xy_sat = xy_bg
+    if nsat and sub.size > CENSORED_FIT_MAX_PIXELS:
+        flags.append(f"saturated spot of {sub.size} pixels in its box: too large for the "
+                     "saturation-aware fit (its centroid is the background-subtracted one)")
+    elif nsat:
+        xy_sat = _censored_fit(sub, bg, sat, r0, c0, p, xy_bg, ell)
     # centroid noise: var(x) = sum(w (x - xc)^2 var(v)) / s^2 per pixel, v in counts
     w = np.clip(sub - T, 0, None)
     jj, ii = np.mgrid[0:sub.shape[0], 0:sub.shape[1]]

@@ -39,6 +39,10 @@ import numpy as np
 SYMBOLS = {"*": "absolute", "%": "min + t% of (max - min)", "#": "average + t% of (max - average)",
            "$": "average + t", "&": "median + t", "@": "min + t"}
 FIELD_SAMPLES = 10_000  # pixels the field draws for the average and the median
+#: |t| and the eccentricity: finite and at most this (a count or a percentage beyond any
+#: 16-bit image); N: at most MAX_PIXEL_COUNT pixels.
+MAX_THRESHOLD = 1e6
+MAX_PIXEL_COUNT = 10**9
 _NUMBER = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
 _SYNTAX = ("expected the field's 't [symbol] [N [>|<]] [max eccentricity]', e.g. '10 #', "
            "'10 # 5 > 2.0', symbols " + " ".join(SYMBOLS))
@@ -99,17 +103,26 @@ def parse_threshold(text: str) -> Threshold:
     if not m:
         raise ValueError(f"threshold {text!r}: value {tokens[0]!r} is not a number; {_SYNTAX}")
     t, sym = float(m.group(1)), m.group(2) or "*"
+    if not abs(t) <= MAX_THRESHOLD:  # NaN and 1e999 (inf) too
+        raise ValueError(f"threshold {text!r}: value {tokens[0]!r} is not a finite number of at "
+                         f"most {MAX_THRESHOLD:g}; {_SYNTAX}")
     rest = tokens[1:]
     if rest and rest[0] in SYMBOLS and not m.group(2):
         sym, rest = rest[0], rest[1:]
     n = sign = ecc = None
     if rest and re.fullmatch(r"\d+", rest[0]):
+        if len(rest[0]) > 10 or int(rest[0]) > MAX_PIXEL_COUNT:
+            raise ValueError(f"threshold {text!r}: pixel count {rest[0]!r} above "
+                             f"{MAX_PIXEL_COUNT:g}; {_SYNTAX}")
         n, rest = int(rest[0]), rest[1:]
         sign = ">"
         if rest and rest[0] in "<>":
             sign, rest = rest[0], rest[1:]
     if rest and re.fullmatch(_NUMBER, rest[0]):
         ecc, rest = float(rest[0]), rest[1:]
+        if not abs(ecc) <= MAX_THRESHOLD:
+            raise ValueError(f"threshold {text!r}: eccentricity {ecc!r} is not a finite "
+                             f"number of at most {MAX_THRESHOLD:g}; {_SYNTAX}")
     if rest:
         hint = ("; the lab's ellipse-eccentricity filter is the option "
                 "max_ellipse_eccentricity, not a token" if rest[-1] == "e" else "")

@@ -1,7 +1,12 @@
 """`bcam-lab`: thin command-line wrappers over the library.
 
 Commands: fit, compare, image, bearing, spots, render, calibrate, report, acquire,
-calibrate-model. Bad input exits with code 2 and one line on stderr, and writes nothing.
+calibrate-model. `main` is the one place where a command ends (`lab.exits`): every error
+becomes one line on stderr and an exit code (2 bad input, refused before anything is
+written; 1 a runtime or hardware fault; 3 a FAIL verdict under `calibrate --strict`), no
+traceback; numpy's warnings are silenced and others are one named line; stdout holds only
+the result. Every number of a flag is checked for finiteness and range (`lab.inputs`), and
+every `--out` against the folder rules of `lab.outdir` before anything is computed.
 Start-up time is the reason for every import inside a command here: the lab (solvers,
 scenes, hardware, matplotlib) is imported by the commands that need it, so that `image`
 and `bearing` answer fast.
@@ -16,10 +21,12 @@ import sys
 import numpy as np
 
 from solvers import METHODS
+from virtual_bench.core.atomic import jsonable
 
-
-class UsageError(Exception):
-    """Bad input from the user: one line, exit code 2."""
+from . import inputs
+from .exits import Fault, UsageError, guarded, one_line, outcome
+from .inputs import integer, real
+from .outdir import check_out
 
 
 class _Parser(argparse.ArgumentParser):
@@ -27,58 +34,34 @@ class _Parser(argparse.ArgumentParser):
         raise UsageError(f"{self.prog}: {message}")
 
 
-def _camera_arg(text: str):
-    """A camera from a camera string or from a constants JSON file (fit --json)."""
-    from virtual_bench.core.camera import Camera
-    if os.path.isfile(text):
-        try:
-            with open(text, encoding="utf-8") as f:
-                js = json.load(f)
-        except (OSError, json.JSONDecodeError) as e:
-            raise UsageError(f"{text}: not a constants JSON file: {e}") from None
-        try:
-            code = js.get("sensor_code")
-            if code is None:
-                code = int(js["camera_string"].split()[6])
-            return Camera(pivot_mm=js["pivot_mm"], axis_mrad=js["axis_mrad"],
-                          ccd_to_pivot_mm=js["ccd_to_pivot_mm"],
-                          ccd_rotation_mrad=js["ccd_rotation_mrad"],
-                          distortion=js.get("distortion", [0, 0]), sensor_code=code,
-                          id=str(js.get("device_id", "BCAM")))
-        except (KeyError, TypeError, ValueError, IndexError) as e:
-            raise UsageError(f"{text}: field missing or malformed in constants JSON: {e}") from None
+def _out(path: str, kind: str, *, resume: bool = False) -> None:
+    """--out checked against the folder rules (`lab.outdir`); UsageError otherwise."""
     try:
-        return Camera.from_string(text)
+        check_out(path, kind, resume=resume)
     except ValueError as e:
-        raise UsageError(f"CAMERA: {e} (or give a constants JSON file)") from None
-
-
-def _numbers(values, names):
-    out = []
-    for v, n in zip(values, names):
-        try:
-            out.append(float(v))
-        except ValueError:
-            raise UsageError(f"{n} is {v!r}, expected a number") from None
-        if not np.isfinite(out[-1]):
-            raise UsageError(f"{n} is {v!r}, expected a finite number")
-    return np.array(out)
+        raise UsageError(str(e)) from None
 
 
 def cmd_image(a) -> int:
-    cam = _camera_arg(a.camera)
-    p = cam.image_of(_numbers([a.x, a.y, a.z], ["X", "Y", "Z"]))
+    cam = inputs.camera_arg(a.camera)
+    p = cam.image_of(inputs.numbers([a.x, a.y, a.z], ["X", "Y", "Z"]))
     if not np.all(np.isfinite(p)):
         raise UsageError("the source lies in the pivot's plane: no image")
-    print(json.dumps({"x_um": p[0], "y_um": p[1]}) if a.json else f"{p[0]:.4f} {p[1]:.4f}")
+    if a.json:
+        _print_json({"x_um": p[0], "y_um": p[1]})
+    else:
+        print(f"{p[0]:.4f} {p[1]:.4f}")
     return 0
 
 
 def cmd_bearing(a) -> int:
-    cam = _camera_arg(a.camera)
-    origin, d = cam.bearing(_numbers([a.x_um, a.y_um], ["X_UM", "Y_UM"]))
+    cam = inputs.camera_arg(a.camera)
+    origin, d = cam.bearing(inputs.numbers([a.x_um, a.y_um], ["X_UM", "Y_UM"]))
+    if not (np.all(np.isfinite(origin)) and np.all(np.isfinite(d))):
+        raise UsageError(f"X_UM Y_UM {a.x_um} {a.y_um}: no bearing (the point is too far "
+                         "from the sensor for this camera)")
     if a.json:
-        print(json.dumps({"pivot_mm": origin.tolist(), "direction": d.tolist()}))
+        _print_json({"pivot_mm": origin.tolist(), "direction": d.tolist()})
     else:
         print(" ".join(f"{v:.6f}" for v in origin) + " " + " ".join(f"{v:.9f}" for v in d))
     return 0
@@ -86,7 +69,12 @@ def cmd_bearing(a) -> int:
 
 def _warn(lines) -> None:
     for w in lines:
-        print(f"bcam-lab: warning: {w}", file=sys.stderr)
+        print(one_line(f"bcam-lab: warning: {w}"), file=sys.stderr)
+
+
+def _print_json(obj) -> None:
+    """obj as one line of JSON on stdout; a non-finite number is null, never NaN."""
+    print(json.dumps(jsonable(obj), allow_nan=False))
 
 
 def _load(a):
@@ -124,7 +112,7 @@ def cmd_fit(a) -> int:
     js = result_json(res, dev_id)
     js["camera_string"] = result_json(field, dev_id)["camera_string"]
     if a.json:
-        print(json.dumps(js))
+        _print_json(js)
     else:
         print(f"device {dev_id} from {a.file} (sensor code {code:+d})")
         print(result_table(res))
@@ -158,9 +146,10 @@ def cmd_calibrate(a) -> int:
     from scenes.render_backend import RenderBackendError
 
     from .job import job_json, run_job
-    from .session import SessionError
     bench = _bench(a)
+    inputs.seed(a.seed)
     record = _record(a)
+    _out(a.out, "session", resume=a.resume)
     if a.camera != "simulated":
         return _calibrate_camera(a, bench, record)
     try:  # the bench's sensor against the record's type and code, before any render
@@ -173,8 +162,6 @@ def cmd_calibrate(a) -> int:
         job = run_job(bench, out_dir=a.out, seed=a.seed, resume=a.resume, budget=not a.quick,
                       repeat=not a.quick, spp=a.spp, progress=lambda shot: bar.update(1),
                       tracer=a.tracer, source=a.source, record=record)
-    except SessionError as e:
-        raise UsageError(str(e)) from None
     except RenderBackendError as e:
         raise UsageError(f"rendering: {e}") from None
     finally:
@@ -186,7 +173,7 @@ def _finish_calibrate(a, job, job_json) -> int:
     """Print the job's JSON or its summary; exit 3 on a FAIL verdict under --strict."""
     verdict = job.main.calibration.verdict
     if a.json:
-        print(json.dumps(job_json(job)))
+        _print_json(job_json(job))
     else:
         print(f"verdict: {verdict.summary()}")
         for c in verdict.checks:
@@ -197,12 +184,14 @@ def _finish_calibrate(a, job, job_json) -> int:
 
 
 def cmd_report(a) -> int:
+    from .outdir import claim
     from .report import write_report
-    from .results import ResultsError, load_job
+    from .results import load_job
+    lock = claim(a.session, "report", option="SESSION")  # no calibrate writes it meanwhile
     try:
         path = write_report(a.session, load_job(a.session))
-    except ResultsError as e:
-        raise UsageError(str(e)) from None
+    finally:
+        lock.release()
     print(f"wrote {path} and its figures from the session {a.session}")
     return 0
 
@@ -216,119 +205,123 @@ def _open(a, bench):
         raise UsageError(str(e)) from None
 
 
+def _apparatus(path: str | None, bench):
+    """The apparatus of --apparatus (its latest apparatus_measurement), or the bench's
+    nominal one with a warning."""
+    from virtual_bench.core.database import apparatus_from_entry, read_database
+    if path is None:
+        _warn(["no --apparatus: using the bench's nominal apparatus, not a CMM measurement"])
+        return bench.apparatus()
+    apps = [e for e in read_database(path) if e.title == "apparatus_measurement"]
+    if not apps:
+        raise UsageError(f"{path}: no apparatus_measurement entry")
+    return apparatus_from_entry(apps[-1])
+
+
 def _calibrate_camera(a, bench, record) -> int:
-    """calibrate with a real (LWDAQ) or replayed camera."""
+    """calibrate with a real (LWDAQ) or replayed camera: a fault of the camera or the
+    operator's abort is exit 1, bad data exit 2, both saying that the images are kept."""
     from hardware.adapter import OperatorAbort
     from hardware.lwdaq import LWDAQError
-    from hardware.replay import ReplayError
-    from virtual_bench.core.database import (CalibrationFileError, apparatus_from_entry,
-                                             read_database)
 
     from .job import job_json, run_camera_job
-    from .session import SessionError
     camera, kind, positioner = _open(a, bench)
-    if a.apparatus:
-        try:
-            apps = [e for e in read_database(a.apparatus) if e.title == "apparatus_measurement"]
-            if not apps:
-                raise CalibrationFileError(f"{a.apparatus}: no apparatus_measurement entry")
-            apparatus = apparatus_from_entry(apps[-1])
-        except CalibrationFileError as e:
-            raise UsageError(str(e)) from None
-    else:
-        apparatus = bench.apparatus()
-        print("bcam-lab: warning: no --apparatus: using the bench's nominal apparatus, not "
-              "a CMM measurement", file=sys.stderr)
+    apparatus = _apparatus(a.apparatus, bench)
+    kept = f" (the images taken so far are kept in {a.out}; go on with --resume)"
     try:
         job = run_camera_job(camera, kind, bench, out_dir=a.out, seed=a.seed,
                              apparatus=apparatus, resume=a.resume, positioner=positioner,
                              record=record)
-    except (SessionError, LWDAQError, ReplayError, OperatorAbort, ValueError) as e:
-        raise UsageError(f"{e} (the images taken so far are kept in {a.out}; go on with "
-                         "--resume)") from None
+    except (LWDAQError, OperatorAbort) as e:
+        raise Fault(f"{e}{kept}") from None
+    except (ValueError, LookupError, RuntimeError) as e:
+        raise UsageError(f"{e}{kept}") from None
     return _finish_calibrate(a, job, job_json)
 
 
 def cmd_acquire(a) -> int:
-    from hardware.lwdaq import LWDAQError
-    from hardware.replay import ReplayError
     from virtual_bench.core.bench import default_bench
 
     from .measure import THRESHOLD, spot_of
+    from .outdir import claim, no_clobber
     from .session import write_image_files
-    camera, kind, positioner = _open(a, default_bench())
-    try:
-        ids = [int(x) for x in a.sources.split(",") if x.strip()]
-    except ValueError:
-        raise UsageError(f"--sources {a.sources!r}: expected source ids like 5,6") from None
-    os.makedirs(a.out, exist_ok=True)
+    bench = default_bench()
+    inputs.seed(a.seed)
+    inputs.spp(a.spp)
+    ids = inputs.source_ids(a.sources, bench["source_block"]["source_ids"])
+    stem = f"acquired_o{a.orientation:03d}_{a.range}_s{'-'.join(map(str, ids))}"
+    _out(a.out, "acquire")
+    try:  # an image of this pose there already is never overwritten: refused first
+        no_clobber(os.path.join(a.out, stem + ext) for ext in (".daq", ".png", ".json"))
+    except ValueError as e:
+        raise UsageError(str(e)) from None
+    camera, kind, positioner = _open(a, bench)
     if positioner is not None:
         positioner.move_to(orientation_deg=a.orientation, range_name=a.range,
                            stage_mm=(0.0, 0.0))
-    try:
-        img = camera.take_image(orientation_deg=a.orientation, range_name=a.range,
-                                source_ids=ids)
-    except (LWDAQError, ReplayError, ValueError) as e:
-        raise UsageError(str(e)) from None
-    stem = f"acquired_o{a.orientation:03d}_{a.range}_s{'-'.join(map(str, ids))}"
+        positioner.announce(stem)
+    img = camera.take_image(shot=stem, orientation_deg=a.orientation, range_name=a.range,
+                            source_ids=ids)
     s = spot_of(img, threshold=camera.describe().get("threshold", THRESHOLD))
     s["warnings"] += img.metadata.get("warnings", [])
     _warn(s["warnings"])
-    write_image_files(img, a.out, stem, spot=s)
+    claim(a.out, "acquire")
+    write_image_files(img, a.out, stem, overwrite=False, spot=s)
     print(f"{stem}: spot {s['x_um']} {s['y_um']}" if s["x_um"] is not None else f"{stem}: no spot")
     return 0
 
 
 def cmd_calibrate_model(a) -> int:
     from .model_calibration import run_model_calibration, summary_text
+    inputs.seed(a.seed)
+    inputs.bounded(a.spot_sigma_um, "--spot-sigma-um", 0.0, 100.0)
+    record = _record(a)
+    _out(a.out, "model")
     summary = run_model_calibration(a.out, seed=a.seed, camera_id=a.camera_id,
-                                    spot_sigma_um=a.spot_sigma_um, record=_record(a))
-    print(json.dumps(summary) if a.json else summary_text(summary) + f"\nwritten to {a.out}")
+                                    spot_sigma_um=a.spot_sigma_um, record=record)
+    if a.json:
+        _print_json(summary)
+    else:
+        print(summary_text(summary) + f"\nwritten to {a.out}")
     return 0
 
 
+#: The most spots `spots` reports per image (the field's BCAM analysis asks for a few).
+MAX_SPOTS = 1000
+
+
 def cmd_spots(a) -> int:
-    from virtual_bench.core.images import ImageFileError, read_image
+    from virtual_bench.core.images import read_image
     from virtual_bench.core.spots import field_line, find_spots, parse_threshold
     try:
         thr = parse_threshold(a.threshold)
     except ValueError as e:
         raise UsageError(f"--threshold: {e}") from None
-    if a.num_spots < 1:
-        raise UsageError(f"--num-spots must be >= 1, got {a.num_spots}")
+    inputs.bounded(a.num_spots, "--num-spots", 1, MAX_SPOTS)
     ecc = a.max_ellipse_eccentricity
-    if ecc is not None and not 0 <= ecc <= 1:
-        raise UsageError(f"--max-ellipse-eccentricity must be in 0..1, got {ecc}")
+    if ecc is not None:
+        inputs.bounded(ecc, "--max-ellipse-eccentricity", 0.0, 1.0)
     results = []
     for path in a.images:
-        try:
-            img = read_image(path, sensor=a.sensor)
-            results.append(find_spots(img, thr, num_spots=a.num_spots,
-                                      max_ellipse_eccentricity=ecc))
-        except ImageFileError as e:
-            raise UsageError(str(e)) from None
+        img = read_image(path, sensor=a.sensor)
+        results.append(find_spots(img, thr, num_spots=a.num_spots,
+                                  max_ellipse_eccentricity=ecc))
     if a.json:
         keys = ("x_um", "y_um", "num_pixels", "peak", "accuracy_um", "threshold")
-        print(json.dumps([[dict(zip(keys, s.field_values())) for s in r.spots]
-                          for r in results]))
+        _print_json([[dict(zip(keys, s.field_values())) for s in r.spots] for r in results])
     else:
         for path, r in zip(a.images, results):
             print(field_line(os.path.basename(path), r, a.num_spots))
     for path, r in zip(a.images, results):
-        for w in r.warnings:
-            print(f"bcam-lab: warning: {path}: {w}", file=sys.stderr)
+        _warn(f"{path}: {w}" for w in r.warnings)
     return 0
 
 
 def _bench(a):
     """The --bench file (or the default bench), and --spp checked; UsageError otherwise."""
-    from virtual_bench.core.bench import BenchError, default_bench, load_bench
-    try:
-        bench = load_bench(a.bench) if a.bench else default_bench()
-    except BenchError as e:
-        raise UsageError(str(e)) from None
-    if a.spp < 1:
-        raise UsageError(f"--spp must be >= 1, got {a.spp}")
+    from virtual_bench.core.bench import default_bench, load_bench
+    bench = load_bench(a.bench) if a.bench else default_bench()
+    inputs.spp(a.spp)
     return bench
 
 
@@ -337,15 +330,9 @@ def cmd_render(a) -> int:
 
     from .render_files import render_to_folder
     bench = _bench(a)
-    try:
-        ids = [int(x) for x in a.sources.split(",") if x.strip()]
-    except ValueError:
-        raise UsageError(f"--sources {a.sources!r}: expected source ids like 5,6,7,8") from None
-    valid = bench["source_block"]["source_ids"]
-    bad = [i for i in ids if i not in valid]
-    if bad or not ids:
-        raise UsageError(f"--sources {a.sources!r}: expected ids among "
-                         f"{','.join(map(str, valid))}")
+    inputs.seed(a.seed)
+    ids = inputs.source_ids(a.sources, bench["source_block"]["source_ids"])
+    _out(a.out, "render")
     try:
         truth = render_to_folder(bench, orientation_deg=a.orientation, range_name=a.range,
                                  source_ids=ids, spp=a.spp, seed=a.seed, out_dir=a.out,
@@ -355,7 +342,7 @@ def cmd_render(a) -> int:
     except RenderBackendError as e:
         raise UsageError(f"rendering: {e}") from None
     if a.json:
-        print(json.dumps(truth["sources"]))
+        _print_json(truth["sources"])
     else:
         for sid, t in truth["sources"].items():
             x, y = t["centroid_reference_um"]
@@ -426,23 +413,23 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("images", nargs="+")
     sp.add_argument("--threshold", default="10 #",
                     help="the field's 't [symbol] [N >|<] [max eccentricity]' (default '10 #')")
-    sp.add_argument("--num-spots", type=int, default=2)
+    sp.add_argument("--num-spots", type=integer, default=2)
     sp.add_argument("--sensor", choices=("TC255P", "ICX424"),
                     help="the sensor, for an image whose size is not a known sensor's "
                          "(344 x 244 is a TC255P, 700 x 520 an ICX424)")
-    sp.add_argument("--max-ellipse-eccentricity", type=float,
+    sp.add_argument("--max-ellipse-eccentricity", type=real,
                     help="this lab's filter: drop spots whose moment ellipse's "
                          "eccentricity (0..1) is larger")
     sp.add_argument("--json", action="store_true")
     sp.set_defaults(run=cmd_spots)
     r = sub.add_parser("render", help="render spot images of the virtual bench (Mitsuba)")
     r.add_argument("--bench", help="bench description (TOML); default: the note's bench")
-    r.add_argument("--orientation", type=int, choices=(0, 90, 180, 270), required=True)
+    r.add_argument("--orientation", type=integer, choices=(0, 90, 180, 270), required=True)
     r.add_argument("--range", choices=("near", "far"), required=True)
     r.add_argument("--sources", default="5,6,7,8")
-    r.add_argument("--spp", type=int, default=64,
+    r.add_argument("--spp", type=integer, default=64,
                    help="rays per pixel of each spot's region of interest (default 64)")
-    r.add_argument("--seed", type=int, default=1)
+    r.add_argument("--seed", type=integer, default=1)
     r.add_argument("--tracer", choices=("mitsuba", "mitsuba-ccd", "reference"), default="mitsuba",
                    help="forward light tracing (default), the backward CCD sensor, or numpy")
     r.add_argument("--source", choices=("model", "uniform"), default="model",
@@ -454,9 +441,9 @@ def build_parser() -> argparse.ArgumentParser:
                        "rendered images, Freiburg tests, report")
     v.add_argument("--bench", help="bench description (TOML); default: the note's bench")
     v.add_argument("--out", default="runs/default")
-    v.add_argument("--seed", type=int, default=1)
+    v.add_argument("--seed", type=integer, default=1)
     v.add_argument("--resume", action="store_true", help="go on with the session in --out")
-    v.add_argument("--spp", type=int, default=16, help="rays per pixel of each spot region")
+    v.add_argument("--spp", type=integer, default=16, help="rays per pixel of each spot region")
     v.add_argument("--quick", action="store_true",
                    help="the calibration and its Freiburg tests only (no repeat, no budget)")
     v.add_argument("--camera", default="simulated",
@@ -481,18 +468,18 @@ def build_parser() -> argparse.ArgumentParser:
     q = sub.add_parser("acquire", help="take one image with a camera")
     q.add_argument("--camera", default="simulated")
     q.add_argument("--positioner", choices=("manual", "none", "standin"))
-    q.add_argument("--orientation", type=int, choices=(0, 90, 180, 270), default=0)
+    q.add_argument("--orientation", type=integer, choices=(0, 90, 180, 270), default=0)
     q.add_argument("--range", choices=("near", "far"), default="near")
     q.add_argument("--sources", default="5")
-    q.add_argument("--seed", type=int, default=1)
-    q.add_argument("--spp", type=int, default=16)
+    q.add_argument("--seed", type=integer, default=1)
+    q.add_argument("--spp", type=integer, default=16)
     q.add_argument("--out", required=True)
     q.set_defaults(run=cmd_acquire)
     k = sub.add_parser("calibrate-model", help="a calibration from model spots (no rendering)")
     k.add_argument("--out", default="runs/model")
-    k.add_argument("--seed", type=int, default=1)
+    k.add_argument("--seed", type=integer, default=1)
     k.add_argument("--camera-id", default="41", help="a camera of the note's Table 5")
-    k.add_argument("--spot-sigma-um", type=float, default=0.3)
+    k.add_argument("--spot-sigma-um", type=real, default=0.3)
     _record_options(k)
     k.add_argument("--json", action="store_true")
     k.set_defaults(run=cmd_calibrate_model)
@@ -500,15 +487,20 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    try:
-        args = build_parser().parse_args(argv)
-        return args.run(args)
-    except UsageError as e:
-        print(f"bcam-lab: error: {e}".replace("\n", " "), file=sys.stderr)
-        return 2
-    except ValueError as e:  # invalid values caught by the library
-        print(f"bcam-lab: error: {e}".replace("\n", " "), file=sys.stderr)
-        return 2
+    """Run one command; its exit code (`lab.exits`). Every error is one line on stderr;
+    BCAM_LAB_DEBUG=1 lets an internal error (a bug) show its traceback."""
+    with guarded():
+        try:
+            args = build_parser().parse_args(argv)
+            return args.run(args)
+        except BaseException as e:  # the one place where a command ends (module docstring)
+            code, line = outcome(e)
+            if os.environ.get("BCAM_LAB_DEBUG") and line and line.startswith("internal error"):
+                raise
+            if line:
+                sys.stdout.flush()
+                print(f"bcam-lab: error: {line}", file=sys.stderr)
+            return code
 
 
 if __name__ == "__main__":
