@@ -306,7 +306,12 @@ class LWDAQCamera(CameraAdapter):
         except ValueError:
             raise LWDAQError(f"acquire: spot results are not numbers: {answer[:80]!r}") from None
         name = c.command("set LWDAQ_config_BCAM(memory_name)", step="the image's memory name")
-        return tcl_word(name, "name", "image memory name")[1:-1], numbers
+        try:
+            return tcl_word(name, "name", "image memory name")[1:-1], numbers
+        except ConfigValueError:  # the server's answer, not the user's input: a fault
+            c.close()
+            raise LWDAQError(f"the image's memory name: the server answered {name[:80]!r}, "
+                             "not an image name") from None
 
     def fetch_script(self, name: str) -> str:
         """The one command that writes image `name` to a unique temporary file the server
@@ -320,13 +325,18 @@ class LWDAQCamera(CameraAdapter):
                 f"lindex [list ${t}_d [unset {t}_d {t}_e {t}_m {t}_p]] 0")
 
     def _fetch(self, name: str):
-        b64 = self.client.command(self.fetch_script(name), step="fetch the image file")
-        try:
-            data = base64.b64decode(b64, validate=True)
-            return image_from_daq_bytes(data, f"{self.describe()['server']}:{name}",
-                                        sensor=self.sensor)
-        except (ValueError, ImageFileError) as e:
-            raise LWDAQError(f"fetch the image file: {e}") from None
+        """The image `name` fetched (step 4); an answer that is no image is fetched once
+        more (the fetch is safe to repeat: the image stays in the server's memory)."""
+        for attempt in (0, 1):
+            b64 = self.client.command(self.fetch_script(name), step="fetch the image file")
+            try:
+                data = base64.b64decode(b64, validate=True)
+                return image_from_daq_bytes(data, f"{self.describe()['server']}:{name}",
+                                            sensor=self.sensor)
+            except (ValueError, ImageFileError) as e:
+                self.client.close()
+                if attempt == 1:
+                    raise LWDAQError(f"fetch the image file: {e}") from None
 
     def _check(self, img, numbers: list[float]) -> dict:
         """The server's first spot against the lab's analysis of the same image."""

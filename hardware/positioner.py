@@ -33,7 +33,7 @@ class ManualPositioner(Positioner):
         while True:
             try:
                 answer = self.ask(prompt)
-            except EOFError:  # stdin closed: nobody can answer
+            except (EOFError, OSError):  # stdin closed or unreadable: nobody can answer
                 raise OperatorAbort("no operator to answer (standard input is closed); the "
                                     "images taken so far are kept: resume with --resume "
                                     "from a terminal, or choose --positioner none") from None

@@ -36,7 +36,8 @@ session it resumes; without a stand-in positioner each image is its own
 `server.fault = "close" | "silent" | "garbage" | "error" | "multiline" | "multiline_error"
 | "hung_driver" | "write_error" | "lost" | "late"` makes the next answer fail ("silent":
 the command is not run and not answered; "lost": it is run, its answer lost, as on a
-dropped connection; "late": a stale answer with an earlier command's marker comes first);
+dropped connection; "late": a stale answer with an earlier command's marker comes first;
+`server.fault_on = TEXT` keeps the fault for the next line holding TEXT);
 `server.stop()`.
 """
 from __future__ import annotations
@@ -93,6 +94,7 @@ class StandInServer:
         self.pose = {"orientation_deg": 0, "range_name": "near", "stage_mm": (0.0, 0.0)}
         self.shot: str | None = None  # announced by a stand-in positioner, else its own name
         self.fault: str | None = None
+        self.fault_on: str | None = None  # the fault waits for a line holding this text
         self.driver_timeout_s = DRIVER_TIMEOUT_S
         self.commands: list[str] = []
         self.folder = tempfile.mkdtemp(prefix="bcam-standin-")
@@ -134,7 +136,9 @@ class StandInServer:
     def answer(self, line: str) -> str | None:
         """The line(s) the real server would send for one received line (None: none)."""
         self.commands.append(line)
-        fault, self.fault = self.fault, None
+        fault = None
+        if self.fault is not None and (self.fault_on is None or self.fault_on in line):
+            fault, self.fault, self.fault_on = self.fault, None, None
         if fault is not None and fault not in FAULTS:
             raise ValueError(f"fault {fault!r}: expected one of {', '.join(FAULTS)}")
         if fault == "silent":
