@@ -39,9 +39,11 @@ def write_bytes_atomic(path: str | os.PathLike, data: bytes, *, overwrite: bool 
         else:
             os.link(tmp, path)  # FileExistsError where path exists: nothing is replaced
             os.unlink(tmp)
-    except BaseException:
+    except BaseException as e:
         if os.path.exists(tmp):
             os.unlink(tmp)
+        if isinstance(e, OSError) and e.filename is None and e.errno is not None:
+            raise OSError(e.errno, e.strerror or str(e), path) from None  # name the file
         raise
 
 

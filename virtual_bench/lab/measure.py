@@ -19,7 +19,7 @@ from virtual_bench.core.apparatus import ORIENTATIONS_DEG, RANGE_NAMES
 from virtual_bench.core.spots import find_spots
 
 from .plan import Shot
-from .session import Session
+from .session import Session, SessionError
 
 THRESHOLD = "10 #"
 TOUCHES = "touches the analysis bounds: its centroid is biased"
@@ -54,6 +54,7 @@ def measure(session: Session, plan: list[Shot], *, threshold: str = THRESHOLD,
     out, excluded = {}, {}
     for shot in plan:
         img, meta = session.load(shot.name)
+        _check_recorded(shot, meta, session)
         if source == "render":
             out[shot.name] = tuple(meta["spots"][0]["centroid_um"])
             continue
@@ -63,6 +64,17 @@ def measure(session: Session, plan: list[Shot], *, threshold: str = THRESHOLD,
         if s.get("touches_bounds"):
             excluded[shot.name] = TOUCHES
     return out, excluded
+
+
+def _check_recorded(shot: Shot, meta: dict, session: Session) -> None:
+    """SessionError where an image's sidecar records another shot than the plan's (another
+    plan resumed in this session, or an edited sidecar)."""
+    recorded = meta.get("shot")
+    want = shot.to_json()
+    if not isinstance(recorded, dict) or any(recorded.get(k) != v for k, v in want.items()):
+        raise SessionError(f"{session.images}/{shot.name}.json: records the shot "
+                           f"{recorded!r}, the plan's is {want}: another plan, or an edited "
+                           "sidecar")
 
 
 def image_warnings(session: Session, plan: list[Shot]) -> dict[str, list[str]]:

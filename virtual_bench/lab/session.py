@@ -169,6 +169,10 @@ class Session:
         if not isinstance(files, list) or not isinstance(sums, dict):
             raise SessionError(f"{side}: corrupt sidecar of image {name}: no files with "
                                "their SHA-256")
+        own = (os.path.basename(daq), os.path.basename(png))
+        if not files or any(f not in own for f in files):
+            raise SessionError(f"{side}: corrupt sidecar of image {name}: its files {files} "
+                               f"are not its own ({', '.join(own)})")
         path = daq if os.path.basename(daq) in files else png
         want = sums.get(os.path.basename(path))
         if want is None:
