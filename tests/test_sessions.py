@@ -1,0 +1,231 @@
+"""Sessions and --out: nothing lost, nothing repeated, nothing overwritten. The folder rules
+(lab.outdir), the lock, crash leftovers, checksums on resume and replay, and a resumed
+acquisition equal to an uninterrupted one (in-process, the model camera; the subprocess
+kill test is tests/test_kill_resume.py)."""
+import hashlib
+import json
+import os
+import subprocess
+import sys
+import time
+
+import pytest
+
+from hardware.replay import ReplayCamera, ReplayError
+from model_camera import ModelCamera
+from virtual_bench.core.database import append_entries, read_database
+from virtual_bench.core.note_bench import note_apparatus, note_cameras
+from virtual_bench.lab.acquire import acquire
+from virtual_bench.lab.cli import main
+from virtual_bench.lab.outdir import LOCK_FILE, OutDirError, check_out
+from virtual_bench.lab.plan import acquisition_plan
+from virtual_bench.lab.session import Session, SessionError
+
+import hostile
+
+PLAN = acquisition_plan()
+
+
+def camera():
+    return ModelCamera(note_cameras()[0], note_apparatus(), seed=7)
+
+
+def digests(folder):
+    out = {}
+    for root, _, files in os.walk(folder):
+        for f in files:
+            if f != LOCK_FILE:
+                p = os.path.join(root, f)
+                out[os.path.relpath(p, folder)] = hashlib.sha256(open(p, "rb").read()).hexdigest()
+    return out
+
+
+class Stop(Exception):
+    pass
+
+
+def test_a_resumed_acquisition_is_the_uninterrupted_one(tmp_path):
+    """Interrupted after 10, 40 and 70 images (a new camera object each time: a new
+    process), resumed: every file is the same bytes as an uninterrupted session's. Shots
+    of one pose (stage_o000_i10, block_o000_s5, data_near_o000_s5 ...) are each their own
+    image; with a per-pose count restarting at each resume they were copies."""
+    whole = Session.open(str(tmp_path / "whole"), {"seed": 7}, resume=False)
+    acquire(camera(), whole, PLAN)
+    parts = str(tmp_path / "parts")
+    for stop in (10, 40, 70, None):
+        s = Session.open(parts, {"seed": 7}, resume=stop != 10)
+        seen = []
+
+        def progress(shot):
+            seen.append(shot)
+            if len(seen) == stop:
+                raise Stop
+        try:
+            acquire(camera(), s, PLAN, progress=progress)
+        except Stop:
+            pass
+        s.close()
+    a, b = digests(str(tmp_path / "whole")), digests(parts)
+    assert a.keys() == b.keys() and len(a) == 3 * len(PLAN) + 1
+    assert [k for k in a if a[k] != b[k]] == ["session.json"]  # its start time only
+    shared = [s.name for s in PLAN if (s.orientation_deg, s.range_name, s.source_id,
+                                       s.stage_mm) == (0, "near", 5, (0.0, 0.0))]
+    assert len(shared) >= 2 and len({a[f"images/{n}.daq"] for n in shared}) == len(shared)
+
+
+def test_out_rules_refuse_before_anything_is_written(tmp_path):
+    user = tmp_path / "user"
+    user.mkdir()
+    (user / "calibration.txt").write_text("REAL CMM DATA\n")
+    (tmp_path / "f").write_text("a file\n")
+    for path, kind, needle in ((str(user), "session", "not empty and not a session"),
+                               ("", "session", "expected a folder name"),
+                               (str(tmp_path / "f"), "model", "is a file"),
+                               (str(tmp_path / "f" / "x"), "render", "is a file"),
+                               (str(user), "model", "not empty"),
+                               (str(user), "acquire", "not empty"),
+                               (str(tmp_path / "none"), "report", "no such folder")):
+        with pytest.raises(OutDirError, match=needle):
+            check_out(path, kind)
+    check_out(str(tmp_path / "new" / "deeper"), "session")  # new: fine, nothing created
+    assert sorted(os.listdir(tmp_path)) == ["f", "user"]
+    s = Session.open(str(tmp_path / "s"), {"seed": 1}, resume=False)
+    with pytest.raises(OutDirError, match="use --resume"):
+        check_out(s.root, "session")
+    check_out(s.root, "session", resume=True)
+    with pytest.raises(OutDirError, match="not empty"):
+        check_out(s.root, "model")
+    assert (user / "calibration.txt").read_text() == "REAL CMM DATA\n"
+
+
+def test_commands_refuse_a_users_folder_and_create_no_out(tmp_path, capsys):
+    """The issue's cases: calibrate into a folder holding the user's calibration.txt,
+    --out '', calibrate-model into a session, acquire over an earlier image."""
+    user = tmp_path / "user"
+    user.mkdir()
+    (user / "calibration.txt").write_text("REAL CMM DATA\n")
+    (user / "report.md").write_text("mine\n")
+    before = hostile.Workspace.snapshot(type("W", (), {"folder": str(tmp_path)})())
+    for argv in (["calibrate", "--out", str(user)], ["calibrate", "--out", ""],
+                 ["calibrate-model", "--out", str(user)],
+                 ["render", "--orientation", "0", "--range", "near", "--out", str(user)],
+                 ["calibrate-model", "--seed", "-3", "--out", str(tmp_path / "new")]):
+        assert main(argv) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and err.startswith("bcam-lab: error:"), err
+    after = hostile.Workspace.snapshot(type("W", (), {"folder": str(tmp_path)})())
+    assert after == before  # nothing touched, no --out created
+    out = tmp_path / "m"
+    assert main(["calibrate-model", "--out", str(out)]) == 0
+    capsys.readouterr()
+    text = (out / "calibration.txt").read_bytes()
+    assert main(["calibrate-model", "--out", str(out)]) == 2  # never over its own files
+    assert (out / "calibration.txt").read_bytes() == text
+
+
+def test_acquire_never_overwrites_an_image(tmp_path, capsys):
+    out = str(tmp_path / "a")
+    replay = tmp_path / "r"
+    replay.mkdir()
+    from virtual_bench.core.images import write_daq
+    write_daq(camera().take_image(shot="x", orientation_deg=0, range_name="near",
+                                  source_ids=[5]), replay / "o000_near_s5.daq")
+    argv = ["acquire", "--camera", f"replay:{replay}", "--sources", "5", "--out", out]
+    assert main(argv) == 0
+    first = digests(out)
+    assert main(argv) == 2 and "never overwritten" in capsys.readouterr().err
+    assert digests(out) == first
+    assert main([*argv[:-4], "--sources", "5", "--orientation", "90", "--out", out]) == 2
+
+
+def test_the_lock_keeps_a_second_process_out_and_dies_with_its_holder(tmp_path):
+    folder = str(tmp_path / "s")
+    Session.open(folder, {"seed": 1}, resume=False).close()
+    holder = subprocess.Popen(
+        [sys.executable, "-c", "import sys, time; from virtual_bench.lab.outdir import Lock; "
+         "Lock.take(sys.argv[1]); print('held', flush=True); time.sleep(60)", folder],
+        stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        with pytest.raises(SessionError, match=f"in use by another bcam-lab .pid {holder.pid}"):
+            Session.open(folder, {"seed": 1}, resume=True)
+    finally:
+        holder.kill()  # SIGKILL: the kernel drops its lock, the file stays
+        holder.wait()
+    assert os.path.exists(os.path.join(folder, LOCK_FILE))
+    Session.open(folder, {"seed": 1}, resume=True).close()  # the stale lock is no obstacle
+
+
+def test_resume_cleans_leftovers_and_checks_every_image_and_setting(tmp_path):
+    root = str(tmp_path / "s")
+    s = Session.open(root, {"seed": 1, "spp": 4}, resume=False)
+    acquire(camera(), s, PLAN[:3])
+    s.close()
+    for where in (root, s.images):
+        open(os.path.join(where, ".tmp-abc" + "x.json"), "w").write("{half")
+    s = Session.open(root, {"seed": 1, "spp": 4}, resume=True)
+    assert not [n for n in os.listdir(s.images) + os.listdir(root) if n.startswith(".tmp-")]
+    s.close()
+    with pytest.raises(SessionError, match="another spp"):
+        Session.open(root, {"seed": 1, "spp": 8}, resume=True)
+    daq = os.path.join(s.images, PLAN[1].name + ".daq")
+    data = bytearray(open(daq, "rb").read())
+    data[5000] ^= 0xFF  # one flipped pixel byte
+    open(daq, "wb").write(bytes(data))
+    with pytest.raises(SessionError, match=PLAN[1].name + ".daq: its content differs"):
+        Session.open(root, {"seed": 1, "spp": 4}, resume=True)
+    with pytest.raises(ReplayError, match="differs from the SHA-256"):
+        ReplayCamera(root).take_image(shot=PLAN[1].name, orientation_deg=0, range_name="near",
+                                      source_ids=[PLAN[1].source_id],
+                                      stage_mm=PLAN[1].stage_mm)
+
+
+def test_replay_serves_the_shot_asked_for_and_reads_only_inside(tmp_path):
+    root = str(tmp_path / "s")
+    s = Session.open(root, {"seed": 1}, resume=False)
+    acquire(camera(), s, PLAN)
+    cam = ReplayCamera(root)
+    for shot in (PLAN[10], PLAN[42], PLAN[-32]):  # stage_o000_i10, block_o000_s5, data
+        img = cam.take_image(shot=shot.name, orientation_deg=shot.orientation_deg,
+                             range_name=shot.range_name, source_ids=[shot.source_id],
+                             stage_mm=shot.stage_mm)
+        assert os.path.basename(img.metadata["replayed_from"]) == shot.name + ".daq"
+    with pytest.raises(ReplayError, match="no image of shot nothing"):
+        cam.take_image(shot="nothing", orientation_deg=0, range_name="near", source_ids=[5])
+    with pytest.raises(ReplayError, match="was taken at"):
+        cam.take_image(shot=PLAN[-1].name, orientation_deg=0, range_name="near",
+                       source_ids=[5])
+    outside = tmp_path / "secret.daq"
+    outside.write_bytes(open(os.path.join(s.images, PLAN[0].name + ".daq"), "rb").read())
+    side = os.path.join(s.images, PLAN[0].name + ".json")
+    meta = json.load(open(side))
+    for bad in ("../../secret.daq", str(outside)):
+        meta["files"] = [bad]
+        json.dump(meta, open(side, "w"))
+        with pytest.raises(ReplayError, match="refused"):
+            ReplayCamera(root)
+    os.remove(side)
+    os.symlink(outside, os.path.join(s.images, "link.daq"))
+    meta["files"], meta["shot"]["name"] = ["link.daq"], "linked"
+    json.dump(meta, open(os.path.join(s.images, "linked.json"), "w"))
+    with pytest.raises(ReplayError, match="leads outside"):
+        ReplayCamera(root)
+
+
+def test_appending_the_same_calibration_again_adds_nothing(tmp_path):
+    db = tmp_path / "db.txt"
+    text = hostile.good_database_text()
+    append_entries(db, text)
+    first = db.read_bytes()
+    assert append_entries(db, text) == [] and db.read_bytes() == first
+    assert len(read_database(db)) == 2
+
+
+def test_source_date_epoch_is_the_start_time_and_is_checked(tmp_path, monkeypatch):
+    monkeypatch.setenv("SOURCE_DATE_EPOCH", "1000000000")
+    s = Session.open(str(tmp_path / "a"), {"seed": 1}, resume=False)
+    assert s.started_unix_s() == 1000000000
+    monkeypatch.setenv("SOURCE_DATE_EPOCH", "soon")
+    with pytest.raises(SessionError, match="SOURCE_DATE_EPOCH"):
+        Session.open(str(tmp_path / "b"), {"seed": 1}, resume=False)
+    assert time.time() > 1000000000
