@@ -66,8 +66,8 @@ def fuzz(ws, rng, per_kind, counts, examples):
 def through_the_console_script(ws, argvs, n, rng, counts):
     """Part 2: n of part 1's inputs in real processes."""
     for name, argv, allowed in rng.sample(argvs, min(n, len(argvs))):
-        if name == "camera URLs":
-            continue  # a new out each time in part 1: these would write a second session
+        if name == "camera URLs" or any("\0" in str(a) for a in argv):
+            continue  # a second session; a NUL byte, which no process's argv can hold
         before = ws.snapshot()
         p = subprocess.run([*hostile.bcam_lab(), *map(str, argv)], cwd=ws.folder,
                            capture_output=True, text=True, stdin=subprocess.DEVNULL,

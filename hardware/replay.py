@@ -91,7 +91,7 @@ class ReplayCamera(CameraAdapter):
         try:
             with open(path, encoding="utf-8") as f:
                 meta = json.load(f)
-        except (OSError, ValueError) as e:
+        except (OSError, ValueError, RecursionError) as e:  # nested past Python's limit too
             raise ReplayError(f"{path}: corrupt sidecar: {e}") from None
         shot = meta.get("shot") if isinstance(meta, dict) else None
         if not isinstance(shot, dict) or not isinstance(meta.get("files"), list):

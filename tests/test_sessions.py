@@ -210,6 +210,11 @@ def test_replay_serves_the_shot_asked_for_and_reads_only_inside(tmp_path):
     json.dump(meta, open(os.path.join(s.images, "linked.json"), "w"))
     with pytest.raises(ReplayError, match="leads outside"):
         ReplayCamera(root)
+    deep = tmp_path / "deep"  # JSON nested past Python's recursion limit (the campaign's)
+    deep.mkdir()
+    (deep / "x.json").write_text("[" * 5000)
+    with pytest.raises(ReplayError, match="corrupt sidecar"):
+        ReplayCamera(str(deep))
 
 
 def test_appending_the_same_calibration_again_adds_nothing(tmp_path):

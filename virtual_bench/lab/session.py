@@ -105,7 +105,7 @@ class Session:
                 old = json.load(f)
             if not isinstance(old, dict):
                 raise ValueError("not a JSON object")
-        except (OSError, ValueError) as e:
+        except (OSError, ValueError, RecursionError) as e:
             raise SessionError(f"{path}: unreadable session header: {e}") from None
         for key in sorted(set(old) | set(header)):
             if key not in FREE_KEYS and old.get(key) != header.get(key):
@@ -135,7 +135,7 @@ class Session:
         try:
             with open(os.path.join(self.root, HEADER)) as f:
                 return int(json.load(f)["started_unix_s"])
-        except (OSError, ValueError, KeyError, TypeError):
+        except (OSError, ValueError, KeyError, TypeError, RecursionError):
             return now_unix_s()  # a session of an older lab: now
 
     def _paths(self, name: str) -> tuple[str, str, str]:
@@ -162,7 +162,7 @@ class Session:
                 meta = json.load(f)
         except FileNotFoundError:
             raise SessionError(f"{side}: missing: image {name} was not taken") from None
-        except (OSError, ValueError) as e:
+        except (OSError, ValueError, RecursionError) as e:  # nested past Python's limit too
             raise SessionError(f"{side}: corrupt sidecar of image {name}: {e}") from None
         files = meta.get("files") if isinstance(meta, dict) else None
         sums = meta.get("sha256") if isinstance(meta, dict) else None
