@@ -27,6 +27,7 @@ from dask.distributed import Client, LocalCluster
 from virtual_bench.core import constants as nine
 from virtual_bench.core.bench import default_bench
 from virtual_bench.lab.calibration import ErrorSources, run_calibration
+from solvers import METHODS
 
 SETTINGS = ("all", "spot_noise")
 
@@ -42,6 +43,8 @@ def one_run(setting: str, seed: int, spp: int) -> dict:
     out = {"setting": setting, "seed": seed, "z": {}, "z_bias": {}, "d_chi2": {},
            "freiburg": {}}
     for m, f in r.calibration.fits.items():
+        if m not in METHODS:  # the seven-constant export for the field (D fixed at 0)
+            continue
         out["z"][m] = ((f.constants() - truth) / f.sigma).tolist()
         bias = np.array(f.diagnostics.get("apparatus_bias", np.zeros(9)))
         out["z_bias"][m] = ((f.constants() - bias - truth) / f.sigma).tolist()

@@ -126,7 +126,8 @@ def _check_code(sensor_name: str, sensor_code: int | None) -> int:
 
 def run_calibration(bench: Bench, *, out_dir: str, seed: int, errors: ErrorSources =
                     ErrorSources(), spp: int = 16, resume: bool = False, freiburg: bool = True,
-                    rotation_bias_mrad: float | None = None, tracer: str = "mitsuba",
+                    rotation_bias_mrad: float | None = None,
+                    rotation_bias_sigma_mrad: float = 0.0, tracer: str = "mitsuba",
                     source: str = "model", progress=None, sensor_code: int | None = None,
                     stage_centres_mm: dict | None = None, device_id: str | None = None
                     ) -> CalibrationRun:
@@ -155,7 +156,8 @@ def run_calibration(bench: Bench, *, out_dir: str, seed: int, errors: ErrorSourc
         spec=_spec_for(errors), seed=seed,
         true_xy_mm=None if errors.block_calibration else truth["sources_xy_true_mm"],
         spot_source="field" if errors.spot_noise else "render",
-        rotation_bias_mrad=rotation_bias_mrad, progress=progress, timings=timings,
+        rotation_bias_mrad=rotation_bias_mrad, rotation_bias_sigma_mrad=rotation_bias_sigma_mrad,
+        progress=progress, timings=timings,
         stage_centres_mm=stage_centres_mm,
         sensor_code_of=lambda name: _check_code(name, sensor_code))
     run = CalibrationRun(seed=seed, device_id=device_id or bench["camera"]["id"],

@@ -89,7 +89,9 @@ def _repeat(bench: Bench, main: CalibrationRun, out_dir: str, seed: int, kw: dic
     moved = bench.with_values(source_block__offset_xy_mm=rng.normal(0, 0.3, 2).tolist())
     folder = os.path.join(out_dir, "repeat")
     again = run_calibration(moved, out_dir=folder, seed=seed + 1, freiburg=False,
-                            rotation_bias_mrad=main.calibration.rotation_bias_mrad, **kw)
+                            rotation_bias_mrad=main.calibration.rotation_bias_mrad,
+                            rotation_bias_sigma_mrad=main.calibration.rotation_bias_sigma_mrad,
+                            **kw)
     _write_outputs(folder, moved, seed + 1, again, resolved)
     first, second = main.calibration.fits, again.calibration.fits
     return {m: (second[m].constants() - first[m].constants()).tolist()

@@ -39,32 +39,10 @@ from .fit import ALL_METHODS, run_method
 from .measure import THRESHOLD, data_spots, for_fits, image_warnings, measure
 from .plan import acquisition_plan
 from .results import Calibration
+from .rotation import rotation_bias, rotation_jacobians, with_sources
 from .session import Session
 from .uncertainty import apparatus_covariance, assign, measured_spot_noise, residual_spot_noise
 from .verdict import judge
-
-
-def with_sources(app: Apparatus, xy, rotation_mrad: float) -> Apparatus:
-    """The apparatus with the block's sources at xy (4, 2) mm, turned by rotation_mrad."""
-    return Apparatus(balls_global=app.balls_global, ranges_z_mm=app.ranges_z_mm,
-                     sources_xy_mm=np.asarray(xy, float), source_rotation_mrad=rotation_mrad,
-                     source_ids=app.source_ids)
-
-
-def rotation_bias(spots: dict, plan, apparatus_cmm: Apparatus, xy, meas: Measurements,
-                  sensor_code: int) -> tuple[float, float, float]:
-    """(measured track mrad, block rotation mrad, its sigma) by the bias method: the
-    rotation that makes the joint fit's predicted granite track match the measured one
-    (solved from fits at 0 and 1 mrad; psi follows the rotation linearly)."""
-    _, track = bc.granite_track(spots, plan)
-    measured, track_sigma = bc.track_fit(track)
-    pred = []
-    for rho in (0.0, 1.0):
-        cam = run_method("joint", with_sources(apparatus_cmm, xy, rho), meas,
-                         sensor_code=sensor_code).camera
-        pred.append(bc.predicted_track_mrad(cam, with_sources(apparatus_cmm, xy, rho), plan))
-    slope = pred[1] - pred[0]
-    return measured, (measured - pred[0]) / slope, track_sigma / abs(slope)
 
 
 def images_sensor(session: Session, plan) -> str:
@@ -78,16 +56,18 @@ def images_sensor(session: Session, plan) -> str:
 
 def calibrate_with_camera(camera, session: Session, apparatus_cmm: Apparatus, *,
                           nominal_xy_mm, true_xy_mm=None, spot_source: str = "field",
-                          rotation_bias_mrad: float | None = None, progress=None,
+                          rotation_bias_mrad: float | None = None,
+                          rotation_bias_sigma_mrad: float = 0.0, progress=None,
                           positioner=None, spec: ApparatusSpec | None = None,
                           seed: int = 0, stage_centres_mm: dict | None = None,
                           sensor_code_of: Callable[[str], int] | None = None,
                           timings: dict | None = None) -> Calibration:
     """The procedure (module docstring). true_xy_mm replaces the block calibration; a
     given rotation_bias_mrad (from an earlier calibration, as the note applied its
-    granite-bar result to all later ones) replaces the granite bar, which is not taken.
-    spec: the apparatus's stated errors (default: the note's CMM, a kinematic mount, the
-    block calibration), to which the rotation bias's own sigma is added; seed: of the
+    granite-bar result to all later ones) with its sigma replaces the granite bar, which is
+    not taken. spec: the apparatus's stated errors (default: the note's CMM, a kinematic
+    mount, the block calibration); the block rotation's uncertainty is carried from the
+    granite bar's spots (`lab.rotation`) or, when given, added as stated; seed: of the
     apparatus Monte Carlo. stage_centres_mm: the stage scan's centres (`lab.plan`).
     sensor_code_of(sensor name) -> the signed sensor code of the fits (default: the
     images' sensor, front-facing). timings (a dict) receives the seconds of each stage."""
@@ -111,14 +91,17 @@ def calibrate_with_camera(camera, session: Session, apparatus_cmm: Apparatus, *,
     xy = bc.block_positions(spots, plan, mags, apparatus_cmm, nominal_centre_xy_mm=np.mean(
         nominal_xy_mm, axis=0)) if true_xy_mm is None else np.asarray(true_xy_mm, float)
     meas = Measurements(data_spots(spots, plan, apparatus_cmm.source_ids))
-    measured_track, rho, rho_sigma = None, rotation_bias_mrad, 0.0
+    rb, rho, rho_sigma = None, rotation_bias_mrad, rotation_bias_sigma_mrad
     if rotation_bias_mrad is None:
-        measured_track, rho, rho_sigma = rotation_bias(spots, plan, apparatus_cmm, xy, meas,
-                                                       code)
+        rb = rotation_bias(spots, plan, apparatus_cmm, xy, meas, code)
+        rho, rho_sigma = rb.rotation_mrad, rb.sigma_mrad
     apparatus = with_sources(apparatus_cmm, xy, rho)
     timings["block_calibration_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    spec = replace(spec if spec is not None else ApparatusSpec(), rotation_mrad=rho_sigma)
+    # a measured rotation's uncertainty is carried from the granite spots (rotation_jacobians
+    # below); a given one is an apparatus error like the others
+    spec = replace(spec if spec is not None else ApparatusSpec(),
+                   rotation_mrad=0.0 if rb is not None else rho_sigma)
     try:  # the nine-constant model with only the block's offset: its residuals' model
         plain = run_method("joint", apparatus, meas, sensor_code=code)
     except (ValueError, np.linalg.LinAlgError) as e:
@@ -133,12 +116,15 @@ def calibrate_with_camera(camera, session: Session, apparatus_cmm: Apparatus, *,
             failed[m] = str(e)
     if "joint" not in fits:
         raise ValueError(f"the joint fit failed: {failed['joint']}")
-    cov_app = apparatus_covariance(apparatus, plain.camera, plain.block_offset_mm, spec)
+    cov_app = apparatus_covariance(apparatus, plain.camera, plain.block_offset_mm,
+                                   replace(spec, rotation_mrad=rho_sigma))
+    rotation = None if rb is None else rotation_jacobians(fits, rb, apparatus, meas, options)
     assign(fits, noise, cov_app, residual_model=plain.residual_jacobian, apparatus=apparatus,
-           measurements=meas, spec=spec, rng=np.random.default_rng([seed, 99]))
+           measurements=meas, spec=spec, rng=np.random.default_rng([seed, 99]),
+           rotation=rotation)
     timings["fits_s"] = time.perf_counter() - t0
     cal = Calibration(plan, measured, taken, mags, xy, float(rho), float(rho_sigma),
-                      measured_track, apparatus, meas, fits, noise, spec,
+                      None if rb is None else rb.measured_track_mrad, apparatus, meas, fits, noise, spec,
                       excluded_spots=excluded, refused=failed, threshold=threshold)
     cal.verdict = judge(cal, warnings=image_warnings(session, plan), failed=failed,
                         cov_numbers=linear.diagonal(noise.per_number()) + cov_app)

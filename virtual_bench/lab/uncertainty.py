@@ -147,39 +147,60 @@ def apparatus_monte_carlo(fit: FitResult, apparatus: Apparatus, measurements: Me
     return d.mean(axis=0), np.cov(d, rowvar=False)
 
 
+def spot_covariance(f: FitResult, noise: SpotNoise, rotation: tuple | None) -> np.ndarray:
+    """(9, 9) what the spot noise gives f's constants: through its Jacobian at fixed block
+    rotation, and, when the rotation was measured on the granite bar (rotation: the
+    method's two terms of `lab.rotation.rotation_jacobians`), through the rotation too,
+    both together (the data's psi error enters the rotation with the opposite sign)."""
+    cov_d = linear.diagonal(noise.per_number())
+    J = f.jacobian_spots[:9]
+    if rotation is None:
+        return J @ cov_d @ J.T
+    J_d, J_g = rotation
+    J = J + J_d
+    var_g = np.broadcast_to(noise.sigma_um[1] ** 2, J_g.shape[1:])  # the far range's noise
+    return J @ cov_d @ J.T + np.einsum("ink,jnk,nk->ij", J_g, J_g, var_g)
+
+
 def assign(fits: dict[str, FitResult], noise: SpotNoise, cov_app: np.ndarray, *,
            residual_model: np.ndarray, apparatus: Apparatus, measurements: Measurements,
-           spec: ApparatusSpec, rng: np.random.Generator, draws: int = MC_DRAWS) -> None:
-    """Give every fit its covariance (in place), unless it carries the apparatus itself
-    (the joint fit with the apparatus as nuisances: its residual Jacobian is its own): the
-    spot noise carried through its Jacobian, plus the apparatus's part from refits with
-    drawn apparatus, the parts in diagnostics (sigma_spot_noise, sigma_apparatus,
-    apparatus_bias: the draws' mean shift), the spot noise used; then for every fit the
-    residual rms that spot noise and apparatus (cov_app, first order) leave through its
-    residual model (residual_model (64, 64): the plain joint fit's, the least-squares
-    residual of the nine-constant model, for the methods that have none of their own),
-    with its ratio to the measured one."""
-    cov_spot = linear.diagonal(noise.per_number())
-    for f in fits.values():
-        R = f.residual_jacobian if "nuisance" in f.diagnostics else residual_model
-        expected = linear.expected_residual_rms(R, cov_spot + cov_app, linear.used(f))
+           spec: ApparatusSpec, rng: np.random.Generator, rotation: dict | None = None,
+           draws: int = MC_DRAWS) -> None:
+    """Give every fit its covariance (in place): the spot noise (`spot_covariance`, with
+    the measured rotation's terms rotation[method] when given), plus the apparatus's part:
+    for the joint fit with the apparatus as nuisances its own posterior's, for the others
+    refits with drawn apparatus (whose mean shift, apparatus_bias, is stated, not
+    corrected); the parts in diagnostics (sigma_spot_noise, sigma_apparatus) and the spot
+    noise used. Then for every fit the residual rms that spot noise and apparatus (cov_app,
+    first order) leave through its residual model (residual_model (64, 64): the plain joint
+    fit's, the least-squares residual of the nine-constant model, for the methods that
+    have none of their own), with its ratio to the measured one."""
+    cov_numbers = linear.diagonal(noise.per_number())
+    for m, f in fits.items():
+        own = "nuisance" in f.diagnostics
+        R = f.residual_jacobian if own else residual_model
+        expected = linear.expected_residual_rms(R, cov_numbers + cov_app, linear.used(f))
         f.diagnostics["residual_rms_expected_um"] = expected
         f.diagnostics["residual_ratio"] = f.rms_residual_um / expected if expected else None
         f.diagnostics["spot_noise"] = noise.to_json()
-        if "nuisance" in f.diagnostics:
-            continue
         J = f.jacobian_spots[:9]
-        bias, C_app = apparatus_monte_carlo(f, apparatus, measurements, spec, rng=rng, n=draws)
-        linear.set_covariance(f, cov_spot, kind="")
-        f.covariance = f.covariance + C_app
+        if own:  # its posterior less its spot part (at fixed rotation) is the apparatus's
+            C_app = f.covariance - J @ cov_numbers @ J.T
+            kind = "the apparatus's stated errors as nuisances with priors (first order)"
+        else:
+            bias, C_app = apparatus_monte_carlo(f, apparatus, measurements, spec, rng=rng,
+                                                n=draws)
+            f.diagnostics["apparatus_bias"] = bias.tolist()
+            kind = f"the apparatus's stated errors by {draws} refits with drawn apparatus"
+        C_spot = spot_covariance(f, noise, (rotation or {}).get(m))
+        f.covariance = C_spot + C_app
         f.sigma = np.sqrt(np.clip(np.diag(f.covariance), 0.0, None))
-        f.diagnostics["sigma_kind"] = (f"spot noise measured on the images ({noise.source}), "
-                                       f"carried through the fit's Jacobian; the apparatus's "
-                                       f"stated errors by {draws} refits with drawn apparatus")
         f.spot_sigma_um = float(np.sqrt(np.mean(noise.sigma_um ** 2)))  # the noise part only
-        f.diagnostics["sigma_spot_noise"] = np.sqrt(np.diag(J @ cov_spot @ J.T)).tolist()
+        f.diagnostics["sigma_kind"] = (
+            f"spot noise measured on the images ({noise.source}), carried through the fit's "
+            f"Jacobian{' and the granite bar' if rotation else ''}; {kind}")
+        f.diagnostics["sigma_spot_noise"] = np.sqrt(np.clip(np.diag(C_spot), 0, None)).tolist()
         f.diagnostics["sigma_apparatus"] = np.sqrt(np.clip(np.diag(C_app), 0, None)).tolist()
-        f.diagnostics["apparatus_bias"] = bias.tolist()
 
 
 def apparatus_sigma(method: str, apparatus: Apparatus, measurements: Measurements,
