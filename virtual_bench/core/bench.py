@@ -9,6 +9,8 @@ This module validates and holds numbers; it builds no geometry (see `scenes.opti
 from __future__ import annotations
 
 import copy
+import os
+import re
 import tomllib
 from dataclasses import dataclass
 from importlib import resources
@@ -16,12 +18,20 @@ from importlib import resources
 import numpy as np
 
 from .apparatus import Apparatus
+from .height_map import HeightMapError, check_covers, read_height_map
 from .note_bench import note_apparatus
 from .sensors import sensor_by_name
 
 LENS_KINDS = ("thick", "thin")
+#: Zernike terms a figure may have: Noll indices 1 ..  ZERNIKE_MAX_J (radial orders <= 10).
+ZERNIKE_MAX_J = 66
+#: The kind of a Zernike table: {"Z<Noll j>": waves}, e.g. {Z6 = 0.5, Z8 = -0.2}.
+ZERNIKE = "zernike"
+#: The kind of a file name (a str; relative names are taken from the bench file's folder).
+PATH = "path"
 
-#: The schema: table -> key -> (kind, shape or None). kind is float, int, str or bool.
+#: The schema: table -> key -> (kind, shape or None). kind is float, int, str, bool,
+#: ZERNIKE or PATH.
 SCHEMA: dict[str, dict[str, tuple]] = {
     "": {"name": (str, None), "wavelength_nm": (float, None)},
     "camera": {"sensor": (str, None), "id": (str, None)},
@@ -31,7 +41,9 @@ SCHEMA: dict[str, dict[str, tuple]] = {
                     "index": (float, None), "clear_radius_mm": (float, None)},
     "camera.filter": {"present": (bool, None), "thickness_mm": (float, None),
                       "index": (float, None), "gap_mm": (float, None),
-                      "radius_mm": (float, None), "wedge_mrad": (float, None)},
+                      "radius_mm": (float, None), "wedge_mrad": (float, None),
+                      "front_zernike_waves": (ZERNIKE, None),
+                      "back_zernike_waves": (ZERNIKE, None)},
     "camera.stop": {"diameter_mm": (float, None), "distance_behind_lens_mm": (float, None),
                     "offset_mm": (float, (2,))},
     "camera.fold": {"mirror1_distance_mm": (float, None),
@@ -39,7 +51,12 @@ SCHEMA: dict[str, dict[str, tuple]] = {
                     "ccd_shift_mm": (float, (2,)), "ccd_rotation_mrad": (float, None)},
     "camera.mirror1": {"half_size_mm": (float, None), "sag_spherical_waves": (float, None),
                        "sag_cylindrical_waves": (float, None),
-                       "cylinder_axis_deg": (float, None), "grid": (int, None)},
+                       "cylinder_axis_deg": (float, None),
+                       "zernike_waves": (ZERNIKE, None), "zernike_radius_mm": (float, None),
+                       "height_map_file": (PATH, None),
+                       "height_map_spacing_mm": (float, None),
+                       "tilt_mrad": (float, (2,)), "decentre_mm": (float, (2,)),
+                       "grid": (int, None)},
     "roll_cage": {"tilt_mrad": (float, (3,)), "ball_distance_mm": (float, None),
                   "pivot_z_global_mm": (float, None)},
     "source_block": {"sources_xy_global_mm": (float, (4, 2)), "source_ids": (int, (4,)),
@@ -59,20 +76,31 @@ SCHEMA: dict[str, dict[str, tuple]] = {
 SCHEMA["camera.mirror2"] = SCHEMA["camera.mirror1"]
 #: The fields that give a surface its figure, and their value for a perfect surface:
 #: `Bench.with_flat_mirrors` sets every one of them, so a new figure field added here is
-#: switched off wherever the lab asks for flat mirrors.
+#: switched off wherever the lab asks for flat mirrors. The IR filter plate's faces are
+#: figured surfaces too and are listed; tilts, decentres and the filter's wedge are
+#: alignment, not figure, and are not.
 FIGURE_FIELDS: dict[str, dict[str, object]] = {
-    f"camera.mirror{k}": {"sag_spherical_waves": 0.0, "sag_cylindrical_waves": 0.0}
-    for k in (1, 2)}
-#: What makes the optics ideal beyond flat mirrors: a thin lens and no IR filter plate.
-IDEAL_OPTICS: dict[str, dict[str, object]] = {"camera.lens": {"kind": "thin"},
-                                              "camera.filter": {"present": False}}
+    **{f"camera.mirror{k}": {"sag_spherical_waves": 0.0, "sag_cylindrical_waves": 0.0,
+                             "zernike_waves": {}, "height_map_file": ""} for k in (1, 2)},
+    "camera.filter": {"front_zernike_waves": {}, "back_zernike_waves": {}}}
+#: What makes the optics ideal beyond flat mirrors: a thin lens, no IR filter plate and
+#: mirrors where the design puts them (no tilt, no decentre).
+IDEAL_OPTICS: dict[str, dict[str, object]] = {
+    "camera.lens": {"kind": "thin"}, "camera.filter": {"present": False},
+    **{f"camera.mirror{k}": {"tilt_mrad": [0.0, 0.0], "decentre_mm": [0.0, 0.0]}
+       for k in (1, 2)}}
 POSITIVE = {"wavelength_nm", "focal_length_mm", "radius_front_mm", "radius_back_mm",
             "centre_thickness_mm", "index", "clear_radius_mm", "thickness_mm", "radius_mm",
             "diameter_mm", "mirror1_distance_mm", "mirror_separation_mm", "ccd_path_mm",
             "half_size_mm", "grid", "ball_distance_mm", "hole_small_diameter_mm",
             "hole_large_diameter_mm", "hole_depth_mm", "die_size_mm",
             "distance_behind_opal_mm", "opal_transmittance", "peak_electrons",
-            "full_well_electrons", "gain_electrons_per_count"}
+            "full_well_electrons", "gain_electrons_per_count", "zernike_radius_mm",
+            "height_map_spacing_mm"}
+#: Fields that must lie in [0, 1].
+FRACTIONS = {"opal_transmittance"}
+#: Fields that must not be negative.
+NON_NEGATIVE = {"dark_counts", "read_noise_electrons"}
 
 
 class BenchError(ValueError):
@@ -122,8 +150,9 @@ class Bench:
                                    for t, fields in changes.items() for k, v in fields.items()})
 
     def with_flat_mirrors(self) -> "Bench":
-        """The same bench with perfect mirrors: every field of FIGURE_FIELDS at its flat
-        value."""
+        """The same bench with perfect surfaces: every field of FIGURE_FIELDS at its flat
+        value (both mirrors' figures and the IR filter plate's faces). Tilts, decentres
+        and the filter's wedge stay as they are (they are alignment, not figure)."""
         return self.with_tables(FIGURE_FIELDS)
 
     def with_ideal_optics(self) -> "Bench":
@@ -164,20 +193,25 @@ def load_bench(path: str) -> Bench:
         raise BenchError(f"{path}: cannot read: {e.strerror}") from None
     except UnicodeDecodeError:
         raise BenchError(f"{path}: not UTF-8 text: expected a TOML bench description") from None
-    return bench_from_toml(text, source=str(path))
+    return bench_from_toml(text, source=str(path),
+                           base_dir=os.path.dirname(os.path.abspath(path)))
 
 
-def bench_from_toml(text: str, *, source: str) -> Bench:
-    """Parse and validate TOML text; fields left out take the default bench's values."""
+def bench_from_toml(text: str, *, source: str, base_dir: str | None = None) -> Bench:
+    """Parse and validate TOML text; fields left out take the default bench's values.
+    base_dir: where relative file names (a height map) are found (default: the current
+    folder)."""
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise BenchError(f"{source}: not valid TOML: {e}") from None
-    return bench_from_dict(data, source=source)
+    return bench_from_dict(data, source=source, base_dir=base_dir)
 
 
-def bench_from_dict(data: dict, *, source: str) -> Bench:
-    """Validate a nested dict against SCHEMA (missing fields: the default's)."""
+def bench_from_dict(data: dict, *, source: str, base_dir: str | None = None) -> Bench:
+    """Validate a nested dict against SCHEMA (missing fields: the default's). File names
+    are made absolute (from base_dir, default the current folder) and the files read and
+    checked, so that a bad file is named when the bench is loaded, not when it renders."""
     defaults = None if source == "default_bench.toml" else default_bench().data
     out: dict = {}
     for table, fields in SCHEMA.items():
@@ -194,6 +228,9 @@ def bench_from_dict(data: dict, *, source: str) -> Bench:
             where = f"{table}.{key}" if table else key
             if key in given:
                 node[key] = _check(given[key], kind, shape, where, source)
+                if kind == PATH and node[key]:
+                    node[key] = os.path.abspath(os.path.join(base_dir or os.getcwd(),
+                                                             node[key]))
             elif key in fallback:
                 node[key] = copy.deepcopy(fallback[key])
             else:
@@ -219,15 +256,27 @@ def _table(data, table, source) -> dict:
 
 def _check(value, kind, shape, where, source):
     """value as kind with the given array shape, or BenchError."""
-    names = {float: "a number", int: "an integer", str: "a string", bool: "true or false"}
+    names = {float: "a number", int: "an integer", str: "a string", bool: "true or false",
+             PATH: "a file name (a string; \"\" for none)"}
+    if kind == ZERNIKE:
+        return _check_zernike(value, where, source)
+    if kind == PATH:
+        if not isinstance(value, str):
+            raise BenchError(f"{source}: {where} = {value!r}: expected {names[PATH]}")
+        return value
     if shape is None:
         ok = (isinstance(value, kind) and not (kind is not bool and isinstance(value, bool))) \
             or (kind is float and isinstance(value, int) and not isinstance(value, bool))
         if not ok:
             raise BenchError(f"{source}: {where} = {value!r}: expected {names[kind]}")
         value = kind(value)
-        if where.split(".")[-1] in POSITIVE and value <= 0:
+        key = where.split(".")[-1]
+        if key in POSITIVE and value <= 0:
             raise BenchError(f"{source}: {where} = {value!r}: expected a positive number")
+        if key in FRACTIONS and not 0 <= value <= 1:
+            raise BenchError(f"{source}: {where} = {value!r}: expected a number in [0, 1]")
+        if key in NON_NEGATIVE and value < 0:
+            raise BenchError(f"{source}: {where} = {value!r}: expected a number >= 0")
         return value
     arr = np.asarray(value, dtype=object)
     if arr.shape != shape or not all(isinstance(v, (int, float)) and not isinstance(v, bool)
@@ -235,6 +284,39 @@ def _check(value, kind, shape, where, source):
         raise BenchError(f"{source}: {where} = {value!r}: expected an array of shape "
                          f"{list(shape)} of {'integers' if kind is int else 'numbers'}")
     return np.asarray(value, dtype=kind).tolist()
+
+
+def _check_zernike(value, where: str, source: str) -> dict:
+    """A Zernike table {"Z<j>": waves} with Noll indices 1 .. ZERNIKE_MAX_J, or BenchError;
+    returned with its keys in Noll order."""
+    expect = (f"expected a table of Noll-indexed Zernike terms in waves, e.g. "
+              f"{{Z6 = 0.5, Z8 = -0.2}} (Z1 .. Z{ZERNIKE_MAX_J})")
+    if not isinstance(value, dict):
+        raise BenchError(f"{source}: {where} = {value!r}: {expect}")
+    out = {}
+    for key, v in value.items():
+        m = re.fullmatch(r"Z([0-9]+)", str(key))
+        if not m or not 1 <= int(m.group(1)) <= ZERNIKE_MAX_J:
+            raise BenchError(f"{source}: {where}.{key}: not a Zernike term: {expect}")
+        if not isinstance(v, (int, float)) or isinstance(v, bool) or not np.isfinite(v):
+            raise BenchError(f"{source}: {where}.{key} = {v!r}: expected a number (waves)")
+        out[int(m.group(1))] = float(v)
+    return {f"Z{j}": out[j] for j in sorted(out)}
+
+
+def _check_height_maps(d, source):
+    """Each mirror's height map file read and checked against the mirror's size."""
+    for k in (1, 2):
+        m = d["camera"][f"mirror{k}"]
+        if not m["height_map_file"]:
+            continue
+        where = f"camera.mirror{k}.height_map_file"
+        try:
+            heights = read_height_map(m["height_map_file"], where=where)
+            check_covers(heights, m["height_map_spacing_mm"], m["half_size_mm"],
+                         m["half_size_mm"], path=m["height_map_file"], where=where)
+        except HeightMapError as e:
+            raise BenchError(f"{source}: {e}") from None
 
 
 def _check_relations(d, source):
@@ -261,3 +343,4 @@ def _check_relations(d, source):
                          "hole_small_diameter_mm")
     if d["exposure"]["bits"] not in (8, 16):
         raise BenchError(f"{source}: exposure.bits = {d['exposure']['bits']}: expected 8 or 16")
+    _check_height_maps(d, source)

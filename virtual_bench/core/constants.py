@@ -5,7 +5,8 @@ Order of calls: a camera or a solver holds the constants as a vector `v` (9,) in
 order and in the lab's units (pivot mm, axis mrad, F mm, psi mrad, D dimensionless);
 `to_json(v)` gives the dict every JSON file of the lab uses (`pivot_mm`, `axis_mrad`,
 `ccd_to_pivot_mm`, `ccd_rotation_mrad`, `distortion`) and `from_json(d)` reads it back,
-checked; `printed(v)` scales a vector as the note prints it (D x 10^3) and
+checked; `difference(v, truth)` is v - truth with D's sign ambiguity resolved;
+`printed(v)` scales a vector as the note prints it (D x 10^3) and
 `table_header()` / `table_row(label, v)` lay it out as the note's tables do.
 
 This module holds no camera model (see `core.camera`) and fits nothing.
@@ -92,6 +93,16 @@ def from_json(d, *, where: str = "constants") -> np.ndarray:
     if not np.all(np.isfinite(a)):
         raise ValueError(f"{where}: the constants must be finite numbers, got {a.tolist()}")
     return a
+
+
+def difference(v, truth) -> np.ndarray:
+    """(9,) v - truth, with truth's D turned to the sign nearer v's: D and -D are the same
+    distortion (SPEC 2.3: V = T + (T . D) D_hat), and the convention Dx >= 0 picks
+    either sign when Dx is near 0."""
+    a, t = as_vector(v), as_vector(truth).copy()
+    if a[7:9] @ t[7:9] < 0:
+        t[7:9] = -t[7:9]
+    return a - t
 
 
 def printed(v) -> np.ndarray:
