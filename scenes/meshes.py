@@ -4,7 +4,8 @@ Order of calls: `optics_meshes(optics)` -> {name: trimesh.Trimesh} in the optics
 `write_ply(mesh, path)` writes one for Mitsuba (binary PLY with float32 normals).
 Mitsuba interpolates the vertex normals, so refraction and reflection follow the analytic
 surface; positions lie on the true surface at the vertices (flat facets in between: ~3 nm
-from a lens cap of 120 x 512, ~0.03 nm from a 1-wave mirror on a 201 x 201 grid).
+from a lens cap of 120 x 512, ~0.03 nm from a 1-wave mirror on a 201 x 201 grid). A
+figured filter face is a polar grid of 120 x 512 like a lens cap; a flat one a coarse disk.
 
 Orientation: a dielectric's normals point out of the glass (Mitsuba puts the interior on
 the side opposite the normal); a mirror's normals face the incoming light.
@@ -14,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 import trimesh
 
-from .optics import Mirror, Optics
+from .optics import FiguredPlane, Mirror, Optics
 
 RINGS, SECTORS = 120, 512
 
@@ -77,8 +78,18 @@ def plane_disk(centre: np.ndarray, normal: np.ndarray, radius: float, inner: flo
     return oriented_mesh(v, f, np.broadcast_to(normal, v.shape).copy())
 
 
+def figured_disk(plane: FiguredPlane, radius: float, *, outward_sign: float = 1.0
+                 ) -> trimesh.Trimesh:
+    """A figured plane (scenes.optics.FiguredPlane) out to radius on a fine polar grid,
+    vertices on the surface and normals analytic; normals along outward_sign * n."""
+    x, y, f = _polar_grid(radius)
+    p, n = plane.surface(x, y)
+    return oriented_mesh(p, f, outward_sign * n)
+
+
 def mirror_mesh(m: Mirror) -> trimesh.Trimesh:
-    """The figured mirror on an m.grid x m.grid vertex grid with analytic normals."""
+    """The figured mirror on an m.grid x m.grid vertex grid with analytic normals, in the
+    built mirror's own axes (tilt and decentre included)."""
     s = np.linspace(-m.half_mm, m.half_mm, m.grid)
     a, b = np.meshgrid(s, s, indexing="ij")
     p, n = m.surface(a.ravel(), b.ravel())
@@ -94,11 +105,12 @@ def optics_meshes(optics: Optics) -> dict[str, trimesh.Trimesh]:
     The thin lens and the CCD are not meshes (Mitsuba disk and rectangle shapes)."""
     out = {}
     f = optics.filter
-    if f is not None:
-        out["filter_front"] = plane_disk(np.array([0.0, 0.0, f["z_front_mm"]]),
-                                         np.array(f["n_front"]), f["radius_mm"])
-        out["filter_back"] = plane_disk(np.array([0.0, 0.0, f["z_back_mm"]]),
-                                        np.array([0.0, 0.0, -1.0]), f["radius_mm"])
+    if f is not None:  # normals out of the glass: +n at the front face, -n at the back
+        for name, face, sign in (("filter_front", f["front"], 1.0),
+                                 ("filter_back", f["back"], -1.0)):
+            out[name] = (plane_disk(face.centre, sign * face.n, f["radius_mm"])
+                         if face.figure.is_flat else
+                         figured_disk(face, f["radius_mm"], outward_sign=sign))
     lens = optics.lens
     if lens["kind"] == "thick":
         h = lens["centre_thickness_mm"] / 2

@@ -20,7 +20,11 @@ import numpy as np
 
 from virtual_bench.core.bench import Bench
 from virtual_bench.core.camera import Camera
+from virtual_bench.core.frames import rotation_about
+from virtual_bench.core.height_map import read_height_map
 from virtual_bench.core.sensors import Sensor, sensor_by_name
+
+from .figure import HeightMap, Quadratic, SurfaceFigure, Zernike, zernike_mm
 
 SQRT_HALF = np.sqrt(0.5)
 
@@ -36,37 +40,71 @@ def reflect_vector(v: np.ndarray, normal: np.ndarray) -> np.ndarray:
 
 
 @dataclass(frozen=True)
-class Mirror:
-    """A front-surface mirror: centre, facing unit normal n, in-plane axes u, v (optics
-    frame), half size (mm), and its figure: sag(u, v) = lambda [ws (u^2 + v^2) +
-    wc w^2] / h^2 along n, with w = -u sin(phi) + v cos(phi) across the cylinder's axis."""
+class FiguredPlane:
+    """A nominally flat surface: centre, unit normal n (the figure's + direction), in-plane
+    unit axes u, v (optics frame) and its figure, a sag along n at in-plane (a, b) mm."""
 
     centre: np.ndarray  # (3,)
-    n: np.ndarray       # (3,) facing the incoming light
+    n: np.ndarray       # (3,)
     u: np.ndarray       # (3,)
     v: np.ndarray       # (3,)
-    half_mm: float
-    sph_mm: float       # sag at the edge (u^2 + v^2 = h^2), mm
-    cyl_mm: float       # sag at w = h, mm
-    axis_rad: float
-    grid: int
+    figure: SurfaceFigure = SurfaceFigure()
 
     def sag(self, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Sag (mm) and its derivatives d/du, d/dv at in-plane coordinates a, b (mm)."""
-        h2 = self.half_mm ** 2
-        s, c = np.sin(self.axis_rad), np.cos(self.axis_rad)
-        w = -a * s + b * c
-        z = (self.sph_mm * (a * a + b * b) + self.cyl_mm * w * w) / h2
-        du = (2 * self.sph_mm * a - 2 * self.cyl_mm * w * s) / h2
-        dv = (2 * self.sph_mm * b + 2 * self.cyl_mm * w * c) / h2
-        return z, du, dv
+        """Sag (mm) and its derivatives d/da, d/db at in-plane coordinates a, b (mm)."""
+        return self.figure.sag(a, b)
 
     def surface(self, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Points (..., 3) and unit normals (..., 3) of the figured surface at (a, b)."""
+        """Points (..., 3) and unit normals (..., 3, on n's side) at in-plane (a, b)."""
         z, du, dv = self.sag(a, b)
         p = self.centre + a[..., None] * self.u + b[..., None] * self.v + z[..., None] * self.n
         nrm = self.n - du[..., None] * self.u - dv[..., None] * self.v
         return p, nrm / np.linalg.norm(nrm, axis=-1, keepdims=True)
+
+    def local(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """In-plane coordinates (a, b) of points p (..., 3)."""
+        rel = p - self.centre
+        return rel @ self.u, rel @ self.v
+
+
+@dataclass(frozen=True)
+class Mirror:
+    """A square front-surface mirror. centre, n (facing the incoming light), u, v: its
+    nominal pose, where the design puts it (the fold, the CCD's pose and `unfold` use
+    it); `plane`: the surface as built, turned by tilt_rad about u and v and moved by
+    decentre_mm along them, with its figure (see `scenes.figure`). half_mm: from the
+    centre to each edge, in the plane's own axes. sph_mm, cyl_mm, axis_rad: the
+    quadratic terms of the figure, kept by name."""
+
+    centre: np.ndarray  # (3,)
+    n: np.ndarray       # (3,)
+    u: np.ndarray       # (3,)
+    v: np.ndarray       # (3,)
+    half_mm: float
+    plane: FiguredPlane
+    sph_mm: float = 0.0
+    cyl_mm: float = 0.0
+    axis_rad: float = 0.0
+    tilt_rad: tuple = (0.0, 0.0)
+    decentre_mm: tuple = (0.0, 0.0)
+    grid: int = 201
+
+    @property
+    def is_flat(self) -> bool:
+        return self.plane.figure.is_flat
+
+    @property
+    def is_aligned(self) -> bool:
+        """No tilt (a decentre of a flat mirror changes nothing but where its edges are)."""
+        return not any(self.tilt_rad)
+
+    def sag(self, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Sag (mm) and its derivatives at the built surface's in-plane (a, b) (mm)."""
+        return self.plane.sag(a, b)
+
+    def surface(self, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Points (..., 3) and unit normals (..., 3) of the built, figured surface."""
+        return self.plane.surface(a, b)
 
 
 @dataclass(frozen=True)
@@ -76,7 +114,8 @@ class Optics:
     sensor: Sensor
     lens_mount_mm: np.ndarray  # (3,) T_mount_optics translation
     lens: dict                 # the bench's camera.lens table
-    filter: dict | None        # camera.filter with z_back_mm, z_front_mm, n_front added
+    filter: dict | None        # camera.filter with z_back_mm, z_front_mm, n_front added,
+                               # and its faces as FiguredPlane "front" and "back"
     stop_z_mm: float
     stop_centre_mm: np.ndarray  # (2,) x, y
     stop_radius_mm: float
@@ -100,6 +139,10 @@ class Optics:
             filt["z_front_mm"] = filt["z_back_mm"] + filt["thickness_mm"]
             w = filt["wedge_mrad"] * 1e-3
             filt["n_front"] = [0.0, -np.sin(w), np.cos(w)]
+            filt["front"] = _filter_face(filt["z_front_mm"], np.array(filt["n_front"]),
+                                         filt["front_zernike_waves"], lam_mm, filt["radius_mm"])
+            filt["back"] = _filter_face(filt["z_back_mm"], np.array([0.0, 0.0, 1.0]),
+                                        filt["back_zernike_waves"], lam_mm, filt["radius_mm"])
         else:
             filt = None
         m1 = fold["mirror1_distance_mm"]
@@ -161,9 +204,10 @@ class Optics:
         if self.lens["kind"] != "thin":
             raise ValueError("ideal_camera: the lens is thick: only a thin lens has exact "
                              "constants (camera.lens.kind = 'thin')")
-        if any(m.sph_mm or m.cyl_mm for m in self.mirrors) or (
+        if not all(m.is_flat and m.is_aligned for m in self.mirrors) or (
                 self.filter is not None):
-            raise ValueError("ideal_camera: needs flat mirrors and no IR filter plate")
+            raise ValueError("ideal_camera: needs flat, untilted mirrors and no IR filter "
+                             "plate (scenes.truth gives the constants of any other camera)")
         f, g = self.lens["focal_length_mm"], -self.stop_z_mm
         alpha = -self.ccd_virtual_mm[2]
         b, s = self.stop_centre_mm, self.ccd_virtual_mm[:2]
@@ -180,9 +224,41 @@ class Optics:
                       sensor_code=self.sensor.code, id=self.camera_id)
 
 
+def mirror_figure(table: dict, lam_mm: float) -> SurfaceFigure:
+    """The figure of a bench mirror table: quadratic, Zernike and height-map terms."""
+    terms = []
+    h = table["half_size_mm"]
+    if table["sag_spherical_waves"] or table["sag_cylindrical_waves"]:
+        terms.append(Quadratic(table["sag_spherical_waves"] * lam_mm,
+                               table["sag_cylindrical_waves"] * lam_mm,
+                               np.radians(table["cylinder_axis_deg"]), h))
+    zern = zernike_mm(table["zernike_waves"], lam_mm)
+    if zern:
+        terms.append(Zernike(zern, table["zernike_radius_mm"]))
+    if table["height_map_file"]:
+        heights_nm = read_height_map(table["height_map_file"], where="height_map_file")
+        terms.append(HeightMap(heights_nm * 1e-6, table["height_map_spacing_mm"]))
+    return SurfaceFigure(tuple(terms))
+
+
 def _mirror(centre, n, table, lam_mm) -> Mirror:
     u = np.array([1.0, 0.0, 0.0])
     v = np.cross(n, u)
-    return Mirror(centre, n, u, v, table["half_size_mm"], table["sag_spherical_waves"] * lam_mm,
-                  table["sag_cylindrical_waves"] * lam_mm,
-                  np.radians(table["cylinder_axis_deg"]), table["grid"])
+    tilt = tuple(t * 1e-3 for t in table["tilt_mrad"])
+    dec = tuple(table["decentre_mm"])
+    R = rotation_about(v, tilt[1]) @ rotation_about(u, tilt[0])
+    plane = FiguredPlane(centre + dec[0] * u + dec[1] * v, R @ n, R @ u, R @ v,
+                         mirror_figure(table, lam_mm))
+    return Mirror(centre, n, u, v, table["half_size_mm"], plane,
+                  table["sag_spherical_waves"] * lam_mm, table["sag_cylindrical_waves"] * lam_mm,
+                  np.radians(table["cylinder_axis_deg"]), tilt, dec, table["grid"])
+
+
+def _filter_face(z_mm: float, n: np.ndarray, table: dict, lam_mm: float, radius_mm: float
+                 ) -> FiguredPlane:
+    """One face of the IR filter plate: through (0, 0, z_mm), normal n (towards +z), u
+    along x, its figure (sag along n) from a Zernike table over the plate's radius."""
+    u = np.array([1.0, 0.0, 0.0])
+    zern = zernike_mm(table, lam_mm)
+    fig = SurfaceFigure((Zernike(zern, radius_mm),) if zern else ())
+    return FiguredPlane(np.array([0.0, 0.0, z_mm]), n, u, np.cross(n, u), fig)

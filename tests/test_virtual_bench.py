@@ -75,6 +75,38 @@ def test_mitsuba_agrees_with_the_reference_tracer_on_real_optics(mitsuba_variant
                 assert abs(m["w"].sum() / ref["w"].sum() - 1) < 2e-3  # flux, Fresnel included
 
 
+FIGURED = {  # every kind of figure, on both mirrors and the filter plate
+    "zernike": {"camera__mirror1__zernike_waves": {"Z8": 1.0, "Z5": 0.5},
+                "camera__mirror2__zernike_waves": {"Z11": 1.0}},
+    "tilt and decentre": {"camera__mirror1__tilt_mrad": [1.0, -0.5],
+                          "camera__mirror2__decentre_mm": [0.3, -0.2],
+                          "camera__mirror2__sag_spherical_waves": 1.0},
+    "filter": {"camera__filter__front_zernike_waves": {"Z4": 2.0, "Z6": 1.0},
+               "camera__filter__back_zernike_waves": {"Z7": 1.0},
+               "camera__filter__wedge_mrad": 2.0}}
+
+
+@pytest.mark.parametrize("name", [*FIGURED, "height map"])
+def test_mitsuba_traces_the_same_figured_surfaces_as_the_reference(name, mitsuba_variant,
+                                                                   tmp_path):
+    """Same rays through both tracers: the meshes (vertices on the surface, exact vertex
+    normals) against the exact Newton intersection; what is left is Mitsuba's linear
+    interpolation of the normals (~0.005 um for a wave of coma on a 401 grid)."""
+    if name == "height map":
+        a = np.linspace(0, 1, 121)
+        np.save(tmp_path / "h.npy", 500 * np.sin(3 * a)[None, :] * np.cos(2 * a)[:, None])
+        changes = {"camera__mirror2__height_map_file": str(tmp_path / "h.npy")}
+    else:
+        changes = FIGURED[name]
+    R = renderer(default_bench().with_values(**changes), source="uniform")
+    for o, r, sid in ((0, "near", 5), (90, "far", 7)):
+        rays = source_rays(R.optics, R.hole(o, r, sid), n_rays=2 ** 14, seed=3)
+        m, ref = R._scene.trace(rays), trace_reference(R.optics, rays)
+        assert np.mean(m["ok"] != ref["ok"]) < 1e-3  # float32 at the stop's rim
+        assert np.abs(centroid_um(m) - centroid_um(ref)).max() < 0.01, name
+        assert abs(m["w"].sum() / ref["w"].sum() - 1) < 2e-3
+
+
 def test_signs_and_parity_in_every_orientation(mitsuba_variant):
     R = renderer(ideal_bench(), source="uniform")
     cam = R.optics.ideal_camera()
