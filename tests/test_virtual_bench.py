@@ -102,9 +102,12 @@ def test_mitsuba_traces_the_same_figured_surfaces_as_the_reference(name, mitsuba
     for o, r, sid in ((0, "near", 5), (90, "far", 7)):
         rays = source_rays(R.optics, R.hole(o, r, sid), n_rays=2 ** 14, seed=3)
         m, ref = R._scene.trace(rays), trace_reference(R.optics, rays)
-        assert np.mean(m["ok"] != ref["ok"]) < 1e-3  # float32 at the stop's rim
+        both = m["ok"] & ref["ok"]  # a ray at the stop's rim may pass in one (float32)
+        assert np.mean(m["ok"] != ref["ok"]) < 1e-3
+        for out in (m, ref):
+            out["w"] = np.where(both, out["w"], 0.0)
         assert np.abs(centroid_um(m) - centroid_um(ref)).max() < 0.01, name
-        assert abs(m["w"].sum() / ref["w"].sum() - 1) < 2e-3
+        assert abs(m["w"].sum() / ref["w"].sum() - 1) < 1e-5
 
 
 def test_signs_and_parity_in_every_orientation(mitsuba_variant):
