@@ -117,6 +117,13 @@ class BenchRenderer:
         return Hole.for_source(self.optics, T.inverse().apply(p_global), T.R.T @ R_global_block,
                                self.hole_radius_mm)
 
+    def data_sources_mount(self) -> np.ndarray:
+        """(32, 3) mount mm of every source's hole in every orientation and range (the
+        calibration's data), in the order ranges, orientations, sources."""
+        return np.array([self.optics.lens_mount_mm + self.hole(o, r, sid).centre
+                         for r in RANGE_NAMES for o in ORIENTATIONS_DEG
+                         for sid in self.source_ids])
+
     def _index(self, orientation_deg, range_name, source_id):
         if orientation_deg not in ORIENTATIONS_DEG:
             raise ValueError(f"orientation {orientation_deg!r}: expected one of "
