@@ -3,7 +3,8 @@ its truth.
 
 Order of calls: `run_calibration(bench, out_dir=..., seed=..., errors=ErrorSources())`:
 1. the truth: where the camera sits in each mount (the roll cage's balls, moved by the
-   camera's seating error), the light centroids of the sources, the entrance pupil;
+   camera's seating error), the light centroids of the sources, the entrance pupil, the
+   camera's true nine constants by the two routes of `scenes.truth` and its model error;
 2. the procedure with the simulated camera (`lab.procedure`): acquisition, spots, the
    block calibration (the stage's scale error included), the rotation bias, every
    solver, with the measured apparatus: the CMM's balls with their errors;
@@ -26,6 +27,7 @@ from virtual_bench.core.bench import Bench
 from hardware.simulated import SimulatedCamera
 from scenes.pupil import entrance_pupil_mount, radiance_centroid_mm
 from scenes.render import BenchRenderer
+from scenes.truth import truth_for_sources
 
 from .accuracy import AccuracyTest, evaluate, freiburg_setups, observe, predicted
 from .procedure import calibrate_with_camera
@@ -78,18 +80,32 @@ def _spec_for(errors: ErrorSources) -> ApparatusSpec:
         block_scale=SPEC.block_scale * errors.block_calibration)
 
 
+def camera_truth_json(renderer: BenchRenderer) -> dict:
+    """The camera's true nine constants over the calibration's field and ranges, by both
+    routes of `scenes.truth` (with the model error), and the ideal camera's exact ones
+    where the optics are ideal: {"camera": the truth's constants, "constants_truth":
+    both routes and their comparison, "ideal_camera": exact constants or None}."""
+    t = truth_for_sources(renderer.optics, renderer.data_sources_mount())
+    out = {"camera": t.camera.constants_json(), "constants_truth": t.to_json()}
+    try:
+        ideal = renderer.optics.ideal_camera()
+        out["ideal_camera"] = ideal.constants_json()
+        out["ideal_camera_image_rms_um"] = t.image_rms_um(ideal)
+    except ValueError as e:
+        out["ideal_camera"], out["ideal_camera_note"] = None, str(e)
+    return out
+
+
 def _truth(bench: Bench, renderer: BenchRenderer, eps: float) -> dict:
-    """The truth of a simulated calibration, from the geometry (scenes.pupil)."""
+    """The truth of a simulated calibration: the camera's constants (scenes.truth), the
+    entrance pupil (scenes.pupil), the light's centroids, the apparatus's errors."""
     light = radiance_centroid_mm(renderer.radiance, renderer.hole_radius_mm)
     true_xy = renderer.p_sources_global[0, :, :2] + light  # the light's centroids, global
     truth = {"entrance_pupil_mount_mm": entrance_pupil_mount(renderer.optics).tolist(),
              "stage_scale_error": float(eps), "light_centroid_offset_mm": light.tolist(),
              "sources_xy_true_mm": true_xy.tolist(),
              "block_rotation_mrad": bench["source_block"]["rotation_mrad"]}
-    try:
-        truth["camera"] = renderer.optics.ideal_camera().constants_json()
-    except ValueError as e:
-        truth["camera"], truth["camera_note"] = None, str(e)
+    truth.update(camera_truth_json(renderer))
     return truth
 
 

@@ -22,8 +22,9 @@ def _figure(figsize, ncols: int = 1):
 
 
 def truth_vector(truth: dict) -> np.ndarray:
-    """(9,) printed truth: the exact constants, or the entrance pupil for the pivot and
-    NaN for the rest (a real lens has no exact value for them), or all NaN."""
+    """(9,) printed truth: the camera's true constants (`scenes.truth`, every virtual
+    bench), or for an older session without them the entrance pupil for the pivot and
+    NaN for the rest, or all NaN (a real camera)."""
     if truth.get("camera"):
         return nine.printed(nine.from_json(truth["camera"], where="truth"))
     pupil = truth.get("entrance_pupil_mount_mm") or [np.nan] * 3

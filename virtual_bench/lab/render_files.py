@@ -6,7 +6,10 @@ Each file is written atomically as soon as its image exists, so an interrupted r
 every image it finished. The truth of each source holds its true position, its bearing
 from the lens centre, the light's centroid on the CCD from the independent float64 tracer
 (`scenes.reference`), its bearing from the entrance pupil (the true pivot, from the
-geometry) and, for an ideal camera, the exact constants and their image point.
+geometry), its image under the camera's true constants, and for an ideal camera the
+exact constants and their image point. The true constants (`true_camera`) are those of
+`scenes.truth` over the calibration's field and ranges (both routes, the model error:
+`constants_truth`), for every bench.
 """
 from __future__ import annotations
 
@@ -15,14 +18,17 @@ import os
 
 import numpy as np
 
+from virtual_bench.core import constants as nine
 from virtual_bench.core.atomic import write_text_atomic
 from virtual_bench.core.bench import Bench
+from virtual_bench.core.camera import Camera
 
 from hardware.simulated import SimulatedCamera
 from scenes.pupil import entrance_pupil_mount, radiance_centroid_mm
 from scenes.rays import source_rays
 from scenes.reference import centroid_um, trace_reference
 
+from .calibration import camera_truth_json
 from .session import write_image_files
 
 TRUTH_RAYS = 2 ** 18
@@ -50,9 +56,15 @@ def render_to_folder(bench: Bench, *, orientation_deg: int, range_name: str,
         ideal = renderer.optics.ideal_camera()
     except ValueError as e:
         ideal, why = None, str(e)
+    constants = camera_truth_json(renderer)
+    true_camera = Camera.from_constants(nine.from_json(constants["camera"]),
+                                        sensor_code=renderer.optics.sensor.code)
     truth = {"bench": bench.to_dict(), "orientation_deg": orientation_deg,
              "range": range_name, "seed": seed, "spp": spp, "tracer": tracer,
              "camera": camera.describe(),
+             "true_camera": constants["camera"],
+             "true_camera_string": true_camera.to_string(with_distortion=True),
+             "constants_truth": constants["constants_truth"],
              "ideal_camera": ideal.constants_json() if ideal else None,
              "ideal_camera_string": ideal.to_string(with_distortion=True) if ideal else None,
              "ideal_camera_note": None if ideal else why,
@@ -75,6 +87,8 @@ def render_to_folder(bench: Bench, *, orientation_deg: int, range_name: str,
                  "centroid_reference_um": centroid_um(ref).tolist(),
                  "centroid_rendered_um": spot["centroid_um"],
                  "reference_rays": TRUTH_RAYS}
+        entry["image_of_true_camera_um"] = true_camera.image_of(
+            np.array(spot["p_source_mount_mm"])).tolist()
         if ideal is not None:
             entry["image_of_ideal_um"] = ideal.image_of(
                 np.array(spot["p_source_mount_mm"])).tolist()

@@ -28,24 +28,48 @@ def _cells(v) -> str:
 
 
 def constants_table(run: CalibrationRun) -> str:
-    """Each method's constants and sigma (the note's Table 5 layout) beside the truth."""
+    """Each method's constants and sigma (the note's Table 5 layout) beside the truth,
+    with fit minus truth and its ratio to sigma for all nine constants."""
     rows = ["| | " + " | ".join(nine.LABELS) + " |", "|---" * (len(nine.LABELS) + 1) + "|"]
     truth = truth_vector(run.truth)
+    routes = run.truth.get("constants_truth") or {}
     if run.truth.get("camera"):
-        rows.append(f"| truth (exact) | {_cells(truth)} |")
+        rows.append(f"| truth (local fit of the exact map) | {_cells(truth)} |")
+        if routes.get("first_order"):
+            first = nine.printed(nine.from_json(routes["first_order"], where="first_order"))
+            rows.append(f"| truth (first-order theory) | {_cells(first)} |")
     elif run.truth.get("entrance_pupil_mount_mm") is not None:
         rows.append(f"| entrance pupil | {_cells(truth[:3])} |" + " |" * 6)
     for m, f in run.calibration.fits.items():
         v, s = nine.printed(f.constants()), nine.printed(f.sigma)
         rows.append(f"| {m} | {_cells(v)} |")
         rows.append(f"| {m} sigma | {_cells(s)} |")
-        with np.errstate(divide="ignore", invalid="ignore"):
-            z = (v - truth) / s
-        if np.all(~np.isfinite(z)):
+        if np.all(~np.isfinite(truth)):
             continue
-        rows.append(f"| {m} (error / sigma) | " + " | ".join(
+        raw = truth / nine.PRINT_SCALE  # the truth in the lab's units
+        d = nine.printed(nine.difference(f.constants(), raw) if np.all(np.isfinite(raw))
+                         else f.constants() - raw)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            z = d / s
+        rows.append(f"| {m} minus truth | " + " | ".join(
+            "" if not np.isfinite(x) else f"{x:+.4f}" for x in d) + " |")
+        rows.append(f"| {m} (minus truth) / sigma | " + " | ".join(
             "" if not np.isfinite(x) else f"{x:+.2f}" for x in z) + " |")
     return "\n".join(rows)
+
+
+def truth_lines(run: CalibrationRun) -> list:
+    """What the truth is and how far its two routes agree (a paragraph), if it has them."""
+    t = run.truth.get("constants_truth")
+    if not t:
+        return []
+    return [f"The truth's camera is the nine-constant model fitted to the float64 tracer's "
+            f"light centroids of point sources on a {t['grid']} x {t['grid']} grid over the "
+            f"calibration's field at each range ({', '.join(f'{r:.0f}' for r in t['ranges_mm'])}"
+            f" mm); what the model cannot hold there, the bench's model error, is "
+            f"{t['model_error_rms_um']:.4f} um RMS ({t['model_error_max_um']:.4f} um at most). "
+            f"First-order theory (mirrors and filter as phase screens, cascaded through the "
+            f"fold) gives images {t['routes_rms_um']:.4f} um RMS from it over that field.", ""]
 
 
 def _md_table(title: str, header: list, rows: list, note: str = "") -> list:
@@ -142,9 +166,9 @@ def write_report(session_dir: str, job: Job) -> str:
              f"{cal.magnifications.m_x_um_per_mm:.4f} and "
              f"{cal.magnifications.m_y_um_per_mm:.4f} um/mm.", "",
              "## Constants (the note's Table 5), truth beside them", "",
-             "The truth: the exact constants for ideal optics; for a real lens the pivot's "
-             "truth is the entrance pupil, found from the geometry (the other constants of a "
-             "real lens have no exact value). Sigma: each solver's stated uncertainty.", "",
+             *truth_lines(run),
+             "Sigma: each solver's stated uncertainty. Minus truth: D is compared up to its "
+             "sign (D and -D are the same distortion).", "",
              constants_table(run), ""]
     lines += _block_lines(run) + _note_tables(run)
     lines += _freiburg_lines(run) + _budget_lines(job) + _repeat_lines(job)

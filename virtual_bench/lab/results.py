@@ -16,6 +16,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from virtual_bench.core import constants as nine
+
 from virtual_bench.core.apparatus import Apparatus, Measurements
 from virtual_bench.core.atomic import write_json_atomic
 
@@ -100,12 +102,17 @@ class CalibrationRun:
     timings_s: dict = field(default_factory=dict)
 
     def methods_json(self) -> dict:
-        """Each method's public result (`fit --json` form, with its covariance)."""
+        """Each method's public result (`fit --json` form, with its covariance, and on
+        the virtual bench its constants minus the truth's, all nine)."""
         out = {}
+        truth = self.truth.get("camera") if self.truth else None
         for m, f in self.calibration.fits.items():
             out[m] = result_json(f, self.device_id)
             if f.covariance is not None:
                 out[m]["covariance"] = f.covariance.tolist()
+            if truth:
+                out[m]["minus_truth"] = nine.to_json(nine.difference(
+                    f.constants(), nine.from_json(truth, where="truth")))
         return out
 
     def constants_json(self) -> dict:
