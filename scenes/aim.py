@@ -25,7 +25,7 @@ from .reference import trace_front
 
 #: Step (mm) of the finite differences on the lens plane.
 STEP_MM = 1e-4
-ITERATIONS = 6
+ITERATIONS = 4
 
 
 def disk_nodes(optics: Optics, n_r: int = 12, n_phi: int = 24

@@ -191,6 +191,12 @@ class Optics:
         m1, m2 = self.mirrors
         return reflect_point(reflect_point(p_optics, m2.centre, m2.n), m1.centre, m1.n)
 
+    def unfold_vector(self, v_optics: np.ndarray) -> np.ndarray:
+        """Directions (..., 3) of the folded path after mirror 2 -> the unfolded space (the
+        inverse of `fold_vector`)."""
+        m1, m2 = self.mirrors
+        return reflect_vector(reflect_vector(v_optics, m2.n), m1.n)
+
     def image_um(self, p_ccd_optics: np.ndarray) -> np.ndarray:
         """Image coordinates (..., 2) um of points on the physical CCD (..., 3)."""
         d = self.unfold(p_ccd_optics) - self.ccd_virtual_mm

@@ -13,6 +13,7 @@ image are the union of the regions, which hold all the light that was traced.
 """
 from __future__ import annotations
 
+import json
 import platform
 from importlib.metadata import version
 from dataclasses import dataclass, field
@@ -24,6 +25,7 @@ from virtual_bench.core.bench import Bench
 from virtual_bench.core.frames import rotation_about
 from virtual_bench.core.images import Image
 
+from .diffraction import Diffraction, gauss_wavelengths
 from .optics import Optics
 from .rays import Hole, RadianceMap, source_rays, uniform_radiance
 from .reference import centroid_um, trace_reference
@@ -37,7 +39,10 @@ ROI_MARGIN_PX = 3
 @dataclass
 class SpotRender:
     """One source's light on the CCD. roi: (top, left, bottom, right) inclusive pixels;
-    electrons: (bottom - top + 1, right - left + 1) flux per pixel (relative units)."""
+    electrons: (bottom - top + 1, right - left + 1) flux per pixel (relative units),
+    diffracted when the renderer diffracts (a pixel may then be slightly negative where
+    the rays' noise is: the sensor model counts it as zero); centroid_um: the rays'
+    light centroid (geometric: diffraction does not move it)."""
 
     source_id: int
     orientation_deg: int
@@ -49,6 +54,7 @@ class SpotRender:
     roi: tuple[int, int, int, int]
     electrons: np.ndarray
     truth: dict = field(default_factory=dict)
+    diffraction: dict = field(default_factory=dict)  # the kernel's window, share, shift
 
 
 def pixel_centroid_um(electrons: np.ndarray, roi, pitch_um: float) -> np.ndarray:
@@ -65,7 +71,7 @@ class BenchRenderer:
 
     def __init__(self, bench: Bench, *, tracer: str = "mitsuba", variant: str | None = None,
                  source: str = "model", source_spp: int = 256, source_seed: int = 0,
-                 sampler: str = "sobol", apparatus=None):
+                 sampler: str = "sobol", apparatus=None, diffraction: bool = True):
         if tracer not in TRACERS:
             raise ValueError(f"tracer {tracer!r}: expected one of {', '.join(TRACERS)}")
         if source not in SOURCES:
@@ -84,6 +90,12 @@ class BenchRenderer:
             self._scene = OpticsScene(self.optics, variant=variant)
             self.variant = self._scene.variant
         self.source = {"kind": source, "spp": source_spp, "seed": source_seed}
+        led = bench["source_block.led"]
+        self.diffraction = Diffraction(self.optics, *gauss_wavelengths(
+            bench.wavelength_nm, led["bandwidth_nm"], led["bandwidth_samples"]),
+            cache_key=json.dumps([bench["camera"], bench.wavelength_nm, led["bandwidth_nm"],
+                                  led["bandwidth_samples"]], sort_keys=True)) \
+            if diffraction else None
         self.radiance: RadianceMap = uniform_radiance
         if source == "model":
             from .source import SourceModel  # deferred: Mitsuba is optional
@@ -172,11 +184,36 @@ class BenchRenderer:
             roi, e = ((0, 0, 0, 0), np.zeros((0, 0)))
             if pixels:
                 roi, e = self._bin(out)
+        info = {}
+        if (pixels or self._ccd is not None) and self.diffraction is not None:
+            roi, e, info = self._diffract(hole, radiance or self.radiance, roi, e)
         p_mount = self.optics.lens_mount_mm + hole.centre
         truth = {"p_source_mount_mm": p_mount.tolist(),
                  "bearing_from_lens_centre_mount": (hole.centre / np.linalg.norm(hole.centre)
                                                     ).tolist()}
-        return SpotRender(0, 0, "", c, flux, n_rays, seed, roi, e, truth)
+        sp = SpotRender(0, 0, "", c, flux, n_rays, seed, roi, e, truth)
+        sp.diffraction = info
+        return sp
+
+    def _padded(self, roi, e, pad_px: int):
+        """roi grown by pad_px on each side (inside the sensor, row 0 excluded) and e
+        embedded in it."""
+        s = self.optics.sensor
+        t, l, b, r = roi
+        T, L = max(t - pad_px, 1), max(l - pad_px, 0)
+        B, R = min(b + pad_px, s.rows - 1), min(r + pad_px, s.columns - 1)
+        out = np.zeros((B - T + 1, R - L + 1))
+        out[t - T:t - T + e.shape[0], l - L:l - L + e.shape[1]] = e
+        return (T, L, B, R), out
+
+    def _diffract(self, hole, radiance, roi, e):
+        """The geometric pixels e over roi, diffracted (scenes.diffraction): the region
+        grown by the kernel's wings, the correction added (scaled by the spot's light in
+        the region). Where the rays' noise leaves a pixel darker than diffraction takes
+        from it, it goes a little below zero (the sensor model counts it as zero)."""
+        roi, e = self._padded(roi, e, self.diffraction.reach_px(hole))
+        corr = self.diffraction.correction(hole, radiance, roi)
+        return roi, e + e.sum() * corr, dict(self.diffraction.last_info)
 
     def _backward(self, hole, n_rays, seed, radiance):
         """The CCD sensor's render: roi placed on a 4096-ray forward probe, spp =
@@ -200,8 +237,9 @@ class BenchRenderer:
         region of interest (measured with a 4096-ray bundle)."""
         if spp < 1:
             raise ValueError(f"spp must be >= 1, got {spp}")
-        probe = self.spot(orientation_deg, range_name, source_id, n_rays=4096, seed=12345)
-        n = max(probe.electrons.size * spp, 4096)
+        out = self.trace(self.hole(orientation_deg, range_name, source_id), n_rays=4096,
+                         seed=12345)
+        n = max(self._bin(out)[1].size * spp, 4096)  # the geometric region's pixels
         return 1 << int(np.ceil(np.log2(n)))
 
     def _bin(self, out) -> tuple[tuple[int, int, int, int], np.ndarray]:
@@ -267,8 +305,10 @@ class BenchRenderer:
                 "sampler": self.sampler,
                 "source_model": self.source,
                 "versions": software_versions(),
+                "diffraction": self.diffraction is not None,
                 "spots": [{"source_id": s.source_id, "centroid_um": s.centroid_um.tolist(),
-                           "roi": list(s.roi), "flux": s.flux, **s.truth} for s in spots]}
+                           "roi": list(s.roi), "flux": s.flux, "diffraction": s.diffraction,
+                           **s.truth} for s in spots]}
 
 
 def software_versions() -> dict:

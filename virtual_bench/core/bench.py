@@ -68,7 +68,8 @@ SCHEMA: dict[str, dict[str, tuple]] = {
     "source_block.led": {"wavelength_nm": (float, None), "die_size_mm": (float, None),
                          "distance_behind_opal_mm": (float, None), "offset_mm": (float, (2,)),
                          "tilt_mrad": (float, (2,)), "radiance_gradient": (float, (2,)),
-                         "opal_transmittance": (float, None)},
+                         "opal_transmittance": (float, None), "bandwidth_nm": (float, None),
+                         "bandwidth_samples": (int, None)},
     "exposure": {"peak_electrons": (float, None), "full_well_electrons": (float, None),
                  "gain_electrons_per_count": (float, None), "dark_counts": (float, None),
                  "read_noise_electrons": (float, None), "bits": (int, None)},
@@ -96,11 +97,11 @@ POSITIVE = {"wavelength_nm", "focal_length_mm", "radius_front_mm", "radius_back_
             "hole_large_diameter_mm", "hole_depth_mm", "die_size_mm",
             "distance_behind_opal_mm", "opal_transmittance", "peak_electrons",
             "full_well_electrons", "gain_electrons_per_count", "zernike_radius_mm",
-            "height_map_spacing_mm"}
+            "height_map_spacing_mm", "bandwidth_samples"}
 #: Fields that must lie in [0, 1].
 FRACTIONS = {"opal_transmittance"}
 #: Fields that must not be negative.
-NON_NEGATIVE = {"dark_counts", "read_noise_electrons"}
+NON_NEGATIVE = {"dark_counts", "read_noise_electrons", "bandwidth_nm"}
 
 
 class BenchError(ValueError):
