@@ -226,6 +226,23 @@ def psf_pair(wf: Wavefront, wavelengths_nm, weights, cell_um: float
                              "left_shift_um": (_centroid(Pd, offsets) - cg).tolist()}
 
 
+def pupil_psf(defocus_waves: float, f_number: float, cell_um: float, half_cells: int, *,
+              lam_nm: float = 875.0, n: int = PUPIL_SAMPLES) -> np.ndarray:
+    """P_d (2 h + 1, 2 h + 1), sum 1, of a uniform circular pupil with defocus W20 (waves at
+    the rim) at f-number f_number, on the lattice of offsets j cell_um: the pattern of an
+    ideal point source, by the same DFT as the renders (for fitting real spots)."""
+    r, R = 1.0, 2.0 * f_number  # any pupil radius; R / D = f_number
+    xi = (np.arange(n) - (n - 1) / 2) * (2 * r / n)
+    X, Y = np.meshgrid(xi, xi)
+    pupil = np.stack([X, Y], -1)
+    amp = np.sqrt(_coverage(pupil, r))
+    opd = defocus_waves * lam_nm * 1e-6 * (X ** 2 + Y ** 2) / r ** 2
+    wf = Wavefront(xi, amp, opd, np.zeros((n, n, 2)), np.zeros(2), R)
+    offsets = np.arange(-half_cells, half_cells + 1) * cell_um
+    P = _dft(wf, lam_nm * 1e-6, offsets, offsets)
+    return P / P.sum()
+
+
 #: Kernels shared by every renderer of the same optics in a process (a calibration's
 #: repeat and budget runs see the same field points): key -> (P_d - P_g as float32, info).
 _KERNELS: dict = {}

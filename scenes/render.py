@@ -1,4 +1,5 @@
-"""Spot images of the bench: trace each lit source, bin the light into pixels, expose.
+"""Spot images of the bench: trace each lit source, bin the light into pixels, diffract,
+diffuse, expose.
 
 Order of calls: `BenchRenderer(bench, tracer="mitsuba")` loads the optics once; then
 `renderer.spot(orientation_deg, range_name, source_id, n_rays=..., seed=...)` -> SpotRender
@@ -6,10 +7,19 @@ Order of calls: `BenchRenderer(bench, tracer="mitsuba")` loads the optics once; 
 interest), and `renderer.image(orientation_deg, range_name, source_ids, ...)` -> an
 `Image` (counts after the sensor model) with its sidecar metadata and truth.
 
+A spot's pixels: the tracer's geometric light binned into pixels, then (image renders,
+`diffraction=True`, the default) the exit pupil's diffraction (`scenes.diffraction`: a
+cached kernel per field point), then the CCD's charge diffusion (`scenes.sensor_model`,
+the bench's camera.ccd); the region grows by each one's reach. The fast path
+(`pixels=False`) gives the rays' light centroid only. The exposure adds the camera's
+fixed pattern (column offsets, pixel response, hot pixels; its own seed) and the
+image's noise (the image's seed).
+
 Light from several lit sources is traced separately and added (light adds linearly; no
 source shadows another, since each bundle starts at its own hole). Pixels outside every
-region of interest hold the dark level and read noise only: the analysis bounds of the
-image are the union of the regions, which hold all the light that was traced.
+region of interest hold the dark level, the fixed pattern and read noise only: the
+analysis bounds of the image are the union of the regions, which hold all the light that
+was traced.
 """
 from __future__ import annotations
 
@@ -29,7 +39,7 @@ from .diffraction import Diffraction, gauss_wavelengths
 from .optics import Optics
 from .rays import Hole, RadianceMap, source_rays, uniform_radiance
 from .reference import centroid_um, trace_reference
-from .sensor_model import expose
+from .sensor_model import FixedPattern, diffuse, diffusion_kernel, expose
 
 TRACERS = ("mitsuba", "mitsuba-ccd", "reference")  # forward, backward (CCD sensor), numpy
 SOURCES = ("model", "uniform")  # the LED + opal + hole render, or a uniformly lit hole
@@ -90,6 +100,10 @@ class BenchRenderer:
             self._scene = OpticsScene(self.optics, variant=variant)
             self.variant = self._scene.variant
         self.source = {"kind": source, "spp": source_spp, "seed": source_seed}
+        ccd, s = bench["camera.ccd"], self.optics.sensor
+        self.pattern = FixedPattern.from_ccd(ccd, (s.rows, s.columns))
+        self.diffusion = diffusion_kernel(ccd["diffusion_fraction"], ccd["diffusion_length_um"],
+                                          s.pitch_um)
         led = bench["source_block.led"]
         self.diffraction = Diffraction(self.optics, *gauss_wavelengths(
             bench.wavelength_nm, led["bandwidth_nm"], led["bandwidth_samples"]),
@@ -185,8 +199,11 @@ class BenchRenderer:
             if pixels:
                 roi, e = self._bin(out)
         info = {}
-        if (pixels or self._ccd is not None) and self.diffraction is not None:
-            roi, e, info = self._diffract(hole, radiance or self.radiance, roi, e)
+        if pixels or self._ccd is not None:
+            if self.diffraction is not None:
+                roi, e, info = self._diffract(hole, radiance or self.radiance, roi, e)
+            roi, e = self._padded(roi, e, (self.diffusion.shape[0] - 1) // 2)
+            e = diffuse(e, self.diffusion)
         p_mount = self.optics.lens_mount_mm + hole.centre
         truth = {"p_source_mount_mm": p_mount.tolist(),
                  "bearing_from_lens_centre_mount": (hole.centre / np.linalg.norm(hole.centre)
@@ -269,12 +286,13 @@ class BenchRenderer:
         sensor = self.optics.sensor
         full, bounds = self.full_frame(spots)
         exp = self.bench["exposure"]
-        counts, info = expose(full, exp, rng=np.random.default_rng([seed, 1]))
+        counts, info = self.expose(full, rng=np.random.default_rng([seed, 1]))
         # the same exposure (same noise draws) through a 16-bit ADC of the same range
         top = 2 ** exp["bits"] - 1
         twin = dict(exp, bits=16, gain_electrons_per_count=exp["gain_electrons_per_count"]
                     * top / 65535, dark_counts=exp["dark_counts"] * 65535 / top)
-        counts16, _ = expose(full, twin, rng=np.random.default_rng([seed, 1]))
+        counts16, _ = expose(full, twin, rng=np.random.default_rng([seed, 1]),
+                             pattern=self.pattern, counts_scale=65535 / top)
         meta = self.sidecar(orientation_deg, range_name, spots, n_rays=n_rays, seed=seed)
         meta["exposure"] = info
         meta["png16"] = {"gain_electrons_per_count": twin["gain_electrons_per_count"],
@@ -283,6 +301,11 @@ class BenchRenderer:
                     pixels16=counts16,
                     name=f"o{orientation_deg:03d}_{range_name}_s{'-'.join(map(str, ids))}")
         return img, spots
+
+    def expose(self, full: np.ndarray, *, rng: np.random.Generator) -> tuple[np.ndarray, dict]:
+        """Counts of the whole sensor's electrons (rows, columns) by the bench's exposure
+        and this camera's fixed pattern (scenes.sensor_model.expose)."""
+        return expose(full, self.bench["exposure"], rng=rng, pattern=self.pattern)
 
     def full_frame(self, spots) -> tuple[np.ndarray, tuple[int, int, int, int]]:
         """The whole sensor's electrons (rows, columns) holding the spots' light, and the
@@ -306,6 +329,7 @@ class BenchRenderer:
                 "source_model": self.source,
                 "versions": software_versions(),
                 "diffraction": self.diffraction is not None,
+                "ccd": self.bench["camera.ccd"],
                 "spots": [{"source_id": s.source_id, "centroid_um": s.centroid_um.tolist(),
                            "roi": list(s.roi), "flux": s.flux, "diffraction": s.diffraction,
                            **s.truth} for s in spots]}

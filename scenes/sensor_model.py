@@ -1,25 +1,99 @@
 """From photo-electrons per pixel to the counts a BCAM's CCD and ADC give, seeded.
 
-Order of calls: `expose(electrons, exposure, rng=..., scale=...)` -> (counts, info). The
-model, in this order: an exposure scale (the field's cameras adjust their flash time so
-the brightest pixel reaches a target: `peak_electrons`), photon shot noise (Poisson),
-the full well (electrons beyond it are lost: no blooming into neighbours), gain
-(electrons per count), a dark level, Gaussian read noise, rounding, and clipping to the
-ADC's range (8 or 16 bits). It does not model dark current shot noise, smear, the CCD's
-charge-transfer inefficiency or the pixel's quantum-efficiency map.
+Order of calls: `FixedPattern.from_ccd(ccd, exposure, shape)` once per camera (its own
+seed: the same pattern in every image); `diffuse(electrons, kernel)` with
+`diffusion_kernel(...)` spreads the photo-electrons as charge diffusion does, before the
+pixels collect them; `expose(electrons, exposure, rng=..., scale=..., pattern=...)` ->
+(counts, info). The exposure, in this order: a scale (the field's cameras adjust their
+flash time so the brightest pixel reaches a target: `peak_electrons`), the pixels'
+response (PRNU), photon shot noise (Poisson), the full well (electrons beyond it are
+lost: no blooming into neighbours), gain (electrons per count), a dark level with the
+columns' offsets and the hot pixels' excess, Gaussian read noise, rounding, clipping to
+the ADC's range (8 or 16 bits).
+
+Charge diffusion at 875 nm (light absorbed ~30 um deep in silicon, below the depletion
+layer of a front-illuminated CCD): a share `diffusion_fraction` of the electrons spreads
+with the kernel exp(-r / L) / (2 pi L r) (its encircled share is 1 - exp(-r / L)), the
+rest is collected where it is made. It does not model dark current's shot noise, smear,
+charge-transfer inefficiency, blooming, or a wavelength dependence of the diffusion.
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
+from scipy.signal import fftconvolve
+
+#: Sub-samples per cell side when a kernel is integrated over its cells.
+KERNEL_SUB = 8
+#: How far the diffusion kernel reaches, in diffusion lengths (holds 1 - e^-6 of it).
+KERNEL_LENGTHS = 6.0
+
+
+def diffusion_kernel(fraction: float, length_um: float, cell_um: float) -> np.ndarray:
+    """(2 h + 1, 2 h + 1), sum 1: (1 - fraction) delta + fraction exp(-r/L)/(2 pi L r),
+    integrated over square cells of cell_um (module docstring); h reaches KERNEL_LENGTHS
+    lengths. The central cell holds its share of the cusp exactly (the kernel's
+    encircled share over the disk of the cell's area)."""
+    if fraction <= 0 or length_um <= 0:
+        return np.ones((1, 1))
+    h = max(1, int(np.ceil(KERNEL_LENGTHS * length_um / cell_um)))
+    sub = (np.arange(KERNEL_SUB) + 0.5) / KERNEL_SUB - 0.5
+    c = np.arange(-h, h + 1)
+    x = (c[:, None] + sub[None, :]).ravel() * cell_um
+    r = np.hypot(x[None, :], x[:, None])
+    k = np.exp(-r / length_um) / (2 * np.pi * length_um * r) * (cell_um / KERNEL_SUB) ** 2
+    m = 2 * h + 1
+    K = k.reshape(m, KERNEL_SUB, m, KERNEL_SUB).sum(axis=(1, 3))
+    K[h, h] = 1 - np.exp(-cell_um / np.sqrt(np.pi) / length_um)
+    K *= fraction / K.sum()
+    K[h, h] += 1 - fraction
+    return K
+
+
+def diffuse(electrons: np.ndarray, kernel: np.ndarray) -> np.ndarray:
+    """electrons (rows, columns) spread by kernel (2 h + 1, 2 h + 1): the same shape, the
+    charge that diffuses beyond the edges lost (pad the region by h first to keep it)."""
+    if kernel.shape == (1, 1):
+        return np.asarray(electrons, float).copy()
+    return fftconvolve(np.asarray(electrons, float), kernel, mode="same")
+
+
+@dataclass
+class FixedPattern:
+    """One camera's fixed pattern over the whole sensor: offsets (rows, columns) counts
+    (the columns' offsets and the hot pixels' excess) and response (rows, columns), the
+    pixels' relative sensitivity (mean 1). Drawn once from its own seed."""
+
+    offsets_counts: np.ndarray
+    response: np.ndarray
+    seed: int
+
+    @classmethod
+    def from_ccd(cls, ccd: dict, shape: tuple[int, int]) -> "FixedPattern":
+        """The pattern of the bench's camera.ccd table on a sensor of shape (rows,
+        columns): column offsets N(0, sigma), hot pixels (a share, exponential excess of
+        the given mean), response 1 + N(0, sigma) (clipped at 0)."""
+        rng = np.random.default_rng([int(ccd["fixed_pattern_seed"]), 0xCCD])
+        rows, cols = shape
+        col = rng.normal(0.0, ccd["column_offset_sigma_counts"], cols)
+        hot = rng.random(shape) < ccd["hot_pixel_fraction"]
+        excess = rng.exponential(max(ccd["hot_pixel_mean_counts"], 1e-12), shape)
+        offsets = col[None, :] + np.where(hot, excess, 0.0)
+        response = np.clip(1 + rng.normal(0.0, ccd["pixel_response_sigma"], shape), 0, None)
+        return cls(offsets, response, int(ccd["fixed_pattern_seed"]))
 
 
 def expose(electrons: np.ndarray, exposure: dict, *, rng: np.random.Generator,
-           scale: float | None = None) -> tuple[np.ndarray, dict]:
+           scale: float | None = None, pattern: FixedPattern | None = None,
+           counts_scale: float = 1.0) -> tuple[np.ndarray, dict]:
     """Counts (same shape, uint8 or uint16) from mean photo-electrons per pixel.
 
     electrons: (rows, columns) relative irradiance times pixel area (any unit) unless
     scale is given; scale multiplies it into electrons (default: so that the maximum
     becomes exposure["peak_electrons"]). exposure: the bench's [exposure] table.
+    pattern: the camera's fixed pattern over the same (whole-sensor) shape, or None;
+    counts_scale: its offsets' scale (an ADC of another range sees them scaled).
     Returns (counts, info) with info = {"scale", "saturated_pixels", "peak_electrons"}.
     """
     e = np.asarray(electrons, dtype=float)
@@ -27,11 +101,15 @@ def expose(electrons: np.ndarray, exposure: dict, *, rng: np.random.Generator,
         top = e.max()
         scale = exposure["peak_electrons"] / top if top > 0 else 0.0
     mean = np.clip(e * scale, 0, None)
+    if pattern is not None:
+        mean = mean * pattern.response
     shot = rng.poisson(mean).astype(float)
     full = exposure["full_well_electrons"]
     shot = np.minimum(shot, full)
-    counts = exposure["dark_counts"] + (shot + rng.normal(0.0, exposure["read_noise_electrons"],
-                                                          e.shape)) \
+    dark = exposure["dark_counts"]
+    if pattern is not None:
+        dark = dark + counts_scale * pattern.offsets_counts
+    counts = dark + (shot + rng.normal(0.0, exposure["read_noise_electrons"], e.shape)) \
         / exposure["gain_electrons_per_count"]
     top_count = 2 ** exposure["bits"] - 1
     counts = np.clip(np.rint(counts), 0, top_count)

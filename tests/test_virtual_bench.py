@@ -45,8 +45,15 @@ def within_noise(samples, exact, k=3.0, floor_um=0.0):
     return bool(np.all(err <= k * se + floor_um)), err, se
 
 
+#: A sensor without a fixed pattern: the pixels' response and the columns' offsets are the
+#: same in every image of a camera, so they bias its field centroids (by ~0.05 um at 1 %
+#: PRNU) in a way that no number of seeds averages out; the optics' tests leave them out.
+NO_PATTERN = {"camera__ccd__pixel_response_sigma": 0.0,
+              "camera__ccd__column_offset_sigma_counts": 0.0}
+
+
 def test_ideal_optics_spot_matches_the_exact_constants(mitsuba_variant):
-    R = renderer(ideal_bench(), source="uniform")
+    R = renderer(ideal_bench(**NO_PATTERN), source="uniform")
     cam = R.optics.ideal_camera()
     for o, r in ((0, "near"), (270, "far")):
         exact = cam.image_of(mount_point(R, o, r, 6))

@@ -57,6 +57,10 @@ SCHEMA: dict[str, dict[str, tuple]] = {
                        "height_map_spacing_mm": (float, None),
                        "tilt_mrad": (float, (2,)), "decentre_mm": (float, (2,)),
                        "grid": (int, None)},
+    "camera.ccd": {"diffusion_fraction": (float, None), "diffusion_length_um": (float, None),
+                   "column_offset_sigma_counts": (float, None),
+                   "pixel_response_sigma": (float, None), "hot_pixel_fraction": (float, None),
+                   "hot_pixel_mean_counts": (float, None), "fixed_pattern_seed": (int, None)},
     "roll_cage": {"tilt_mrad": (float, (3,)), "ball_distance_mm": (float, None),
                   "pivot_z_global_mm": (float, None)},
     "source_block": {"sources_xy_global_mm": (float, (4, 2)), "source_ids": (int, (4,)),
@@ -97,11 +101,12 @@ POSITIVE = {"wavelength_nm", "focal_length_mm", "radius_front_mm", "radius_back_
             "hole_large_diameter_mm", "hole_depth_mm", "die_size_mm",
             "distance_behind_opal_mm", "opal_transmittance", "peak_electrons",
             "full_well_electrons", "gain_electrons_per_count", "zernike_radius_mm",
-            "height_map_spacing_mm", "bandwidth_samples"}
+            "height_map_spacing_mm", "bandwidth_samples", "diffusion_length_um"}
 #: Fields that must lie in [0, 1].
-FRACTIONS = {"opal_transmittance"}
+FRACTIONS = {"opal_transmittance", "diffusion_fraction", "hot_pixel_fraction"}
 #: Fields that must not be negative.
-NON_NEGATIVE = {"dark_counts", "read_noise_electrons", "bandwidth_nm"}
+NON_NEGATIVE = {"dark_counts", "read_noise_electrons", "bandwidth_nm",
+                "column_offset_sigma_counts", "pixel_response_sigma", "hot_pixel_mean_counts"}
 
 
 class BenchError(ValueError):

@@ -26,7 +26,6 @@ from virtual_bench.core.spots import find_spots
 
 from scenes.rays import Hole
 from scenes.render import BenchRenderer
-from scenes.sensor_model import expose
 
 from .measure import THRESHOLD
 
@@ -123,8 +122,7 @@ def observe(renderer: BenchRenderer, pairs, *, pivot_mount_mm, n_rays: int, seed
         sp = renderer.spot_of_hole(hole, n_rays=n_rays, seed=seed + i, pixels=noisy)
         if noisy:
             full, bounds = renderer.full_frame([sp])
-            counts, _ = expose(full, renderer.bench["exposure"],
-                               rng=np.random.default_rng([seed, i, 2]))
+            counts, _ = renderer.expose(full, rng=np.random.default_rng([seed, i, 2]))
             a = find_spots(Image(counts, pitch_um=renderer.optics.sensor.pitch_um,
                                  bounds=bounds), THRESHOLD)
             spots[i] = [a.spots[0].x_um, a.spots[0].y_um]
