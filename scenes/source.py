@@ -4,8 +4,8 @@ Order of calls: `SourceModel(bench)` builds the scene of one hole once: the LED 
 875 nm area emitter, offset, tilted and with a radiance gradient as the bench says),
 the 8 conical holes of the block's face (the walls; the other seven holes unlit; the
 flat face between them, which no light reaches, is not modelled), the opal glass (a thin
-diffusely transmitting layer, Mitsuba's `principledthin` with
-`diff_trans` 1, across the hole's large end), the conical hole in
+diffuser that transmits `opal_transmittance` and reflects `opal_reflectance` of the light
+(`opal_bsdf`), across the hole's large end), the conical hole in
 the aluminium face (`roughconductor`, Al at 875 nm, so the walls' reflections are
 rendered); `model.radiance_map(view_block, spp=..., seed=...)` renders, with Mitsuba's
 `path` integrator and an orthographic sensor looking back along the camera's direction,
@@ -36,6 +36,10 @@ from .rays import RadianceMap
 
 #: Aluminium at 875 nm (complex index n + i k, Rakic 1998).
 AL_ETA, AL_K = 2.80, 8.45
+#: Angles the map of a centred LED is averaged over.
+RING_ANGLES = 256
+#: principledthin's roughness that makes its Disney diffuse lobe reflect as named.
+ROUGHNESS = 0.4
 
 
 def _cone_mesh(r_small, r_large, depth, sectors=256, rings=24):
@@ -76,8 +80,8 @@ class SourceModel:
         return [tuple(p - xy[0]) for p in [*xy[1:], *outer]]
 
     def is_trivial(self) -> bool:
-        """True when the LED is centred, untilted and uniform: the map is then uniform
-        by symmetry up to the render's noise, and `uniform_radiance` may stand for it."""
+        """True when the LED is centred, untilted and uniform: the map is then symmetric
+        about the hole's axis (not uniform: the opal is brighter in front of the die)."""
         led = self.led
         return not any([*led["offset_mm"], *led["tilt_mrad"], *led["radiance_gradient"]])
 
@@ -118,9 +122,7 @@ class SourceModel:
                                "eta": AL_ETA, "k": AL_K}},
              "opal": {"type": "disk", "to_world": T().translate([0, 0, -depth])
                       @ T().scale([r2 * 1.05, r2 * 1.05, 1]),
-                      "bsdf": {"type": "principledthin", "diff_trans": 1.0, "spec_trans": 0.0,
-                               "base_color": {"type": "rgb", "value": [led["opal_transmittance"]] * 3},
-                               "roughness": 1.0, "eta": 1.5}},
+                      "bsdf": opal_bsdf(led["opal_transmittance"], led["opal_reflectance"])},
              "die": {"type": "rectangle", "to_world": die,
                      "emitter": {"type": "area", "radiance": {
                          "type": "bitmap", "data": mi.TensorXf(tex[..., None].astype(np.float32)),
@@ -146,7 +148,11 @@ class SourceModel:
                      ) -> RadianceMap:
         """The rendered map as a function of block x, y (mm), normalised to mean 1 over
         the exit disk, 0 outside it. The view is taken as the block normal's direction
-        for x, y (the camera is within ~10 mrad of it)."""
+        for x, y (the camera is within ~10 mrad of it). For a centred, untilted, uniform
+        LED (`is_trivial`) the map is its own average over angle, a function of the
+        radius alone: symmetric exactly, so its light's centroid is the hole's centre (a
+        Monte Carlo map moved every spot by a common ~0.01 um), its radial fall-off the
+        render's, with the noise averaged over RING_ANGLES angles."""
         img, c = self.render_map(view_block, spp=spp, seed=seed)
         xx, yy = np.meshgrid(c, c[::-1])
         inside = np.hypot(xx, yy) <= self.r_exit
@@ -156,4 +162,27 @@ class SourceModel:
                                "source_block.led (offset, tilt) against the hole's size")
         interp = RegularGridInterpolator((c, c), (img[::-1] / mean).T, bounds_error=False,
                                          fill_value=0.0)
-        return lambda x, y: interp(np.stack([np.asarray(x), np.asarray(y)], -1))
+        if not self.is_trivial():
+            return lambda x, y: interp(np.stack([np.asarray(x), np.asarray(y)], -1))
+        r = np.linspace(0.0, c[-1], 4 * self.resolution)
+        phi = np.linspace(0, 2 * np.pi, RING_ANGLES, endpoint=False)
+        ring = interp(np.stack([r[:, None] * np.cos(phi), r[:, None] * np.sin(phi)], -1))
+        profile = ring.mean(axis=1)  # (len(r),)
+        return lambda x, y: np.interp(np.hypot(np.asarray(x), np.asarray(y)), r, profile,
+                                      right=0.0)
+
+
+def opal_bsdf(transmittance: float, reflectance: float = 0.0) -> dict:
+    """Mitsuba's principledthin as a diffuser that transmits `transmittance` and reflects
+    `reflectance` of the light, both diffusely (its diff_trans, from 0 to 2, gives the
+    transmitted share of base_color's diffuse energy: diff_trans = 1, as this lab had
+    it, rendered an opal of 0.4 as 0.20 transmitted and 0.21 reflected). Its diffuse lobe
+    is Disney's, not Lambert's: at ROUGHNESS its reflectance under a broad lamp is the
+    named one to 0.5 % (at roughness 1, 3 % more; measured in tests/test_source.py)."""
+    total = transmittance + reflectance
+    if not 0 < total <= 1:
+        raise ValueError(f"opal: transmittance {transmittance} + reflectance {reflectance}: "
+                         "expected a sum in (0, 1]")
+    return {"type": "principledthin", "diff_trans": 2.0 * transmittance / total,
+            "spec_trans": 0.0, "base_color": {"type": "rgb", "value": [total] * 3},
+            "roughness": ROUGHNESS, "eta": 1.5}

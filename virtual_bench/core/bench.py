@@ -72,7 +72,8 @@ SCHEMA: dict[str, dict[str, tuple]] = {
     "source_block.led": {"wavelength_nm": (float, None), "die_size_mm": (float, None),
                          "distance_behind_opal_mm": (float, None), "offset_mm": (float, (2,)),
                          "tilt_mrad": (float, (2,)), "radiance_gradient": (float, (2,)),
-                         "opal_transmittance": (float, None), "bandwidth_nm": (float, None),
+                         "opal_transmittance": (float, None),
+                         "opal_reflectance": (float, None), "bandwidth_nm": (float, None),
                          "bandwidth_samples": (int, None)},
     "exposure": {"peak_electrons": (float, None), "full_well_electrons": (float, None),
                  "gain_electrons_per_count": (float, None), "dark_counts": (float, None),
@@ -103,7 +104,8 @@ POSITIVE = {"wavelength_nm", "focal_length_mm", "radius_front_mm", "radius_back_
             "full_well_electrons", "gain_electrons_per_count", "zernike_radius_mm",
             "height_map_spacing_mm", "bandwidth_samples", "diffusion_length_um"}
 #: Fields that must lie in [0, 1].
-FRACTIONS = {"opal_transmittance", "diffusion_fraction", "hot_pixel_fraction"}
+FRACTIONS = {"opal_transmittance", "opal_reflectance", "diffusion_fraction",
+             "hot_pixel_fraction"}
 #: Fields that must not be negative.
 NON_NEGATIVE = {"dark_counts", "read_noise_electrons", "bandwidth_nm",
                 "column_offset_sigma_counts", "pixel_response_sigma", "hot_pixel_mean_counts"}
@@ -347,6 +349,10 @@ def _check_relations(d, source):
     if sb["hole_large_diameter_mm"] < sb["hole_small_diameter_mm"]:
         raise BenchError(f"{source}: source_block.hole_large_diameter_mm: expected at least "
                          "hole_small_diameter_mm")
+    led = d["source_block"]["led"]
+    if led["opal_transmittance"] + led["opal_reflectance"] > 1:
+        raise BenchError(f"{source}: source_block.led: opal_transmittance + opal_reflectance "
+                         "must not exceed 1")
     if d["exposure"]["bits"] not in (8, 16):
         raise BenchError(f"{source}: exposure.bits = {d['exposure']['bits']}: expected 8 or 16")
     _check_height_maps(d, source)
