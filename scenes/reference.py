@@ -133,12 +133,15 @@ def trace_front(optics: Optics, o: np.ndarray, d: np.ndarray, w: np.ndarray) -> 
     return {"o": o, "d": d, "w": w, "ok": ok, "opl": opl}
 
 
-def trace_reference(optics: Optics, rays: dict, *, clip_stop: bool = True) -> dict:
+def trace_reference(optics: Optics, rays: dict, *, clip_stop: bool = True,
+                    clip_sensor: bool = True) -> dict:
     """Trace rays (see module docstring). Returns p_ccd (N, 3) optics mm, w (N,) flux that
     arrives, image_um (N, 2), ok (N,) bool (rays that miss have ok False and w 0),
     p_stop (N, 3), where each ray crosses the stop's plane (clipped or not), d_ccd (N, 3)
     the direction each arrives in, and opl (N,) its optical path from its start, mm.
-    clip_stop=False lets rays outside the stop through (a wavefront beyond its rim)."""
+    clip_stop=False lets rays outside the stop through (a wavefront beyond its rim);
+    clip_sensor=False keeps rays that land beyond the sensor's edges (the camera's map
+    does not end there)."""
     front = trace_front(optics, rays["o"], rays["d"], rays["w"])
     o, d, w, ok, opl = front["o"], front["d"], front["w"], front["ok"], front["opl"]
     p_stop = o.copy()
@@ -153,7 +156,8 @@ def trace_reference(optics: Optics, rays: dict, *, clip_stop: bool = True) -> di
     o, t = _plane(o, d, optics.ccd_centre_mm, optics.ccd_normal)
     opl += t
     img = optics.image_um(o)
-    ok &= optics.sensor.contains_um(img)
+    if clip_sensor:
+        ok &= optics.sensor.contains_um(img)
     return {"p_ccd": o, "w": np.where(ok, w, 0.0), "image_um": img, "ok": ok,
             "p_stop": p_stop, "d_ccd": d, "opl": opl}
 

@@ -41,16 +41,18 @@ GRID, NODES = 5, (12, 24)
 def point_centroids_um(optics: Optics, p_sources_mount: np.ndarray, *, nodes=NODES
                        ) -> np.ndarray:
     """Light centroids (S, 2) um of point sources at p_sources_mount (S, 3) (Lambertian,
-    facing the camera along mount -z), by the stop quadrature (module docstring).
-    Raises ValueError if a ray of the quadrature misses the CCD or a mirror."""
+    facing the camera along mount -z), by the stop quadrature (module docstring), on the
+    CCD's plane whether or not within the sensor's edges; light that misses a mirror's
+    edge is lost (vignetting: the quadrature is then less exact). Raises ValueError if
+    a source's light misses entirely."""
     p = optics.mount_to_optics(np.atleast_2d(p_sources_mount))
     pts, w = disk_nodes(optics, *nodes)
     rays = aimed_rays(optics, p, pts, weights=w)
-    res = trace_reference(optics, rays)
-    if not res["ok"].all():
-        raise ValueError("point_centroids_um: some rays of a source's spot miss the CCD or "
-                         "a mirror's edge: a source lies outside the field")
+    res = trace_reference(optics, rays, clip_sensor=False)
     wt = res["w"].reshape(len(p), -1)  # (S, K)
+    if not np.all(wt.sum(axis=1) > 0):
+        raise ValueError("point_centroids_um: a source's light misses the CCD: it lies "
+                         "outside the camera's field")
     img = res["image_um"].reshape(len(p), -1, 2)  # (S, K, 2)
     return np.einsum("sk,skj->sj", wt, img) / wt.sum(axis=1)[:, None]
 

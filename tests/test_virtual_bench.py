@@ -152,8 +152,11 @@ def test_offset_aperture_gives_appendix_one_constants(mitsuba_variant):
 
 def test_cylindrical_mirror_gives_the_distortion_its_sag_predicts(mitsuba_variant):
     """A convex cylinder (sag -1 wave at the edge, axis along u = mount x) on mirror 1
-    expands the image in the fold plane (image y) by d1 L2 phi / F: phi = 2 / (R cos 45) is the
-    mirror's power in the plane of incidence, R = h^2 / (2 |s|) its radius of curvature."""
+    expands the image in the fold plane (image y) by phi (d1 - g)(alpha - d1) / (alpha - g)
+    (the chief ray's height at the mirror over its height at the CCD, times the mirror's
+    distance to the CCD; the stop g behind the lens): phi = 2 / (R cos 45) is the mirror's
+    power in the plane of incidence, R = h^2 / (2 |s|) its radius of curvature. (Without
+    the stop's distance the formula is 6 % high.) Mitsuba's renders give it to 1 %."""
     flat = renderer(ideal_bench(), source="uniform")
     warped = renderer(ideal_bench(camera__mirror1__sag_cylindrical_waves=-1.0), source="uniform")
 
@@ -165,13 +168,13 @@ def test_cylindrical_mirror_gives_the_distortion_its_sag_predicts(mitsuba_varian
     sep = lambda s: (np.linalg.norm(s[0] - s[1]), np.linalg.norm(s[0] - s[3]))  # noqa: E731
     (ax, ay), (bx, by) = sep(a), sep(b)
     m = warped.optics.mirrors[0]
-    fold = warped.bench["camera.fold"]
+    fold, g = warped.bench["camera.fold"], warped.bench["camera.stop"]["distance_behind_lens_mm"]
     phi = 2 / (m.half_mm ** 2 / (2 * abs(m.cyl_mm)) * np.sqrt(0.5))
-    d1, F = fold["mirror1_distance_mm"], fold["ccd_path_mm"]
-    expected = d1 * (F - d1) * phi / F  # the fractional expansion across the fold
+    d1, alpha = fold["mirror1_distance_mm"], fold["ccd_path_mm"]
+    expected = phi * (d1 - g) * (alpha - d1) / (alpha - g)  # the fractional expansion
     # image y lies along mount y, in the fold plane; image x along the cylinder's axis
-    assert by / ay - 1 > 0 and abs((by / ay - 1) / expected - 1) < 0.15
-    assert abs(bx / ax - 1) < 0.1 * expected
+    assert by / ay - 1 > 0 and abs((by / ay - 1) / expected - 1) < 0.01
+    assert abs(bx / ax - 1) < 0.01 * expected
 
 
 @pytest.mark.slow
