@@ -5,20 +5,23 @@ the linear chief-ray map q = q0 + J t it came from, and the pupil's astigmatism)
 
 The camera is traced as a paraxial system in the unfolded frame: positions x (2,) and
 reduced slopes u = n dx/dl along the unfolded path l (l = -z from the lens centre), as
-5-vectors (x, u, 1) through 5 x 5 affine matrices. Every surface is a thin phase screen
-at its vertex: a refracting face adds (n2 - n1) grad f, a mirror at incidence theta adds
-grad phi with phi = -2 cos(theta) sag (its Coddington powers P_s = 2 kappa cos(theta) and
-P_t = 2 kappa / cos(theta) for a sphere of curvature kappa), expressed in the unfolded
-frame's coordinates of the mirror's points. A figure that is not quadratic is replaced
-by its slope and curvature averaged over the beam's footprint on the surface around the
-chief ray of the field's centre (the centroid of a spot is the mean of its rays'
-deflections), averaged again over the bench's ranges. A mirror's tilt is the linear sag
-tau_u b - tau_v a, its decentre moves its figure; the filter's wedge is the linear sag of
-its front face. The entrance pupil (the pivot) is the stop's centre imaged back through
-the filter and the lens. The chief ray through the stop's centre then maps the direction
-t = u_xy / u_z of a source seen from the pivot to the image q (mm from the sensor's
-centre) linearly, q = q0 + J t, which is exactly the nine-constant model with
-a = unit(-J^-1 q0, 1) and K = -J / a_z = F (I + |D| D D^T) M(psi) (a polar decomposition).
+5-vectors (x, u, 1) through 5 x 5 affine matrices. The filter's faces and the lens are
+thin phase screens at their vertices (a refracting face adds (n2 - n1) grad f; the
+filter's wedge is its front face's linear sag). Each mirror is its built plane (tilt and
+decentre exact) with the figure to first order in the reflection law (`_MirrorSurface`:
+this holds the Coddington powers P_s = 2 kappa cos(theta), P_t = 2 kappa / cos(theta)
+of a sphere of curvature kappa at incidence theta, the image's turn under a tilt about
+an axis that leans along the beam, the lever arm of the 45-degree plane, the shift of a
+raised surface). Every surface acts through the mean over the beam's footprint (rays of
+one source through the stop's disk) about the chief ray of the field's centre, so a
+figure that is not quadratic acts through its slope and curvature there; the map is
+found at each of the bench's ranges (the footprint changes with range). The entrance
+pupil is the stop's centre imaged back through the filter and the lens. The chief ray
+then maps the direction t = u_xy / u_z of a source seen from the pupil to the image q
+(mm from the sensor's centre) linearly, q = q0(R) + J(R) t at range R, which is exactly
+the nine-constant model with a = unit(-J^-1 q0, 1), K = -J / a_z = F (I + |D| D D^T)
+M(psi) (a polar decomposition) and the pivot moved from the pupil by what J(R) = J (1 +
+dz / R) and q0(R) = q0 + d / R say.
 
 What it leaves out (the model error of `scenes.truth` holds it): third-order
 aberrations of the lens (coma moves a centroid in proportion to the field), the
