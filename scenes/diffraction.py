@@ -81,7 +81,7 @@ def _sphere_points(optics: Optics, res: dict, e1: np.ndarray, e2: np.ndarray, c:
 
 
 def wavefront(optics: Optics, p_source_optics: np.ndarray, *, n: int = PUPIL_SAMPLES,
-              iterations: int = 2) -> Wavefront:
+              iterations: int = 1) -> Wavefront:
     """The wavefront of a point source at p_source_optics (3,) (module docstring): rays
     aimed so that they meet the reference sphere on a regular n x n grid (the exit pupil
     is the stop seen through the figured mirrors, not the stop itself), each cell's
@@ -246,7 +246,7 @@ def pupil_psf(defocus_waves: float, f_number: float, cell_um: float, half_cells:
 #: Kernels shared by every renderer of the same optics in a process (a calibration's
 #: repeat and budget runs see the same field points): key -> (P_d - P_g as float32, info).
 _KERNELS: dict = {}
-CACHE_SIZE = 200
+CACHE_SIZE = 600  # ~160 MB of float32 kernels: a calibration, its repeat and budget
 
 
 class Diffraction:

@@ -149,3 +149,12 @@ def test_noise_free_renders_of_a_height_map_agree_with_the_truth(tmp_path):
     bench = default_bench().with_values(camera__mirror2__height_map_file=str(tmp_path / "m2.npy"))
     t, fit, d = joint_fit_within_model_error(bench, 2 ** 13)
     assert t.model_error_um > 0  # the map is not a quadratic: the truth says so
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["coma", "astigmatism", "sphere m2"])
+def test_mitsuba_renders_fitted_by_the_joint_method_agree_with_the_truth(name, mitsuba_variant):
+    """The same with Mitsuba's forward tracer rendering the light centroids."""
+    t, fit, d = joint_fit_within_model_error(default_bench().with_values(**FIGURED[name]),
+                                             2 ** 16, tracer="mitsuba")
+    assert abs(d[5]) < 0.05 and np.abs(d[7:9]).max() < 1e-4
