@@ -68,8 +68,9 @@ def truth_lines(run: CalibrationRun) -> list:
             f"calibration's field at each range ({', '.join(f'{r:.0f}' for r in t['ranges_mm'])}"
             f" mm); what the model cannot hold there, the bench's model error, is "
             f"{t['model_error_rms_um']:.4f} um RMS ({t['model_error_max_um']:.4f} um at most). "
-            f"First-order theory (mirrors and filter as phase screens, cascaded through the "
-            f"fold) gives images {t['routes_rms_um']:.4f} um RMS from it over that field.", ""]
+            f"First-order theory (the lens and the filter as phase screens, each mirror's "
+            f"figure to first order in the reflection law, cascaded through the fold) gives "
+            f"images {t['routes_rms_um']:.4f} um RMS from it over that field.", ""]
 
 
 def _md_table(title: str, header: list, rows: list, note: str = "") -> list:
