@@ -26,6 +26,7 @@ import time
 import numpy as np
 
 import scenes.diffraction as D
+from hardware.simulated import SimulatedCamera
 from scenes.rays import gradient_radiance
 from scenes.render import BenchRenderer, pixel_centroid_um
 from virtual_bench.core.apparatus import ORIENTATIONS_DEG, RANGE_NAMES
@@ -109,7 +110,6 @@ def threshold_bias(n_rays):
 
 
 def calibration_set(diffraction: bool, spp: int = 16) -> float:
-    from hardware.simulated import SimulatedCamera
     cam = SimulatedCamera(default_bench(), seed=1, spp=spp)
     if not diffraction:
         cam.renderer.diffraction = None
