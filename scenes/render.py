@@ -1,4 +1,5 @@
-"""Spot images of the bench: trace each lit source, bin the light into pixels, expose.
+"""Spot images of the bench: trace each lit source, bin the light into pixels, diffract,
+diffuse, expose.
 
 Order of calls: `BenchRenderer(bench, tracer="mitsuba")` loads the optics once; then
 `renderer.spot(orientation_deg, range_name, source_id, n_rays=..., seed=...)` -> SpotRender
@@ -6,15 +7,24 @@ Order of calls: `BenchRenderer(bench, tracer="mitsuba")` loads the optics once; 
 interest), and `renderer.image(orientation_deg, range_name, source_ids, ...)` -> an
 `Image` (counts after the sensor model) with its sidecar metadata and truth.
 
+A spot's pixels: the tracer's geometric light binned into pixels, then (image renders,
+`diffraction=True`, the default) the exit pupil's diffraction (`scenes.diffraction`: a
+cached kernel per field point), then the CCD's charge diffusion (`scenes.sensor_model`,
+the bench's camera.ccd); the region grows by each one's reach. The fast path
+(`pixels=False`) gives the rays' light centroid only. The exposure adds the camera's
+fixed pattern (column offsets, pixel response, hot pixels; its own seed) and the
+image's noise (the image's seed).
+
 Light from several lit sources is traced separately and added (light adds linearly; no
 source shadows another, since each bundle starts at its own hole). Pixels outside every
-region of interest hold the dark level and read noise only. The analysis bounds of the
-image are the sensor's driver bounds (`core.sensors`: TC255P top 1, left 20, bottom 243,
-right 343), as a real acquisition's are: a spot whose light reaches past them is cut, as
-on a real camera.
+region of interest hold the dark level, the fixed pattern and read noise only. The
+analysis bounds of the image are the sensor's driver bounds (`core.sensors`: TC255P top 1,
+left 20, bottom 243, right 343), as a real acquisition's are: a spot whose light reaches
+past them is cut, as on a real camera.
 """
 from __future__ import annotations
 
+import json
 import platform
 from importlib.metadata import version
 from dataclasses import dataclass, field
@@ -26,10 +36,11 @@ from virtual_bench.core.bench import Bench
 from virtual_bench.core.frames import rotation_about
 from virtual_bench.core.images import Image
 
+from .diffraction import Diffraction, gauss_wavelengths
 from .optics import Optics
 from .rays import Hole, RadianceMap, source_rays, uniform_radiance
 from .reference import centroid_um, trace_reference
-from .sensor_model import expose
+from .sensor_model import FixedPattern, diffuse, diffusion_kernel, expose
 
 TRACERS = ("mitsuba", "mitsuba-ccd", "reference")  # forward, backward (CCD sensor), numpy
 SOURCES = ("model", "uniform")  # the LED + opal + hole render, or a uniformly lit hole
@@ -39,7 +50,10 @@ ROI_MARGIN_PX = 3
 @dataclass
 class SpotRender:
     """One source's light on the CCD. roi: (top, left, bottom, right) inclusive pixels;
-    electrons: (bottom - top + 1, right - left + 1) flux per pixel (relative units)."""
+    electrons: (bottom - top + 1, right - left + 1) flux per pixel (relative units),
+    diffracted when the renderer diffracts (a pixel may then be slightly negative where
+    the rays' noise is: the sensor model counts it as zero); centroid_um: the rays'
+    light centroid (geometric: diffraction does not move it)."""
 
     source_id: int
     orientation_deg: int
@@ -51,6 +65,7 @@ class SpotRender:
     roi: tuple[int, int, int, int]
     electrons: np.ndarray
     truth: dict = field(default_factory=dict)
+    diffraction: dict = field(default_factory=dict)  # the kernel's window, share, shift
 
 
 def pixel_centroid_um(electrons: np.ndarray, roi, pitch_um: float) -> np.ndarray:
@@ -67,7 +82,7 @@ class BenchRenderer:
 
     def __init__(self, bench: Bench, *, tracer: str = "mitsuba", variant: str | None = None,
                  source: str = "model", source_spp: int = 256, source_seed: int = 0,
-                 sampler: str = "sobol", apparatus=None):
+                 sampler: str = "sobol", apparatus=None, diffraction: bool = True):
         if tracer not in TRACERS:
             raise ValueError(f"tracer {tracer!r}: expected one of {', '.join(TRACERS)}")
         if source not in SOURCES:
@@ -86,6 +101,16 @@ class BenchRenderer:
             self._scene = OpticsScene(self.optics, variant=variant)
             self.variant = self._scene.variant
         self.source = {"kind": source, "spp": source_spp, "seed": source_seed}
+        ccd, s = bench["camera.ccd"], self.optics.sensor
+        self.pattern = FixedPattern.from_ccd(ccd, (s.rows, s.columns))
+        self.diffusion = diffusion_kernel(ccd["diffusion_fraction"], ccd["diffusion_length_um"],
+                                          s.pitch_um)
+        led = bench["source_block.led"]
+        self.diffraction = Diffraction(self.optics, *gauss_wavelengths(
+            bench.wavelength_nm, led["bandwidth_nm"], led["bandwidth_samples"]),
+            cache_key=json.dumps([bench["camera"], bench.wavelength_nm, led["bandwidth_nm"],
+                                  led["bandwidth_samples"]], sort_keys=True)) \
+            if diffraction else None
         self.radiance: RadianceMap = uniform_radiance
         if source == "model":
             from .source import SourceModel  # deferred: Mitsuba is optional
@@ -118,6 +143,13 @@ class BenchRenderer:
         p_global = self.p_sources_global[r, s] + np.asarray(shift_global_mm, float)
         return Hole.for_source(self.optics, T.inverse().apply(p_global), T.R.T @ R_global_block,
                                self.hole_radius_mm)
+
+    def data_sources_mount(self) -> np.ndarray:
+        """(32, 3) mount mm of every source's hole in every orientation and range (the
+        calibration's data), in the order ranges, orientations, sources."""
+        return np.array([self.optics.lens_mount_mm + self.hole(o, r, sid).centre
+                         for r in RANGE_NAMES for o in ORIENTATIONS_DEG
+                         for sid in self.source_ids])
 
     def _index(self, orientation_deg, range_name, source_id):
         if orientation_deg not in ORIENTATIONS_DEG:
@@ -167,11 +199,39 @@ class BenchRenderer:
             roi, e = ((0, 0, 0, 0), np.zeros((0, 0)))
             if pixels:
                 roi, e = self._bin(out)
+        info = {}
+        if pixels or self._ccd is not None:
+            if self.diffraction is not None:
+                roi, e, info = self._diffract(hole, radiance or self.radiance, roi, e)
+            roi, e = self._padded(roi, e, (self.diffusion.shape[0] - 1) // 2)
+            e = diffuse(e, self.diffusion)
         p_mount = self.optics.lens_mount_mm + hole.centre
         truth = {"p_source_mount_mm": p_mount.tolist(),
                  "bearing_from_lens_centre_mount": (hole.centre / np.linalg.norm(hole.centre)
                                                     ).tolist()}
-        return SpotRender(0, 0, "", c, flux, n_rays, seed, roi, e, truth)
+        sp = SpotRender(0, 0, "", c, flux, n_rays, seed, roi, e, truth)
+        sp.diffraction = info
+        return sp
+
+    def _padded(self, roi, e, pad_px: int):
+        """roi grown by pad_px on each side (inside the sensor, row 0 excluded) and e
+        embedded in it."""
+        s = self.optics.sensor
+        t, l, b, r = roi
+        T, L = max(t - pad_px, 1), max(l - pad_px, 0)
+        B, R = min(b + pad_px, s.rows - 1), min(r + pad_px, s.columns - 1)
+        out = np.zeros((B - T + 1, R - L + 1))
+        out[t - T:t - T + e.shape[0], l - L:l - L + e.shape[1]] = e
+        return (T, L, B, R), out
+
+    def _diffract(self, hole, radiance, roi, e):
+        """The geometric pixels e over roi, diffracted (scenes.diffraction): the region
+        grown by the kernel's wings, the correction added (scaled by the spot's light in
+        the region). Where the rays' noise leaves a pixel darker than diffraction takes
+        from it, it goes a little below zero (the sensor model counts it as zero)."""
+        roi, e = self._padded(roi, e, self.diffraction.reach_px(hole))
+        corr = self.diffraction.correction(hole, radiance, roi)
+        return roi, e + e.sum() * corr, dict(self.diffraction.last_info)
 
     def _backward(self, hole, n_rays, seed, radiance):
         """The CCD sensor's render: roi placed on a 4096-ray forward probe, spp =
@@ -199,8 +259,8 @@ class BenchRenderer:
         """The same for a source at any hole (e.g. a Freiburg station)."""
         if spp < 1:
             raise ValueError(f"spp must be >= 1, got {spp}")
-        probe = self.spot_of_hole(hole, n_rays=4096, seed=12345)
-        n = max(probe.electrons.size * spp, 4096)
+        out = self.trace(hole, n_rays=4096, seed=12345)
+        n = max(self._bin(out)[1].size * spp, 4096)  # the geometric region's pixels
         return 1 << int(np.ceil(np.log2(n)))
 
     def _bin(self, out) -> tuple[tuple[int, int, int, int], np.ndarray]:
@@ -230,12 +290,13 @@ class BenchRenderer:
         sensor = self.optics.sensor
         full, bounds = self.full_frame(spots)
         exp = self.bench["exposure"]
-        counts, info = expose(full, exp, rng=np.random.default_rng([seed, 1]))
+        counts, info = self.expose(full, rng=np.random.default_rng([seed, 1]))
         # the same exposure (same noise draws) through a 16-bit ADC of the same range
         top = 2 ** exp["bits"] - 1
         twin = dict(exp, bits=16, gain_electrons_per_count=exp["gain_electrons_per_count"]
                     * top / 65535, dark_counts=exp["dark_counts"] * 65535 / top)
-        counts16, _ = expose(full, twin, rng=np.random.default_rng([seed, 1]))
+        counts16, _ = expose(full, twin, rng=np.random.default_rng([seed, 1]),
+                             pattern=self.pattern, counts_scale=65535 / top)
         meta = self.sidecar(orientation_deg, range_name, spots, n_rays=n_rays, seed=seed)
         meta["exposure"] = info
         meta["png16"] = {"gain_electrons_per_count": twin["gain_electrons_per_count"],
@@ -244,6 +305,11 @@ class BenchRenderer:
                     pixels16=counts16,
                     name=f"o{orientation_deg:03d}_{range_name}_s{'-'.join(map(str, ids))}")
         return img, spots
+
+    def expose(self, full: np.ndarray, *, rng: np.random.Generator) -> tuple[np.ndarray, dict]:
+        """Counts of the whole sensor's electrons (rows, columns) by the bench's exposure
+        and this camera's fixed pattern (scenes.sensor_model.expose)."""
+        return expose(full, self.bench["exposure"], rng=rng, pattern=self.pattern)
 
     def full_frame(self, spots) -> tuple[np.ndarray, tuple[int, int, int, int]]:
         """The whole sensor's electrons (rows, columns) holding the spots' light, and the
@@ -264,8 +330,11 @@ class BenchRenderer:
                 "sampler": self.sampler,
                 "source_model": self.source,
                 "versions": software_versions(),
+                "diffraction": self.diffraction is not None,
+                "ccd": self.bench["camera.ccd"],
                 "spots": [{"source_id": s.source_id, "centroid_um": s.centroid_um.tolist(),
-                           "roi": list(s.roi), "flux": s.flux, **s.truth} for s in spots]}
+                           "roi": list(s.roi), "flux": s.flux, "diffraction": s.diffraction,
+                           **s.truth} for s in spots]}
 
 
 def software_versions() -> dict:
