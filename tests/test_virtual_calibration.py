@@ -30,7 +30,8 @@ def test_spot_noise_only_recovers_the_exact_constants_within_their_sigma(tmp_pat
         err, sigma = constants(js) - truth, constants(js["sigma"])
         fixed = sigma == 0  # the field fit's D, fixed at 0: the ideal bench's true D is 0
         assert np.all(np.abs(err[~fixed] / sigma[~fixed]) < 4), (m, err / sigma)
-        assert np.all(err[fixed] == 0) and (m == "field") == fixed.any(), m
+        # the truth's D is fitted to the traced map (scenes.truth): zero to its rounding
+        assert np.all(np.abs(err[fixed]) < 1e-9) and (m == "field") == fixed.any(), m
     for name, t in r.freiburg.items():
         p, e = t.predicted["joint"], t.methods["joint"]
         assert e.sagitta_rms_urad < 3 * p.sagitta_rms_urad, (name, e, p)
