@@ -26,7 +26,7 @@ from dask.distributed import Client, LocalCluster
 
 from virtual_bench.core import constants as nine
 from virtual_bench.core.bench import default_bench
-from virtual_bench.lab.calibration import ErrorSources, run_calibration
+from virtual_bench.lab.calibration import run_calibration
 from solvers import METHODS
 
 SETTINGS = ("all", "spot_noise")
@@ -35,10 +35,11 @@ SETTINGS = ("all", "spot_noise")
 def one_run(setting: str, seed: int, spp: int) -> dict:
     """One calibration's z, D quadratic forms and Freiburg figures (runs on a worker)."""
     dr.set_thread_count(1)  # one core per worker
-    errors = ErrorSources() if setting == "all" else ErrorSources.only(setting)
+    bench = default_bench().with_ideal_optics()
+    model = bench.error_model()
+    errors = model if setting == "all" else model.only(setting)
     with tempfile.TemporaryDirectory() as d:
-        r = run_calibration(default_bench().with_ideal_optics(), out_dir=d, seed=seed,
-                            errors=errors, spp=spp)
+        r = run_calibration(bench, out_dir=d, seed=seed, errors=errors, spp=spp)
     truth = nine.from_json(r.truth["camera"])
     out = {"setting": setting, "seed": seed, "z": {}, "z_bias": {}, "d_chi2": {},
            "freiburg": {}}

@@ -25,16 +25,17 @@ class SimulatedCamera(CameraAdapter):
 
     spp: rays per pixel of each spot's region of interest (n_rays, when given, fixes the
     rays per source instead). tracer, source: as for scenes.render.BenchRenderer.
-    apparatus: where the camera truly sits in each mount (default: the bench's);
+    apparatus: where the roll cage's balls truly are (default: the bench's); placements:
+    the set-up's errors per image set (`core.placements`, default none);
     stage_scale: the micrometer stage's true travel per nominal mm (its scale error)."""
 
     def __init__(self, bench: Bench, *, seed: int, spp: int = 64, n_rays: int | None = None,
                  tracer: str = "mitsuba", source: str = "model", variant: str | None = None,
-                 apparatus=None, stage_scale: float = 1.0):
+                 apparatus=None, placements=None, stage_scale: float = 1.0):
         self.bench, self.seed, self.spp, self.n_rays = bench, int(seed), int(spp), n_rays
         self.stage_scale = float(stage_scale)  # true stage travel per nominal mm
         self.renderer = BenchRenderer(bench, tracer=tracer, variant=variant, source=source,
-                                      apparatus=apparatus)
+                                      apparatus=apparatus, placements=placements)
         self._taken: Counter = Counter()
 
     def describe(self) -> dict:

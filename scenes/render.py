@@ -24,6 +24,7 @@ past them is cut, as on a real camera.
 """
 from __future__ import annotations
 
+import copy
 import json
 import platform
 from importlib.metadata import version
@@ -32,6 +33,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from virtual_bench.core.apparatus import ORIENTATIONS_DEG, RANGE_NAMES
+from virtual_bench.core.placements import Placements
 from virtual_bench.core.bench import Bench
 from virtual_bench.core.frames import rotation_about
 from virtual_bench.core.images import Image
@@ -82,7 +84,8 @@ class BenchRenderer:
 
     def __init__(self, bench: Bench, *, tracer: str = "mitsuba", variant: str | None = None,
                  source: str = "model", source_spp: int = 256, source_seed: int = 0,
-                 sampler: str = "sobol", apparatus=None, diffraction: bool = True):
+                 sampler: str = "sobol", apparatus=None, placements=None,
+                 diffraction: bool = True):
         if tracer not in TRACERS:
             raise ValueError(f"tracer {tracer!r}: expected one of {', '.join(TRACERS)}")
         if source not in SOURCES:
@@ -92,7 +95,12 @@ class BenchRenderer:
         self.apparatus = apparatus if apparatus is not None else bench.apparatus()
         sb = bench["source_block"]
         self.source_ids = tuple(sb["source_ids"])
-        self.p_sources_global = self.apparatus.sources_global(offset_xy_mm=sb["offset_xy_mm"])
+        # the set-up's errors per image set (core.placements): the camera's seating, the
+        # roll cage's placement per orientation and range, the block's per range
+        self.placements = placements if placements is not None else Placements.none()
+        placed = self.apparatus.sources_global(offset_xy_mm=sb["offset_xy_mm"])
+        self.p_sources_global = np.array([self.placements.sources_global(placed[r], r)
+                                          for r in range(2)])  # (2, 4, 3) as placed
         self.hole_radius_mm = sb["hole_small_diameter_mm"] / 2
         self._scene = self._ccd = None
         self.variant = "numpy-float64"
@@ -122,6 +130,17 @@ class BenchRenderer:
             self._ccd = CCDRenderer(self.optics, roi_px=probe, variant=variant,
                                     sampler="multijitter" if sampler == "sobol" else "independent")
 
+    def with_placements(self, placements) -> "BenchRenderer":
+        """The same renderer (its scene, source and kernels shared) with another set-up's
+        placements (`core.placements`)."""
+        out = copy.copy(self)
+        out.placements = placements
+        sb = self.bench["source_block"]
+        placed = self.apparatus.sources_global(offset_xy_mm=sb["offset_xy_mm"])
+        out.p_sources_global = np.array([placements.sources_global(placed[r], r)
+                                         for r in range(2)])
+        return out
+
     def _probe_roi_px(self) -> int:
         """Side (px) of the backward renderer's square region: the largest near spot's
         extent plus margins, a multiple of 8."""
@@ -137,8 +156,9 @@ class BenchRenderer:
         """The exit disk of source_id at range_name, in the optics frame of the camera in
         orientation_deg; shift_global_mm moves the source (e.g. on a micrometer stage)."""
         k, r, s = self._index(orientation_deg, range_name, source_id)
-        T = self.apparatus.T_global_mount(k)
-        th = self.bench["source_block"]["rotation_mrad"] * 1e-3
+        T = self.placements.T_global_mount(self.apparatus, k, r)
+        th = (self.bench["source_block"]["rotation_mrad"]
+              + self.placements.block_rotation_mrad(r)) * 1e-3
         R_global_block = rotation_about([0.0, 0.0, 1.0], th) @ np.diag([1.0, 1.0, -1.0])
         p_global = self.p_sources_global[r, s] + np.asarray(shift_global_mm, float)
         return Hole.for_source(self.optics, T.inverse().apply(p_global), T.R.T @ R_global_block,
@@ -183,7 +203,8 @@ class BenchRenderer:
         hole = self.hole(orientation_deg, range_name, source_id, shift_global_mm=shift_global_mm)
         sp = self.spot_of_hole(hole, n_rays=n_rays, seed=seed, radiance=radiance, pixels=pixels)
         sp.source_id, sp.orientation_deg, sp.range_name = source_id, orientation_deg, range_name
-        T = self.apparatus.T_global_mount(ORIENTATIONS_DEG.index(orientation_deg))
+        T = self.placements.T_global_mount(self.apparatus, ORIENTATIONS_DEG.index(
+            orientation_deg), RANGE_NAMES.index(range_name))
         sp.truth["p_source_global_mm"] = T.apply(np.array(sp.truth["p_source_mount_mm"])).tolist()
         return sp
 

@@ -10,7 +10,7 @@ from virtual_bench.lab.acquire import acquire
 from virtual_bench.lab.measure import measure
 from virtual_bench.lab.plan import acquisition_plan
 from virtual_bench.lab.session import Session, SessionError
-from virtual_bench.lab.calibration import ErrorSources, run_calibration
+from virtual_bench.lab.calibration import run_calibration
 
 SPP = 4
 
@@ -24,7 +24,7 @@ def constants(js):
 def test_spot_noise_only_recovers_the_exact_constants_within_their_sigma(tmp_path,
                                                                          mitsuba_variant):
     r = run_calibration(ideal_bench(), out_dir=str(tmp_path / "s"), seed=5, spp=SPP,
-                        errors=ErrorSources.only("spot_noise"))
+                        errors=ideal_bench().error_model().only("spot_noise"))
     truth = constants(r.truth["camera"])
     for m, js in r.methods_json().items():
         err, sigma = constants(js) - truth, constants(js["sigma"])
@@ -56,20 +56,20 @@ def test_resume_loses_nothing_and_repeats_nothing(tmp_path, mitsuba_variant):
             raise Interrupt
     with pytest.raises(Interrupt):
         run_calibration(bench, out_dir=out, seed=2, spp=SPP, freiburg=False,
-                        errors=ErrorSources.only(None), progress=stop_after_ten)
+                        errors=bench.error_model().only(None), progress=stop_after_ten)
     first = {n: os.stat(os.path.join(out, "images", n + ".json")).st_mtime_ns for n in seen}
     with pytest.raises(SessionError, match="--resume"):
         run_calibration(bench, out_dir=out, seed=2, spp=SPP, freiburg=False,
-                        errors=ErrorSources.only(None))
+                        errors=bench.error_model().only(None))
     r = run_calibration(bench, out_dir=out, seed=2, spp=SPP, freiburg=False, resume=True,
-                        errors=ErrorSources.only(None))
+                        errors=bench.error_model().only(None))
     plan = acquisition_plan()
     assert r.calibration.taken == len(plan) - 10  # the ten taken before are not taken again
     assert all(os.stat(os.path.join(out, "images", n + ".json")).st_mtime_ns == t
                for n, t in first.items())
     with pytest.raises(SessionError, match="another seed"):
         run_calibration(bench, out_dir=out, seed=3, spp=SPP, resume=True,
-                        errors=ErrorSources.only(None))
+                        errors=bench.error_model().only(None))
 
 
 def test_corrupt_or_missing_image_is_named(tmp_path, mitsuba_variant):

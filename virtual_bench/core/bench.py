@@ -18,6 +18,7 @@ from importlib import resources
 import numpy as np
 
 from .apparatus import Apparatus
+from .error_model import ErrorModel, schema as error_schema
 from .height_map import HeightMapError, check_covers, read_height_map
 from .note_bench import note_apparatus
 from .sensors import sensor_by_name
@@ -80,6 +81,8 @@ SCHEMA: dict[str, dict[str, tuple]] = {
                  "read_noise_electrons": (float, None), "bits": (int, None)},
 }
 SCHEMA["camera.mirror2"] = SCHEMA["camera.mirror1"]
+SCHEMA["errors"] = {}
+SCHEMA.update(error_schema())  # [errors.<name>]: on and the sizes (core.error_model)
 #: The fields that give a surface its figure, and their value for a perfect surface:
 #: `Bench.with_flat_mirrors` sets every one of them, so a new figure field added here is
 #: switched off wherever the lab asks for flat mirrors. The IR filter plate's faces are
@@ -172,6 +175,10 @@ class Bench:
         """True when every figure field is at its flat value."""
         return all(self[t][k] == v for t, f in FIGURE_FIELDS.items() for k, v in f.items())
 
+    def error_model(self) -> ErrorModel:
+        """The bench's error model ([errors.<name>] tables, `core.error_model`)."""
+        return ErrorModel.from_bench(self)
+
     def apparatus(self) -> Apparatus:
         """The true apparatus: balls of the four mounts, ranges, block (SPEC 3)."""
         rc, sb = self.data["roll_cage"], self.data["source_block"]
@@ -228,7 +235,8 @@ def bench_from_dict(data: dict, *, source: str, base_dir: str | None = None) -> 
         unknown = sorted(set(given) - set(fields) - _subtables(table))
         if unknown:
             raise BenchError(f"{source}: [{table or 'top level'}] has unknown field "
-                             f"{unknown[0]!r}; expected one of {', '.join(sorted(fields))}")
+                             f"{unknown[0]!r}; expected one of "
+                             f"{', '.join(sorted(set(fields) | _subtables(table)))}")
         node = out
         for part in [p for p in table.split(".") if p]:
             node = node.setdefault(part, {})
@@ -327,7 +335,20 @@ def _check_height_maps(d, source):
             raise BenchError(f"{source}: {e}") from None
 
 
+def _check_errors(d, source):
+    """Every error size >= 0, and at least one image averaged."""
+    for name, table in d["errors"].items():
+        for key, v in table.items():
+            if key == "on":
+                continue
+            low = 1 if key == "images_averaged" else 0
+            if v < low:
+                raise BenchError(f"{source}: errors.{name}.{key} = {v!r}: expected a number "
+                                 f">= {low}")
+
+
 def _check_relations(d, source):
+    _check_errors(d, source)
     lens, stop, fold = d["camera"]["lens"], d["camera"]["stop"], d["camera"]["fold"]
     if lens["kind"] not in LENS_KINDS:
         raise BenchError(f"{source}: camera.lens.kind = {lens['kind']!r}: expected one of "

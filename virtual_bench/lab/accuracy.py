@@ -2,25 +2,31 @@
 
 Order of calls: `freiburg_setups()` -> the two setups (sources placed in the camera's
 mount frame, relative to its true pivot); `observe(renderer, setup, ...)` renders every
-source of a setup and measures its spot; `evaluate(camera, obs, truth_pivot)` -> the
-sagitta angles (between a nearer and a farther source) and absolute bearings of the
-calibrated camera against the truth: the directions from the true pivot (the entrance
-pupil, from the geometry) to the true light centroids. `predicted(camera, covariance,
-obs, spot_sigma_um)` propagates the constants' covariance and the spot noise into the
-RMS figures these tests should show. A new accuracy test is a new setup here.
+source of a setup and measures its spot (the mean of `images` exposures, as the note
+averaged ~16); `mechanical(obs, balls_mount, errors, rng)` gives the sources as
+Freiburg's metrology had them (each source's position error against its mechanical
+reference, the mount's measurement in situ: `FreiburgErrors`); `evaluate(camera, obs)`
+-> the sagitta angles (between a nearer and a farther source) and absolute bearings of
+the calibrated camera against the mechanical ones: the directions from the camera's
+calibrated pivot to the mechanical source positions (the note's definition), and the
+relative error per station (about the station's mean: the 16 m test's "moving
+sources"). `predicted(camera, covariance, obs, spot_sigma_um, errors=...)` propagates the
+constants' covariance, the spot noise and Freiburg's own errors into the RMS figures these
+tests should show. A new accuracy test is a new setup here.
 
 4.4 m setup: middle station at 2.2 m in 3 positions, its source turned on a 6 mm circle
 in 12 steps (36 sagittas, the note had 34), far station at 4.4 m. 16 m setup: stations at
-4.15, 6.55 and 16.34 m, each source at 4 transverse positions; sagittas between the two
-nearer stations and the far one.
+4.15, 6.55 and 16.34 m (EI's view) and 12.19 m (EO's view of EE), each source at 4
+transverse positions; sagittas between the nearer stations and the far one.
 """
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
 from virtual_bench.core.camera import Camera
+from virtual_bench.core.frames import mount_frame
 from virtual_bench.core.images import Image
 from virtual_bench.core.spots import find_spots
 
@@ -35,8 +41,9 @@ SETUP_NAMES = ("freiburg_4m", "freiburg_16m")
 @dataclass(frozen=True)
 class BearingErrors:
     """One calibrated camera's errors in one setup: RMS over both axes of the sagittas
-    and of the absolute bearings (urad), their counts, each error (n, 2) urad and the
-    source ranges (m)."""
+    and of the absolute bearings (urad), their counts, each error (n, 2) urad, the
+    source ranges (m), and per station (sources at one range, 2 or more) the RMS of its
+    absolute errors about the station's mean."""
 
     sagitta_rms_urad: float
     absolute_rms_urad: float
@@ -45,6 +52,7 @@ class BearingErrors:
     sagitta_errors_urad: list
     absolute_errors_urad: list
     ranges_m: list
+    station_rms_urad: list = field(default_factory=list)  # [[range m, rms urad], ...]
 
     def to_json(self) -> dict:
         return asdict(self)
@@ -80,6 +88,26 @@ class AccuracyTest:
                    {m: PredictedErrors(**v) for m, v in d["predicted"].items()})
 
 
+@dataclass(frozen=True)
+class FreiburgErrors:
+    """Freiburg's own errors (`core.error_model`'s freiburg_* terms): each source's
+    position against its mechanical reference (mm per axis), the in-situ measurement of
+    the camera's three balls (mm per ball and axis), the images averaged per spot, and
+    whether the spots have noise at all (False: noise-free light centroids)."""
+
+    source_sigma_mm: float = 0.0
+    mount_sigma_mm: float = 0.0
+    images_averaged: int = 1
+    noisy: bool = True
+
+    @classmethod
+    def from_model(cls, model) -> "FreiburgErrors":
+        return cls(model.size("freiburg_sources", "sigma_mm"),
+                   model.size("freiburg_mount", "sigma_mm"),
+                   int(model.sizes["freiburg_spot_noise"]["images_averaged"]),
+                   model.is_on("freiburg_spot_noise"))
+
+
 def freiburg_setups() -> dict:
     """{name: list of (near (3,), far (3,)) source pairs, mount mm relative to the pivot}."""
     pairs4 = []
@@ -92,101 +120,13 @@ def freiburg_setups() -> dict:
     for k in range(4):
         off = np.array([8 * np.cos(np.pi * k / 2), 8 * np.sin(np.pi * k / 2)])
         far = np.array([*(0.5 * off + [2.0, 1.0]), 16340.0])
-        for z in (4150.0, 6550.0):
+        for z in (4150.0, 6550.0, 12190.0):
             pairs16.append((np.array([*off, z]), far))
     return {"freiburg_4m": pairs4, "freiburg_16m": pairs16}
 
 
-def observe(renderer: BenchRenderer, pairs, *, pivot_mount_mm, spp: int, seed: int,
-            noisy: bool, light_offset_mm=(0.0, 0.0)) -> dict:
-    """Render each distinct source of pairs with spp rays per pixel of its spot (as the
-    calibration's images are, so that their measured spot noise applies); {"points":
-    (n, 3) mount mm of the true light centroids, "spots": (n, 2) um, "pairs": (m, 2)
-    indices}. noisy: the field's analysis of the exposed image; otherwise the noise-free
-    fast centroid."""
-    pts, index = [], {}
-    pair_idx = []
-    for near, far in pairs:
-        row = []
-        for p in (near, far):
-            key = tuple(np.round(p, 6))
-            if key not in index:
-                index[key] = len(pts)
-                pts.append(np.asarray(p, float))
-            row.append(index[key])
-        pair_idx.append(row)
-    spots = np.zeros((len(pts), 2))
-    R_mount_block = np.diag([1.0, 1.0, -1.0])  # face towards the camera, block x, y = mount's
-    for i, p in enumerate(pts):
-        hole_mount = np.asarray(pivot_mount_mm) + p
-        hole = Hole.for_source(renderer.optics, hole_mount, R_mount_block,
-                               renderer.hole_radius_mm)
-        sp = renderer.spot_of_hole(hole, n_rays=renderer.rays_for_hole(hole, spp), seed=seed + i,
-                                   pixels=noisy)
-        if noisy:
-            full, bounds = renderer.full_frame([sp])
-            counts, _ = renderer.expose(full, rng=np.random.default_rng([seed, i, 2]))
-            a = find_spots(Image(counts, pitch_um=renderer.optics.sensor.pitch_um,
-                                 bounds=bounds), THRESHOLD)
-            spots[i] = [a.spots[0].x_um, a.spots[0].y_um]
-        else:
-            spots[i] = sp.centroid_um
-    light = np.array([*light_offset_mm, 0.0])
-    return {"points": np.asarray(pivot_mount_mm) + np.array(pts) + light, "spots": spots,
-            "pairs": np.array(pair_idx)}
-
-
-def _angles(camera: Camera, spots_um: np.ndarray) -> np.ndarray:
-    """Bearing directions as (n, 2) angles (rad): x/z and y/z of the unit direction."""
-    _, d = camera.bearing(spots_um)
-    return d[:, :2] / d[:, 2:3]
-
-
-def evaluate(camera: Camera, obs: dict, truth_pivot_mm) -> BearingErrors:
-    """Sagitta and absolute bearing errors (urad) of camera against the truth."""
-    meas = _angles(camera, obs["spots"])
-    v = obs["points"] - np.asarray(truth_pivot_mm)
-    true = v[:, :2] / v[:, 2:3]
-    i, j = obs["pairs"][:, 0], obs["pairs"][:, 1]
-    sag_err = (meas[i] - meas[j]) - (true[i] - true[j])  # (m, 2) rad
-    abs_err = meas - true
-    return BearingErrors(float(np.sqrt(np.mean(sag_err ** 2)) * 1e6),
-                         float(np.sqrt(np.mean(abs_err ** 2)) * 1e6), int(len(i)),
-                         int(len(meas)), (sag_err * 1e6).tolist(), (abs_err * 1e6).tolist(),
-                         (v[:, 2] / 1000).tolist())
-
-
-def predicted(camera: Camera, covariance, obs: dict, *, spot_sigma_um: float
-              ) -> PredictedErrors:
-    """RMS sagitta and absolute errors (urad) that the constants' covariance (9, 9) and
-    a spot noise of spot_sigma_um per axis predict (first order)."""
-    v0 = camera.constants()
-    steps = np.array([1e-3, 1e-3, 1e-2, 1e-2, 1e-2, 1e-3, 1e-2, 1e-5, 1e-5])
-    base = _angles(camera, obs["spots"])
-    i, j = obs["pairs"][:, 0], obs["pairs"][:, 1]
-    J = []
-    for k in range(9):
-        v = v0.copy()
-        v[k] += steps[k]
-        moved = Camera.from_constants(v, sensor_code=camera.sensor_code, id=camera.id)
-        J.append((_angles(moved, obs["spots"]) - base) / steps[k])
-    J = np.stack(J, axis=-1)  # (n, 2, 9)
-    C = np.asarray(covariance, float)
-    js = J[i] - J[j]
-    var_abs = np.einsum("nak,kl,nal->na", J, C, J)
-    var_sag = np.einsum("nak,kl,nal->na", js, C, js)
-    spot = (spot_sigma_um * 1e-3 / camera.ccd_to_pivot_mm) ** 2  # rad^2 per axis
-    return PredictedErrors(float(np.sqrt(np.mean(var_sag) + 2 * spot) * 1e6),
-                           float(np.sqrt(np.mean(var_abs) + spot) * 1e6))
-
-
-def bearing_uncertainty(camera: Camera, covariance, setup: str = "freiburg_4m"
-                        ) -> PredictedErrors:
-    """What a camera's constants' covariance (9, 9) predicts for an accuracy test's sources
-    (freiburg_setups, placed from the camera's own pivot), without spot noise and without
-    rendering: the calibration's own share of the bearing errors, comparable between
-    methods and for a real camera."""
-    pairs = freiburg_setups()[setup]
+def _distinct(pairs) -> tuple[list, np.ndarray]:
+    """The distinct source points of pairs (n, 3) and each pair's indices (m, 2)."""
     pts, index, rows = [], {}, []
     for near, far in pairs:
         row = []
@@ -197,6 +137,159 @@ def bearing_uncertainty(camera: Camera, covariance, setup: str = "freiburg_4m"
                 pts.append(np.asarray(p, float))
             row.append(index[key])
         rows.append(row)
+    return pts, np.array(rows)
+
+
+def observe(renderer: BenchRenderer, pairs, *, pivot_mount_mm, spp: int, seed: int,
+            noisy: bool, images: int = 1, light_offset_mm=(0.0, 0.0)) -> dict:
+    """Render each distinct source of pairs with spp rays per pixel of its spot (as the
+    calibration's images are, so that their measured spot noise applies); {"points":
+    (n, 3) mount mm of the true light centroids, "spots": (n, 2) um, "pairs": (m, 2)
+    indices}. noisy: the mean of the field's analysis of `images` exposures of the
+    render (the sensor's noise drawn for each); otherwise the noise-free fast centroid."""
+    pts, pair_idx = _distinct(pairs)
+    spots = np.zeros((len(pts), 2))
+    R_mount_block = np.diag([1.0, 1.0, -1.0])  # face towards the camera, block x, y = mount's
+    for i, p in enumerate(pts):
+        hole_mount = np.asarray(pivot_mount_mm) + p
+        hole = Hole.for_source(renderer.optics, hole_mount, R_mount_block,
+                               renderer.hole_radius_mm)
+        sp = renderer.spot_of_hole(hole, n_rays=renderer.rays_for_hole(hole, spp), seed=seed + i,
+                                   pixels=noisy)
+        if noisy:
+            full, bounds = renderer.full_frame([sp])
+            found = []
+            for k in range(images):
+                rng = np.random.default_rng([seed, i, 2] + ([k] if k else []))
+                counts, _ = renderer.expose(full, rng=rng)
+                a = find_spots(Image(counts, pitch_um=renderer.optics.sensor.pitch_um,
+                                     bounds=bounds), THRESHOLD, num_spots=1)
+                found.append([a.spots[0].x_um, a.spots[0].y_um])
+            spots[i] = np.mean(found, axis=0)
+        else:
+            spots[i] = sp.centroid_um
+    light = np.array([*light_offset_mm, 0.0])
+    return {"points": np.asarray(pivot_mount_mm) + np.array(pts) + light, "spots": spots,
+            "pairs": pair_idx}
+
+
+def mechanical(obs: dict, balls_mount: np.ndarray, errors: FreiburgErrors,
+               rng: np.random.Generator) -> dict:
+    """obs with "mechanical": the sources (n, 3) as Freiburg's metrology had them in the
+    camera's mount frame (`mechanical_moved`), with errors drawn from rng, always (zeros
+    when off)."""
+    pts = np.asarray(obs["points"], float)
+    d_src = rng.normal(0.0, 1.0, pts.shape) * errors.source_sigma_mm
+    d_balls = rng.normal(0.0, 1.0, (3, 3)) * errors.mount_sigma_mm
+    return mechanical_moved(obs, balls_mount, d_src, d_balls)
+
+
+def mechanical_moved(obs: dict, balls_mount: np.ndarray, d_src: np.ndarray,
+                     d_balls: np.ndarray) -> dict:
+    """obs with "mechanical": each source moved by d_src (n, 3) mm, its error against its
+    mechanical reference, all seen through the mount frame of the camera's balls
+    (balls_mount (3, 3): cone, slot, flat in the true mount frame) as measured in situ,
+    off by d_balls (3, 3) mm."""
+    balls_mount = np.asarray(balls_mount, float)
+    T_true = mount_frame(*balls_mount)
+    T_meas = mount_frame(*(balls_mount + d_balls))
+    src = np.asarray(obs["points"], float) + d_src
+    return {**obs, "mechanical": T_meas.inverse().apply(T_true.apply(src))}
+
+
+def _angles(camera: Camera, spots_um: np.ndarray) -> np.ndarray:
+    """Bearing directions as (n, 2) angles (rad): x/z and y/z of the unit direction."""
+    _, d = camera.bearing(spots_um)
+    return d[:, :2] / d[:, 2:3]
+
+
+def _errors(camera: Camera, obs: dict) -> np.ndarray:
+    """(n, 2) rad: each source's optical bearing minus its mechanical one (from the
+    camera's calibrated pivot to the source as the metrology has it)."""
+    v = obs.get("mechanical", obs["points"]) - camera.pivot_mm
+    return _angles(camera, obs["spots"]) - v[:, :2] / v[:, 2:3]
+
+
+def _stations(ranges_m: np.ndarray) -> dict:
+    """{range m (rounded to 10 cm): indices} of the sources at each station."""
+    out: dict = {}
+    for i, r in enumerate(np.round(ranges_m, 1)):
+        out.setdefault(float(r), []).append(i)
+    return out
+
+
+def evaluate(camera: Camera, obs: dict) -> BearingErrors:
+    """Sagitta and absolute bearing errors (urad) of camera against the mechanical
+    bearings (obs["mechanical"] from `mechanical`, else the true light centroids)."""
+    err = _errors(camera, obs)  # (n, 2) rad
+    i, j = obs["pairs"][:, 0], obs["pairs"][:, 1]
+    sag_err = err[i] - err[j]
+    ranges = (obs["points"][:, 2] - camera.pivot_mm[2]) / 1000
+    stations = [[r, float(np.sqrt(np.mean((err[k] - err[k].mean(axis=0)) ** 2)) * 1e6)]
+                for r, k in sorted(_stations(ranges).items()) if len(k) >= 2]
+    return BearingErrors(float(np.sqrt(np.mean(sag_err ** 2)) * 1e6),
+                         float(np.sqrt(np.mean(err ** 2)) * 1e6), int(len(i)),
+                         int(len(err)), (sag_err * 1e6).tolist(), (err * 1e6).tolist(),
+                         ranges.tolist(), stations)
+
+
+def _mount_jacobian(camera: Camera, obs: dict, balls_mount: np.ndarray) -> np.ndarray:
+    """(n, 2, 9) rad per mm: the mechanical bearings against the 9 ball coordinates."""
+    base = _errors(camera, {**obs, "mechanical": obs["points"]})
+    out = np.empty((*base.shape, 9))
+    T_true = mount_frame(*balls_mount)
+    for k in range(9):
+        b = np.array(balls_mount, float).reshape(9)
+        b[k] += 1e-4
+        T = mount_frame(*b.reshape(3, 3))
+        moved = T.inverse().apply(T_true.apply(obs["points"]))
+        out[..., k] = (_errors(camera, {**obs, "mechanical": moved}) - base) / 1e-4
+    return out
+
+
+def predicted(camera: Camera, covariance, obs: dict, *, spot_sigma_um: float,
+              errors: FreiburgErrors = FreiburgErrors(), balls_mount=None) -> PredictedErrors:
+    """RMS sagitta and absolute errors (urad) that the constants' covariance (9, 9), a
+    spot noise of spot_sigma_um per axis per image (averaged over errors.images_averaged)
+    and Freiburg's own errors (the mount's measurement needs balls_mount) predict, to
+    first order."""
+    v0 = camera.constants()
+    steps = np.array([1e-3, 1e-3, 1e-2, 1e-2, 1e-2, 1e-3, 1e-2, 1e-5, 1e-5])
+    plain = {k: obs[k] for k in ("points", "spots", "pairs")}
+    base = _errors(camera, plain)
+    i, j = obs["pairs"][:, 0], obs["pairs"][:, 1]
+    J = []
+    for k in range(9):
+        v = v0.copy()
+        v[k] += steps[k]
+        moved = Camera.from_constants(v, sensor_code=camera.sensor_code, id=camera.id)
+        J.append((_errors(moved, plain) - base) / steps[k])
+    J = np.stack(J, axis=-1)  # (n, 2, 9)
+    C = np.asarray(covariance, float)
+    js = J[i] - J[j]
+    var_abs = np.einsum("nak,kl,nal->na", J, C, J)
+    var_sag = np.einsum("nak,kl,nal->na", js, C, js)
+    R = obs["points"][:, 2] - camera.pivot_mm[2]  # (n,) mm
+    src = (errors.source_sigma_mm / R) ** 2  # rad^2 per axis
+    var_abs += src[:, None]
+    var_sag += (src[i] + src[j])[:, None]
+    if errors.mount_sigma_mm and balls_mount is not None:
+        Jm = _mount_jacobian(camera, plain, np.asarray(balls_mount, float))
+        var_abs += np.sum(Jm ** 2, axis=-1) * errors.mount_sigma_mm ** 2
+        var_sag += np.sum((Jm[i] - Jm[j]) ** 2, axis=-1) * errors.mount_sigma_mm ** 2
+    n_img = max(int(errors.images_averaged), 1)
+    spot = (spot_sigma_um * 1e-3 / camera.ccd_to_pivot_mm) ** 2 / n_img  # rad^2 per axis
+    return PredictedErrors(float(np.sqrt(np.mean(var_sag) + 2 * spot) * 1e6),
+                           float(np.sqrt(np.mean(var_abs) + spot) * 1e6))
+
+
+def bearing_uncertainty(camera: Camera, covariance, setup: str = "freiburg_4m"
+                        ) -> PredictedErrors:
+    """What a camera's constants' covariance (9, 9) predicts for an accuracy test's sources
+    (freiburg_setups, placed from the camera's own pivot), without spot noise and without
+    rendering: the calibration's own share of the bearing errors, comparable between
+    methods and for a real camera."""
+    pts, rows = _distinct(freiburg_setups()[setup])
     points = camera.pivot_mm + np.array(pts)
-    obs = {"spots": camera.image_of(points), "pairs": np.array(rows), "points": points}
+    obs = {"spots": camera.image_of(points), "pairs": rows, "points": points}
     return predicted(camera, covariance, obs, spot_sigma_um=0.0)

@@ -1,28 +1,33 @@
 """One virtual calibration of the bench's camera, as the note calibrated real ones, with
 its truth.
 
-Order of calls: `run_calibration(bench, out_dir=..., seed=..., errors=ErrorSources())`:
-1. the truth: where the camera sits in each mount (the roll cage's balls, moved by the
-   camera's seating error), the light centroids of the sources, the entrance pupil, the
-   camera's true nine constants by the two routes of `scenes.truth` and its model error;
-2. the procedure with the simulated camera (`lab.procedure`): acquisition, spots, the
-   block calibration (the stage's scale error included), the rotation bias, every
-   solver, with the measured apparatus: the CMM's balls with their errors;
-3. Freiburg's accuracy tests (`lab.accuracy`) of each method's camera, and their
-   prediction.
-Returns a `results.CalibrationRun`, saved in the session (`results.save_run`). Which
-errors the virtual apparatus has is `ErrorSources`; a new error source is a field there.
+Order of calls: `run_calibration(bench, out_dir=..., seed=..., errors=bench.error_model())`:
+1. the set-up (`draw_setup`): the camera's seating, the roll cage's placement per image
+   set, the block's per range (`core.placements`), the CMM's measured balls, the stage's
+   scale error, each at the error model's sizes (`core.error_model`);
+2. the truth: the light centroids of the sources, the entrance pupil, the camera's true
+   nine constants by the two routes of `scenes.truth` and its model error;
+3. the procedure with the simulated camera (`lab.procedure`): acquisition, spots, the
+   block calibration, the rotation bias, every solver, with the measured apparatus; or,
+   as the note's repeat (`repeat_of`), the first calibration's CMM numbers, block
+   positions and rotation bias with a camera, cage and block placed again;
+4. Freiburg's accuracy tests (`lab.accuracy`) of each method's camera with Freiburg's own
+   errors, and their prediction.
+Returns a `results.CalibrationRun`, saved in the session (`results.save_run`). A new
+error source is a term of `core.error_model` and a draw in `core.placements` (or here).
 """
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import numpy as np
 
 from virtual_bench.core.apparatus import Apparatus
-from virtual_bench.core.apparatus_errors import ApparatusSpec, cmm_measured, seated
+from virtual_bench.core.apparatus_errors import ApparatusSpec, cmm_measured
 from virtual_bench.core.bench import Bench
+from virtual_bench.core.error_model import ErrorModel
+from virtual_bench.core.placements import Placements, placement_sigmas
 from virtual_bench.core.sensors import sensor_by_name
 
 from hardware.simulated import SimulatedCamera
@@ -31,55 +36,46 @@ from scenes.render import BenchRenderer
 from scenes.truth import truth_for_sources
 
 from . import stage_scan
-from .accuracy import AccuracyTest, evaluate, freiburg_setups, observe, predicted
+from .accuracy import (AccuracyTest, FreiburgErrors, evaluate, freiburg_setups, mechanical,
+                       observe, predicted)
 from .procedure import calibrate_with_camera
 from .results import Calibration, CalibrationRun, save_run
 from .session import Session
 
-#: The errors the virtual apparatus really has: drawn at the stated specs (the note's CMM
-#: read as 3-D RMS, a kinematic mount repeating to ~0.1 um, the stage good to 0.02 %).
-SPEC = ApparatusSpec()
+def apparatus_spec(model: ErrorModel) -> ApparatusSpec:
+    """The stated specs of the apparatus's error terms that are on (the others perfect):
+    the CMM (its 3-D RMS figures per coordinate), the block calibration (1 um per source,
+    the stage's scale). The camera's seating is a placement (`core.placements`), not a
+    spec of the mount frames here."""
+    return ApparatusSpec(
+        cmm_accuracy_mm=model.size("cmm", "accuracy_mm") / np.sqrt(3),
+        cmm_repeatability_mm=model.size("cmm", "repeatability_mm") / np.sqrt(3),
+        seating_mm=0.0, seating_mrad=0.0,
+        block_position_mm=1e-3 if model.is_on("block_calibration") else 0.0,
+        block_scale=model.size("block_calibration", "stage_scale"))
 
 
 @dataclass(frozen=True)
-class ErrorSources:
-    """Which errors a virtual calibration has (all on: the note's situation)."""
+class Setup:
+    """The truth of one calibration's set-up: the bench's apparatus (balls where they
+    are), the placements of every image set, the CMM's measured balls, the stage's scale
+    error."""
 
-    spot_noise: bool = True         # sensor noise and the field's analysis; off: true centroids
-    cmm: bool = True                # the CMM's ball measurements
-    block_calibration: bool = True  # the stage's scale and the measured block positions
-    placement: bool = True          # the camera's seating on the balls of each mount
-    mirror_figure: bool = True      # the bench's mirror sags; off: flat mirrors
-
-    @classmethod
-    def only(cls, name: str | None) -> "ErrorSources":
-        """All off but `name` (None: all off)."""
-        names = [f for f in cls.__dataclass_fields__]
-        if name is not None and name not in names:
-            raise ValueError(f"error source {name!r}: expected one of {', '.join(names)}")
-        return cls(**{f: f == name for f in names})
+    apparatus: Apparatus
+    placements: Placements
+    cmm_balls: np.ndarray
+    stage_scale_error: float
 
 
-def true_apparatus(bench: Bench, rng, errors: ErrorSources) -> tuple[Apparatus, Apparatus]:
-    """(the frames the camera truly has, as an Apparatus; the CMM's measured balls)."""
+def draw_setup(bench: Bench, model: ErrorModel, seed: int) -> Setup:
+    """The set-up of a calibration with seed: every draw is made whatever is on (a term
+    that is off draws zeros), so switching one term leaves the others' values."""
+    rng = np.random.default_rng([seed, 2000])
     app = bench.apparatus()
-    balls_true = seated(app.balls_global, SPEC, rng) if errors.placement \
-        else app.balls_global.copy()
-    cmm = cmm_measured(app.balls_global, SPEC, rng) if errors.cmm else app.balls_global.copy()
-    kw = dict(ranges_z_mm=app.ranges_z_mm, sources_xy_mm=app.sources_xy_mm,
-              source_rotation_mrad=app.source_rotation_mrad, source_ids=app.source_ids)
-    return Apparatus(balls_global=balls_true, **kw), Apparatus(balls_global=cmm, **kw)
-
-
-def _spec_for(errors: ErrorSources) -> ApparatusSpec:
-    """The stated specs of the error sources that are on (the others are perfect)."""
-    return ApparatusSpec(
-        cmm_accuracy_mm=SPEC.cmm_accuracy_mm * errors.cmm,
-        cmm_repeatability_mm=SPEC.cmm_repeatability_mm * errors.cmm,
-        seating_mm=SPEC.seating_mm * errors.placement,
-        seating_mrad=SPEC.seating_mrad * errors.placement,
-        block_position_mm=SPEC.block_position_mm * errors.block_calibration,
-        block_scale=SPEC.block_scale * errors.block_calibration)
+    placements = Placements.draw(model, rng)
+    cmm = cmm_measured(app.balls_global, apparatus_spec(model), rng)
+    eps = float(rng.normal(0.0, 1.0) * model.size("block_calibration", "stage_scale"))
+    return Setup(app, placements, cmm, eps)
 
 
 def camera_truth_json(renderer: BenchRenderer) -> dict:
@@ -98,33 +94,42 @@ def camera_truth_json(renderer: BenchRenderer) -> dict:
     return out
 
 
-def _truth(bench: Bench, renderer: BenchRenderer, eps: float) -> dict:
+def _truth(bench: Bench, renderer: BenchRenderer, setup: Setup) -> dict:
     """The truth of a simulated calibration: the camera's constants (scenes.truth), the
-    entrance pupil (scenes.pupil), the light's centroids, the apparatus's errors."""
+    entrance pupil (scenes.pupil), the light's centroids, the set-up's errors."""
     light = radiance_centroid_mm(renderer.radiance, renderer.hole_radius_mm)
-    true_xy = renderer.p_sources_global[0, :, :2] + light  # the light's centroids, global
+    true_xy = renderer.p_sources_global[0, :, :2] + light  # the light's centroids, near
     truth = {"entrance_pupil_mount_mm": entrance_pupil_mount(renderer.optics).tolist(),
-             "stage_scale_error": float(eps), "light_centroid_offset_mm": light.tolist(),
+             "stage_scale_error": setup.stage_scale_error,
+             "light_centroid_offset_mm": light.tolist(),
              "sources_xy_true_mm": true_xy.tolist(),
-             "block_rotation_mrad": bench["source_block"]["rotation_mrad"]}
+             "block_rotation_mrad": bench["source_block"]["rotation_mrad"],
+             "placements": setup.placements.to_json(),
+             "cmm_ball_errors_mm": (setup.cmm_balls - setup.apparatus.balls_global).tolist()}
     truth.update(camera_truth_json(renderer))
     return truth
 
 
 def _freiburg(renderer: BenchRenderer, cal: Calibration, truth: dict, *, seed: int,
-              spp: int, noisy: bool) -> dict[str, AccuracyTest]:
-    """Both Freiburg setups for every method, and each method's prediction."""
+              spp: int, errors: FreiburgErrors) -> dict[str, AccuracyTest]:
+    """Both Freiburg setups for every method, with Freiburg's own errors, and each
+    method's prediction."""
     pupil = np.array(truth["entrance_pupil_mount_mm"])
     # the far range's spot noise, measured on the calibration's images, per axis
-    sigma = float(np.sqrt(np.mean(cal.spot_noise.sigma_um[1] ** 2))) if noisy else 0.0
+    sigma = float(np.sqrt(np.mean(cal.spot_noise.sigma_um[1] ** 2))) if errors.noisy else 0.0
+    T0 = renderer.apparatus.T_global_mount(0)
+    balls_mount = T0.inverse().apply(renderer.apparatus.balls_global[0])  # (3, 3)
+    rng = np.random.default_rng([seed, 5000])
     out = {}
     for name, pairs in freiburg_setups().items():
         obs = observe(renderer, pairs, pivot_mount_mm=pupil, spp=spp, seed=seed,
-                      noisy=noisy, light_offset_mm=truth["light_centroid_offset_mm"])
+                      noisy=errors.noisy, images=errors.images_averaged,
+                      light_offset_mm=truth["light_centroid_offset_mm"])
+        obs = mechanical(obs, balls_mount, errors, rng)
         out[name] = AccuracyTest(
-            name, {m: evaluate(f.camera, obs, pupil) for m, f in cal.fits.items()},
-            {m: predicted(f.camera, f.covariance, obs, spot_sigma_um=sigma)
-             for m, f in cal.fits.items()})
+            name, {m: evaluate(f.camera, obs) for m, f in cal.fits.items()},
+            {m: predicted(f.camera, f.covariance, obs, spot_sigma_um=sigma, errors=errors,
+                          balls_mount=balls_mount) for m, f in cal.fits.items()})
     return out
 
 
@@ -140,49 +145,64 @@ def _check_code(sensor_name: str, sensor_code: int | None) -> int:
     return int(sensor_code)
 
 
-def run_calibration(bench: Bench, *, out_dir: str, seed: int, errors: ErrorSources =
-                    ErrorSources(), spp: int = 16, resume: bool = False, freiburg: bool = True,
-                    rotation_bias_mrad: float | None = None,
-                    rotation_bias_sigma_mrad: float = 0.0, tracer: str = "mitsuba",
+def run_calibration(bench: Bench, *, out_dir: str, seed: int, errors: ErrorModel | None = None,
+                    spp: int = 16, resume: bool = False, freiburg: bool = True,
+                    repeat_of: Calibration | None = None, tracer: str = "mitsuba",
                     source: str = "model", progress=None, sensor_code: int | None = None,
                     stage_centres_mm: dict | None = None, device_id: str | None = None
                     ) -> CalibrationRun:
-    """The whole virtual calibration (module docstring), saved in out_dir. tracer, source:
-    as for scenes.render.BenchRenderer (reference + uniform runs without Mitsuba).
-    sensor_code: of the fits (default: the bench's sensor, front-facing; a different
-    sensor is an error); stage_centres_mm: the stage scan's (default: `lab.stage_scan`
-    from the bench's nominal geometry); device_id: default the bench camera's id."""
+    """The whole virtual calibration (module docstring), saved in out_dir. errors: the
+    error model (default: the bench's). repeat_of: the note's repeat of that calibration
+    (its CMM numbers, block positions and rotation bias kept; no stage scan, block images
+    or granite bar taken). tracer, source: as for scenes.render.BenchRenderer (reference +
+    uniform runs without Mitsuba). sensor_code: of the fits (default: the bench's
+    sensor, front-facing; a different sensor is an error); stage_centres_mm: the stage
+    scan's (default: `lab.stage_scan` from the bench's nominal geometry); device_id:
+    default the bench camera's id."""
+    model = bench.error_model() if errors is None else errors
     timings = {}
     t0 = time.perf_counter()
-    rng = np.random.default_rng([seed, 2000])
-    bench = bench if errors.mirror_figure else bench.with_flat_mirrors()
-    app_true, app_cmm = true_apparatus(bench, rng, errors)
-    eps = rng.normal(0, SPEC.block_scale) if errors.block_calibration else 0.0
-    camera = SimulatedCamera(bench, seed=seed, spp=spp, apparatus=app_true,
-                             stage_scale=1 + eps, tracer=tracer, source=source)
-    truth = _truth(bench, camera.renderer, eps)
+    bench = bench if model.is_on("mirror_figure") else bench.with_flat_mirrors()
+    setup = draw_setup(bench, model, seed)
+    camera = SimulatedCamera(bench, seed=seed, spp=spp, apparatus=setup.apparatus,
+                             placements=setup.placements,
+                             stage_scale=1 + setup.stage_scale_error, tracer=tracer,
+                             source=source)
+    truth = _truth(bench, camera.renderer, setup)
     timings["setup_s"] = time.perf_counter() - t0
     header = {"bench": bench.to_dict(), "seed": seed, "camera_kind": "simulated",
-              "errors": asdict(errors), "spp": spp, "tracer": tracer, "source": source}
+              "errors": model.to_json(), "spp": spp, "tracer": tracer, "source": source,
+              "repeat_of": None if repeat_of is None else "the first calibration"}
     session = Session.open(out_dir, header, resume=resume)
     if stage_centres_mm is None:
         stage_centres_mm = stage_scan.stage_centres_mm(bench)
+    app_cmm = Apparatus(balls_global=setup.cmm_balls, ranges_z_mm=setup.apparatus.ranges_z_mm,
+                        sources_xy_mm=setup.apparatus.sources_xy_mm,
+                        source_rotation_mrad=setup.apparatus.source_rotation_mrad,
+                        source_ids=setup.apparatus.source_ids)
+    kept = {}
+    if repeat_of is not None:
+        app_cmm = repeat_of.apparatus
+        kept = {"block_xy_mm": repeat_of.block_xy_mm,
+                "rotation_bias_mrad": repeat_of.rotation_bias_mrad,
+                "rotation_bias_sigma_mrad": repeat_of.rotation_bias_sigma_mrad}
+    elif not model.is_on("block_calibration"):
+        kept = {"block_xy_mm": truth["sources_xy_true_mm"]}
     cal = calibrate_with_camera(
         camera, session, app_cmm, nominal_xy_mm=bench["source_block"]["sources_xy_global_mm"],
-        spec=_spec_for(errors), seed=seed,
-        true_xy_mm=None if errors.block_calibration else truth["sources_xy_true_mm"],
-        spot_source="field" if errors.spot_noise else "render",
-        rotation_bias_mrad=rotation_bias_mrad, rotation_bias_sigma_mrad=rotation_bias_sigma_mrad,
-        progress=progress, timings=timings,
-        stage_centres_mm=stage_centres_mm,
-        sensor_code_of=lambda name: _check_code(name, sensor_code))
+        spec=apparatus_spec(model), placement_sigmas=placement_sigmas(model), seed=seed,
+        spot_source="field" if model.is_on("spot_noise") else "render",
+        method_options={"analytic": {"d_method": "successive"}}
+        if model.is_on("analytic_d_grid") else None,
+        progress=progress, timings=timings, stage_centres_mm=stage_centres_mm,
+        sensor_code_of=lambda name: _check_code(name, sensor_code), **kept)
     run = CalibrationRun(seed=seed, device_id=device_id or bench["camera"]["id"],
-                         calibration=cal,
-                         truth=truth, errors=asdict(errors), spp=spp, timings_s=timings)
+                         calibration=cal, truth=truth, errors=model.to_json(), spp=spp,
+                         timings_s=timings)
     if freiburg:
         t0 = time.perf_counter()
         run.freiburg = _freiburg(camera.renderer, cal, truth, seed=seed, spp=spp,
-                                 noisy=errors.spot_noise)
+                                 errors=FreiburgErrors.from_model(model))
         timings["freiburg_s"] = time.perf_counter() - t0
     save_run(out_dir, run)
     return run

@@ -154,6 +154,18 @@ def _record(a):
         raise UsageError(str(e)) from None
 
 
+def _errors(a, bench):
+    """The bench's error model with --errors applied (UsageError naming the term)."""
+    from virtual_bench.core.error_model import ErrorModelError
+    model = bench.error_model()
+    if not a.errors:
+        return model
+    try:
+        return model.with_switches(a.errors)
+    except ErrorModelError as e:
+        raise UsageError(f"--errors {a.errors}: {e}") from None
+
+
 def cmd_calibrate(a) -> int:
     from scenes.render_backend import RenderBackendError
 
@@ -167,12 +179,18 @@ def cmd_calibrate(a) -> int:
         record.type_and_code(bench["camera"]["sensor"])
     except ValueError as e:
         raise UsageError(str(e)) from None
+    errors = _errors(a, bench)
+    if a.jobs is not None and a.jobs < 1:
+        raise UsageError(f"--jobs {a.jobs}: expected a number of workers >= 1")
+    if a.budget_draws < 2:
+        raise UsageError(f"--budget-draws {a.budget_draws}: expected at least 2 draws")
     from tqdm import tqdm
     bar = tqdm(desc="images", unit="img", disable=a.json or not sys.stderr.isatty())
     try:
         job = run_job(bench, out_dir=a.out, seed=a.seed, resume=a.resume, budget=not a.quick,
                       repeat=not a.quick, spp=a.spp, progress=lambda shot: bar.update(1),
-                      tracer=a.tracer, source=a.source, record=record)
+                      tracer=a.tracer, source=a.source, record=record, errors=errors,
+                      budget_draws=a.budget_draws, workers=a.jobs)
     except SessionError as e:
         raise UsageError(str(e)) from None
     except RenderBackendError as e:
@@ -459,6 +477,12 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--spp", type=int, default=16, help="rays per pixel of each spot region")
     v.add_argument("--quick", action="store_true",
                    help="the calibration and its Freiburg tests only (no repeat, no budget)")
+    v.add_argument("--errors", help="switch the bench's error terms: a comma list of all, "
+                   "none, NAME (on) and -NAME (off), left to right, e.g. all,-cmm or "
+                   "none,spot_noise (the names: README, Error model)")
+    v.add_argument("--budget-draws", type=int, default=16,
+                   help="draws per error term of the budget (default 16)")
+    v.add_argument("--jobs", type=int, help="the budget's Dask workers (default: the cores)")
     v.add_argument("--camera", default="simulated",
                    help="simulated (default), lwdaq://HOST:PORT?driver=IP&... or replay:DIR")
     v.add_argument("--positioner", choices=("manual", "none", "standin"),

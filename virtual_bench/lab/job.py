@@ -1,22 +1,28 @@
 """The lab's main job, `bcam-lab calibrate`: a calibration with everything around it.
 
 Order of calls: `run_job(bench, out_dir=..., seed=..., record=DeviceRecord(...))`:
-1. the calibration itself (`lab.calibration.run_calibration`) in out_dir, resumable;
-2. its files: bench.json, calibration.txt (apparatus and the 64 numbers in the field's
-   format, with the record's device id, type and operator, which `bcam-lab fit` and the
-   field's software read; also appended to `record.append_to`), cameras.txt (the
-   seven-constant camera string for the field's software, and the nine constants), beside
-   the calibration.json and constants.json of the run (`lab.results`);
-3. repeatability (the note's Table 7): the whole calibration again in out_dir/repeat with
-   a remounted camera, a replaced block (a new offset) and new noise, applying the first
-   calibration's rotation bias as the note did;
-4. the error budget: one calibration per error source with only it on, in out_dir/budget;
-5. job.json, then report.md with its figures, drawn from the folder (`lab.report`).
-`run_camera_job` runs steps 1, 2 and 5 with any camera (no truth, no repeat, no budget).
+1. with the budget on, a Dask cluster (`lab.parallel`) starts computing the budget's clean
+   data (`lab.budget`: noise-free spots of a perfect set-up, with and without the mirror
+   figure) on its workers while
+2. the calibration itself (`lab.calibration.run_calibration`) runs here in out_dir,
+   resumable; its files: bench.json, calibration.txt (apparatus and the 64 numbers in
+   the field's format, with the record's device id, type and operator, which `bcam-lab
+   fit` and the field's software read; also appended to `record.append_to`), cameras.txt
+   (the seven-constant camera string for the field's software, and the nine constants),
+   beside the calibration.json and constants.json of the run (`lab.results`);
+3. the error budget's draws go to the workers (they need the calibration's measured spot
+   noise) while here
+4. repeatability (the note's Table 7), as the note did it: the calibration again in
+   out_dir/repeat with the first one's CMM numbers, block positions and rotation bias,
+   the camera, roll cage and block placed again, new noise;
+5. the budget gathered, then job.json and report.md with its figures, drawn from the
+   folder (`lab.report`).
+`run_camera_job` runs steps 2 and 5 with any camera (no truth, no repeat, no budget).
 Returns the `results.Job`; `job_json(job)` is what `--json` prints.
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import time
@@ -28,7 +34,12 @@ from virtual_bench.core import constants as nine
 from virtual_bench.core.atomic import write_text_atomic
 from virtual_bench.core.bench import Bench
 
-from .calibration import ErrorSources, run_calibration
+from virtual_bench.core.error_model import ErrorModel
+
+from .budget import budget_clean, gather_budget, submit_budget
+from .calibration import apparatus_spec, run_calibration
+from .parallel import dask_client
+from .plan import acquisition_plan
 from .procedure import calibrate_with_camera
 from .records import DeviceRecord, Resolved, database_text, login_name, write_database
 from .report import write_report
@@ -36,7 +47,7 @@ from .stage_scan import stage_centres_mm
 from .results import CalibrationRun, Job, load_job, save_job, save_run
 from .session import Session
 
-BUDGET = ("spot_noise", "cmm", "block_calibration", "placement", "mirror_figure")
+BUDGET_DRAWS = 16  # draws per error term: each row's RMS known to ~18 %
 
 
 def _provenance(kind: str, seed: int, bench: Bench, camera: dict | None = None) -> str:
@@ -83,35 +94,28 @@ def _write_outputs(out_dir: str, bench: Bench, seed: int, run: CalibrationRun,
 
 def _repeat(bench: Bench, main: CalibrationRun, out_dir: str, seed: int, kw: dict,
             resolved: Resolved) -> dict:
-    """The note's Table 7: the calibration again (block moved, camera remounted, new
-    noise, the first rotation bias applied); each method's second minus first (9,)."""
-    rng = np.random.default_rng([seed, 7])
-    moved = bench.with_values(source_block__offset_xy_mm=rng.normal(0, 0.3, 2).tolist())
+    """The note's Table 7: the calibration again with the first's CMM numbers, block
+    positions and rotation bias (camera, cage and block placed again, new noise); each
+    method's second minus first (9,)."""
     folder = os.path.join(out_dir, "repeat")
-    again = run_calibration(moved, out_dir=folder, seed=seed + 1, freiburg=False,
-                            rotation_bias_mrad=main.calibration.rotation_bias_mrad,
-                            rotation_bias_sigma_mrad=main.calibration.rotation_bias_sigma_mrad,
-                            **kw)
-    _write_outputs(folder, moved, seed + 1, again, resolved)
+    again = run_calibration(bench, out_dir=folder, seed=seed + 1, freiburg=False,
+                            repeat_of=main.calibration, **kw)
+    _write_outputs(folder, bench, seed + 1, again, resolved)
     first, second = main.calibration.fits, again.calibration.fits
     return {m: (second[m].constants() - first[m].constants()).tolist()
             for m in first if m in second}
 
 
-def _budget(bench: Bench, out_dir: str, seed: int, kw: dict, resolved: Resolved) -> dict:
-    """One calibration per error source with only it on (and one with none, one with all
-    but the CMM): the joint fit's Freiburg figures of each."""
-    out = {}
-    cases = [(n or "none", ErrorSources.only(n)) for n in (None, *BUDGET)]
-    cases.append(("all but cmm (ideal balls)", ErrorSources(cmm=False)))
-    for label, errs in cases:
-        folder = os.path.join(out_dir, "budget", "ideal_balls" if "(" in label
-                              else label.split(" ")[0])
-        r = run_calibration(bench, out_dir=folder, seed=seed, errors=errs, **kw)
-        _write_outputs(folder, bench, seed, r, resolved)
-        out[label] = {k: {"sagitta_rms_urad": v.methods["joint"].sagitta_rms_urad,
-                          "absolute_rms_urad": v.methods["joint"].absolute_rms_urad}
-                      for k, v in r.freiburg.items()}
+def _start_budget(client, bench: Bench, model: ErrorModel, seed: int, spp: int,
+                  tracer: str, source: str) -> dict:
+    """The budget's clean data, submitted (with flat mirrors too when the figure is on)."""
+    plan = acquisition_plan(bench["source_block"]["source_ids"],
+                            stage_centres_mm=stage_centres_mm(bench))
+    kw = {"seed": seed, "spp": spp, "tracer": tracer, "source": source, "pure": False}
+    out = {"clean": client.submit(budget_clean, bench, model, plan, **kw), "flat": None}
+    if model.is_on("mirror_figure") and not bench.has_flat_mirrors():
+        out["flat"] = client.submit(budget_clean, bench, model.switched(mirror_figure=False),
+                                    plan, **kw)
     return out
 
 
@@ -125,28 +129,41 @@ def _finish(out_dir: str, job: Job) -> Job:
 def run_job(bench: Bench, *, out_dir: str, seed: int, resume: bool = False,
             budget: bool = True, repeat: bool = True, spp: int = 16, progress=None,
             tracer: str = "mitsuba", source: str = "model",
-            record: DeviceRecord = DeviceRecord()) -> Job:
+            record: DeviceRecord = DeviceRecord(), errors: ErrorModel | None = None,
+            budget_draws: int = BUDGET_DRAWS, workers: int | None = None) -> Job:
     """The main job (module docstring). record: the database entries' device id,
-    operator (default "bcam-lab", a virtual one), calibration type and sensor code."""
+    operator (default "bcam-lab", a virtual one), calibration type and sensor code.
+    errors: the error model (default: the bench's). workers: the budget's Dask workers
+    (default: the cores)."""
     t_all = time.perf_counter()
+    model = bench.error_model() if errors is None else errors
     resolved = record.check().resolve(bench["camera"]["sensor"],
                                       default_id=bench["camera"]["id"],
                                       default_operator="bcam-lab")
     kw = {"spp": spp, "progress": progress, "tracer": tracer, "source": source,
-          "resume": resume, "sensor_code": resolved.sensor_code,
+          "resume": resume, "sensor_code": resolved.sensor_code, "errors": model,
           "stage_centres_mm": stage_centres_mm(bench), "device_id": resolved.device_id}
-    main = run_calibration(bench, out_dir=out_dir, seed=seed, **kw)
-    _write_outputs(out_dir, bench, seed, main, resolved, append_to=record.append_to)
-    job = Job(seed, resolved.device_id, bench["name"], "simulated", main,
-              timings_s=dict(main.timings_s))
-    if repeat:
+    with contextlib.ExitStack() as stack:
+        client = stack.enter_context(dask_client(workers=workers)) if budget else None
+        started = _start_budget(client, bench, model, seed, spp, tracer, source) \
+            if budget else None
+        main = run_calibration(bench, out_dir=out_dir, seed=seed, **kw)
+        _write_outputs(out_dir, bench, seed, main, resolved, append_to=record.append_to)
+        job = Job(seed, resolved.device_id, bench["name"], "simulated", main,
+                  timings_s=dict(main.timings_s))
         t0 = time.perf_counter()
-        job.repeatability = _repeat(bench, main, out_dir, seed, kw, resolved)
-        job.timings_s["repeatability_s"] = time.perf_counter() - t0
-    if budget:
-        t0 = time.perf_counter()
-        job.budget = _budget(bench, out_dir, seed, kw, resolved)
-        job.timings_s["error_budget_s"] = time.perf_counter() - t0
+        if budget:
+            cal = main.calibration
+            submitted = submit_budget(client, started["clean"], model, noise=cal.spot_noise,
+                                      spec=apparatus_spec(model), seed=seed,
+                                      draws=budget_draws, parts=2 * (workers or 2))
+        if repeat:
+            t1 = time.perf_counter()
+            job.repeatability = _repeat(bench, main, out_dir, seed, kw, resolved)
+            job.timings_s["repeatability_s"] = time.perf_counter() - t1
+        if budget:
+            job.budget = gather_budget(client, submitted, flat=started["flat"])
+            job.timings_s["error_budget_s"] = time.perf_counter() - t0
     job.timings_s["total_s"] = time.perf_counter() - t_all
     return _finish(out_dir, job)
 

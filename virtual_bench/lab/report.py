@@ -17,12 +17,11 @@ from virtual_bench.core.atomic import write_text_atomic
 from .accuracy import bearing_uncertainty
 from .figures import draw_figures, truth_vector
 from .fit import compare_table, result_table
+from .report_budget import budget_lines, closure_lines
 from .results import PASS, CalibrationRun, Job
 from .session import Session, SessionError
-from .verdict import LIMITS, TABLE6_STD
-
-#: The note's Table 7 standard deviations (repeatability), `core.constants` order.
-TABLE7_STD = np.array([0.007, 0.007, 0.952, 0.006, 0.003, 0.105, 0.137, 0.104e-3, 0.071e-3])
+from .note_figures import TABLE6_STD, TABLE7_STD
+from .verdict import LIMITS
 
 #: The image of the spot figure: the first source of the 0-degree near-range data.
 SPOT_SHOT = "data_near_o000_s"
@@ -148,7 +147,8 @@ def _quality_lines(run: CalibrationRun) -> list:
                 f"(x) {s[0, 1]:.3f} (y) um, far {s[1, 0]:.3f} (x) {s[1, 1]:.3f} (y) um.", ""]
     rows = [[f"{m} ({part})", *[f"{x:.4f}" for x in nine.printed(f.diagnostics[key])]]
             for m, f in run.calibration.fits.items()
-            for part, key in (("spot noise", "sigma_spot_noise"), ("apparatus", "sigma_apparatus"))
+            for part, key in (("spot noise", "sigma_spot_noise"), ("apparatus", "sigma_apparatus"),
+                              ("placements", "sigma_placement"))
             if key in f.diagnostics]
     if rows:
         out += _md_table("Each method's sigma, by source", ["method", *nine.LABELS], rows)
@@ -218,17 +218,6 @@ def _freiburg_lines(run: CalibrationRun) -> list:
                      "note's figures are in the setup column.")
 
 
-def _budget_lines(job: Job) -> list:
-    if not job.budget:
-        return []
-    rows = [[name] + [f"{b[s][k]:.2f}" for s in ("freiburg_4m", "freiburg_16m")
-                      for k in ("sagitta_rms_urad", "absolute_rms_urad")]
-            for name, b in job.budget.items()]
-    return _md_table("Error budget: each error source alone (joint fit), urad",
-                     ["error source", "4 m sagitta", "4 m absolute", "16 m sagitta",
-                      "16 m absolute"], rows)
-
-
 def _repeat_lines(job: Job) -> list:
     if not job.repeatability:
         return []
@@ -276,7 +265,8 @@ def write_report(session_dir: str, job: Job) -> str:
               "distortion).", "",
              constants_table(run), ""]
     lines += _quality_lines(run) + _left_out_lines(run) + _block_lines(run) + _note_tables(run)
-    lines += _freiburg_lines(run) + _budget_lines(job) + _repeat_lines(job)
+    lines += _freiburg_lines(run) + budget_lines(job) + _repeat_lines(job) \
+        + closure_lines(job)
     lines += ["## Time per stage (s)", "", "| stage | s |", "|---|---|"]
     lines += [f"| {k} | {v:.1f} |" for k, v in job.timings_s.items()]
     lines += ["", "## Figures", ""] + [f"![{f}](figures/{f})" for f in figs]

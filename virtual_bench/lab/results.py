@@ -76,6 +76,10 @@ class Verdict:
                 f"{n[FAIL]} fail)")
 
 
+def _json_or_none(x):
+    return None if x is None else x.to_json()
+
+
 class ResultsError(ValueError):
     """A session folder whose result files are missing or malformed; names the file."""
 
@@ -95,7 +99,7 @@ class Calibration:
     plan: list[Shot]
     spots: dict[str, tuple[float, float]]
     taken: int
-    magnifications: Magnifications
+    magnifications: Magnifications | None  # None: the block calibration was given
     block_xy_mm: np.ndarray
     rotation_bias_mrad: float
     rotation_bias_sigma_mrad: float
@@ -109,6 +113,9 @@ class Calibration:
     excluded_spots: dict[str, str] = field(default_factory=dict)
     refused: dict[str, str] = field(default_factory=dict)
     threshold: str = "10 #"
+    #: (64, 64) um^2 the stated apparatus and placement errors as moves of the 64 numbers
+    #: (for the verdict; not saved: it is derived)
+    numbers_covariance: np.ndarray | None = field(default=None, repr=False, compare=False)
 
     def raw_measurements(self) -> Measurements:
         """The 64 numbers as measured, those left out of the fits included (what a
@@ -118,7 +125,7 @@ class Calibration:
     def to_json(self) -> dict:
         return {"plan": [s.to_json() for s in self.plan],
                 "spots": {k: list(v) for k, v in self.spots.items()}, "taken": self.taken,
-                "magnifications": self.magnifications.to_json(),
+                "magnifications": _json_or_none(self.magnifications),
                 "block_xy_mm": np.asarray(self.block_xy_mm).tolist(),
                 "rotation_bias_mrad": self.rotation_bias_mrad,
                 "rotation_bias_sigma_mrad": self.rotation_bias_sigma_mrad,
@@ -145,7 +152,8 @@ class Calibration:
         spots = {k: tuple(np.nan if x is None else float(x) for x in v)
                  for k, v in d["spots"].items()}
         return cls(plan, spots, int(d["taken"]),
-                   Magnifications.from_json(d["magnifications"]),
+                   None if d["magnifications"] is None
+                   else Magnifications.from_json(d["magnifications"]),
                    np.array(d["block_xy_mm"], float), float(d["rotation_bias_mrad"]),
                    float(d["rotation_bias_sigma_mrad"]), d["granite_track_mrad"], app,
                    Measurements.from_numbers(np.array(d["measurements_um"], float)),
@@ -197,7 +205,7 @@ class CalibrationRun:
             out["errors"], out["spp"] = self.errors, self.spp
         if self.camera is not None:
             out["camera"] = self.camera
-        out.update({"truth": self.truth, "magnifications": cal.magnifications.to_json(),
+        out.update({"truth": self.truth, "magnifications": _json_or_none(cal.magnifications),
                     "block_xy_mm": np.asarray(cal.block_xy_mm).tolist(),
                     "rotation_bias_mrad": cal.rotation_bias_mrad,
                     "rotation_bias_sigma_mrad": cal.rotation_bias_sigma_mrad,

@@ -25,6 +25,7 @@ from virtual_bench.core.apparatus import Apparatus, Measurements, RANGE_NAMES
 from virtual_bench.core.apparatus_errors import (N_PARAMETERS, ApparatusSpec, draw_apparatus,
                                                  parameter_sigmas, perturbed)
 from virtual_bench.core.camera import Camera
+from virtual_bench.core.placements import N_VECTOR, source_shift_mount
 
 from solvers import linear
 from solvers.projection import project, to_internal
@@ -115,18 +116,45 @@ def apparatus_covariance(apparatus: Apparatus, camera: Camera, offset_mm, spec: 
     sig = parameter_sigmas(spec)
     if not np.any(sig):
         return np.zeros((64, 64))
-    moved = Apparatus(balls_global=apparatus.balls_global, ranges_z_mm=apparatus.ranges_z_mm,
-                      sources_xy_mm=apparatus.sources_xy_mm + np.asarray(offset_mm, float),
-                      source_rotation_mrad=apparatus.source_rotation_mrad,
-                      source_ids=apparatus.source_ids)
-    s_m = moved.sources_mount().reshape(-1, 3)  # (32, 3)
+    moved = with_offset(apparatus, offset_mm)
+    P = _projection_matrix(camera, moved.sources_mount().reshape(-1, 3))
+    G = P @ mount_source_jacobian(moved) * sig  # (64, N_PARAMETERS) um per sigma
+    return G @ G.T
+
+
+def _projection_matrix(camera: Camera, s_m: np.ndarray) -> np.ndarray:
+    """(64, 96) um per mm: the camera's image of each of the 32 sources (s_m (32, 3) mount
+    mm) against its position, block-diagonal."""
     _, _, J_s = project(to_internal(camera), s_m, front=camera.front_facing,
                         centre_um=camera.sensor.centre_um)  # (32, 2, 3) um per mm
     P = np.zeros((64, 96))
     for i in range(32):
         P[2 * i:2 * i + 2, 3 * i:3 * i + 3] = J_s[i]
-    G = P @ mount_source_jacobian(moved) * sig  # (64, N_PARAMETERS) um per sigma
+    return P
+
+
+def placement_covariance(apparatus: Apparatus, camera: Camera, offset_mm, sigmas
+                         ) -> np.ndarray:
+    """(64, 64) um^2: the set-up's stated placement errors (sigmas (N_VECTOR,), in
+    `core.placements.VECTOR`'s order; None: none) as a covariance of the 64 numbers: the
+    camera's seating, the roll cage per image set and the block per range move the
+    sources in the true mount frames (`core.placements.source_shift_mount`), which the
+    camera projects. First order; the block offset is taken as fitted."""
+    if sigmas is None or not np.any(sigmas):
+        return np.zeros((64, 64))
+    moved = with_offset(apparatus, offset_mm)
+    J = source_shift_mount(moved, moved.sources_global()).reshape(96, N_VECTOR)
+    G = _projection_matrix(camera, moved.sources_mount().reshape(-1, 3)) @ J \
+        * np.asarray(sigmas, float)  # (64, N_VECTOR) um per sigma
     return G @ G.T
+
+
+def with_offset(apparatus: Apparatus, offset_mm) -> Apparatus:
+    """The apparatus with its block moved by the fitted transverse offset (2,) mm."""
+    return Apparatus(balls_global=apparatus.balls_global, ranges_z_mm=apparatus.ranges_z_mm,
+                     sources_xy_mm=apparatus.sources_xy_mm + np.asarray(offset_mm, float),
+                     source_rotation_mrad=apparatus.source_rotation_mrad,
+                     source_ids=apparatus.source_ids)
 
 
 def apparatus_monte_carlo(fit: FitResult, apparatus: Apparatus, measurements: Measurements,
@@ -165,7 +193,7 @@ def spot_covariance(f: FitResult, noise: SpotNoise, rotation: tuple | None) -> n
 def assign(fits: dict[str, FitResult], noise: SpotNoise, cov_app: np.ndarray, *,
            residual_model: np.ndarray, apparatus: Apparatus, measurements: Measurements,
            spec: ApparatusSpec, rng: np.random.Generator, rotation: dict | None = None,
-           draws: int = MC_DRAWS) -> None:
+           draws: int = MC_DRAWS, cov_placement: np.ndarray | None = None) -> None:
     """Give every fit its covariance (in place): the spot noise (`spot_covariance`, with
     the measured rotation's terms rotation[method] when given), plus the apparatus's part:
     for the joint fit with the apparatus as nuisances its own posterior's, for the others
@@ -176,10 +204,11 @@ def assign(fits: dict[str, FitResult], noise: SpotNoise, cov_app: np.ndarray, *,
     fit's, the least-squares residual of the nine-constant model, for the methods that
     have none of their own), with its ratio to the measured one."""
     cov_numbers = linear.diagonal(noise.per_number())
+    C_p = np.zeros((64, 64)) if cov_placement is None else cov_placement
     for m, f in fits.items():
         own = "nuisance" in f.diagnostics
         R = f.residual_jacobian if own else residual_model
-        expected = linear.expected_residual_rms(R, cov_numbers + cov_app, linear.used(f))
+        expected = linear.expected_residual_rms(R, cov_numbers + cov_app + C_p, linear.used(f))
         f.diagnostics["residual_rms_expected_um"] = expected
         f.diagnostics["residual_ratio"] = f.rms_residual_um / expected if expected else None
         f.diagnostics["spot_noise"] = noise.to_json()
@@ -193,7 +222,12 @@ def assign(fits: dict[str, FitResult], noise: SpotNoise, cov_app: np.ndarray, *,
             f.diagnostics["apparatus_bias"] = bias.tolist()
             kind = f"the apparatus's stated errors by {draws} refits with drawn apparatus"
         C_spot = spot_covariance(f, noise, (rotation or {}).get(m))
-        f.covariance = C_spot + C_app
+        # the set-up's placements, through the fit's Jacobian and (when the rotation was
+        # measured) through the rotation, which the data's psi errors move
+        rot = (rotation or {}).get(m)
+        J_p = J if rot is None else J + rot[0]
+        C_place = J_p @ C_p @ J_p.T
+        f.covariance = C_spot + C_app + C_place
         f.sigma = np.sqrt(np.clip(np.diag(f.covariance), 0.0, None))
         f.spot_sigma_um = float(np.sqrt(np.mean(noise.sigma_um ** 2)))  # the noise part only
         f.diagnostics["sigma_kind"] = (
@@ -201,6 +235,7 @@ def assign(fits: dict[str, FitResult], noise: SpotNoise, cov_app: np.ndarray, *,
             f"Jacobian{' and the granite bar' if rotation else ''}; {kind}")
         f.diagnostics["sigma_spot_noise"] = np.sqrt(np.clip(np.diag(C_spot), 0, None)).tolist()
         f.diagnostics["sigma_apparatus"] = np.sqrt(np.clip(np.diag(C_app), 0, None)).tolist()
+        f.diagnostics["sigma_placement"] = np.sqrt(np.clip(np.diag(C_place), 0, None)).tolist()
 
 
 def apparatus_sigma(method: str, apparatus: Apparatus, measurements: Measurements,

@@ -21,6 +21,7 @@ import numpy as np
 
 from virtual_bench.core import constants as nine
 
+from .note_figures import TABLE6_STD
 from .plan import Shot
 from .results import FAIL, PASS, WARN, Calibration, Check, Verdict
 #: (warn above, fail above) of each check, and where it comes from.
@@ -33,9 +34,6 @@ LIMITS = {
                                   "straightedge"),
     "block_rotation_mrad": (10.0, 20.0, "the note measured 3.6 mrad"),
 }
-#: The note's Table 6 standard deviations (analytic - global), `core.constants` order; its
-#: printed 0.000 read as 0.0005 (half the last digit).
-TABLE6_STD = np.array([0.0005, 0.001, 0.067, 0.0005, 0.0005, 0.024, 0.097, 0.42e-3, 0.131e-3])
 #: The nominal range of each constant of a BCAM (the note's Tables 4-5, widened to what a
 #: camera of this design can be): (low, high), `core.constants` order, |D| below NOMINAL_D.
 NOMINAL = np.array([[0.0, 20.0], [10.0, 25.0], [-30.0, 0.0], [-10.0, 10.0], [-10.0, 10.0],

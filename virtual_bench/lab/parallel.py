@@ -1,0 +1,49 @@
+"""The lab's Dask clusters: a local one for `--jobs N`, or a scheduler's address.
+
+Order of calls: `with dask_client(workers=N) as client:` (or `address="tcp://..."`, a
+scheduler whose workers have the lab installed) -> `client.submit(...)`; the results do
+not depend on which worker ran what (every task is seeded by its own arguments). Local
+workers are processes with one thread each, and Dr.Jit's own thread pool set to one
+thread in them, so that N workers use N cores. This module runs no lab code itself.
+"""
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+
+
+def _one_thread() -> None:
+    """In a worker: Dr.Jit's LLVM thread pool to one thread (if Dr.Jit is there)."""
+    try:
+        import drjit as dr
+        dr.set_thread_count(1)
+    except ImportError:  # the numpy tracer needs no Dr.Jit
+        pass
+
+
+def default_workers() -> int:
+    """The cores this process may use."""
+    try:
+        return max(len(os.sched_getaffinity(0)), 1)
+    except AttributeError:  # not on Linux
+        return max(os.cpu_count() or 1, 1)
+
+
+@contextlib.contextmanager
+def dask_client(*, workers: int | None = None, address: str | None = None):
+    """A Dask distributed client: on a LocalCluster of `workers` processes (default: the
+    cores), or on the scheduler at `address`. Closed (and a local cluster stopped) on
+    exit."""
+    from dask.distributed import Client, LocalCluster  # deferred: a heavy import
+    if workers is not None and workers < 1:
+        raise ValueError(f"workers must be >= 1, got {workers}")
+    if address:
+        with Client(address) as client:
+            yield client
+        return
+    with LocalCluster(n_workers=workers or default_workers(), threads_per_worker=1,
+                      processes=True, dashboard_address=None,
+                      silence_logs=logging.ERROR) as cluster, Client(cluster) as client:
+        client.run(_one_thread)
+        yield client
