@@ -157,7 +157,7 @@ def database_text(rng: random.Random, good: str) -> str:
 
 def bench_toml(rng: random.Random) -> str:
     """A bench TOML with a hostile value in a field of the schema (or broken TOML)."""
-    table = rng.choice([t for t in SCHEMA if t])
+    table = rng.choice([t for t in SCHEMA if t and SCHEMA[t]])
     key = rng.choice(list(SCHEMA[table]))
     kind, shape = SCHEMA[table][key]
     value = rng.choice(["nan", "inf", "-inf", "1e308", "-1e308", "20000", "1e20", "0", "-1",

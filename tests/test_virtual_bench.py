@@ -51,8 +51,15 @@ def within_noise(samples, exact, k=3.0, floor_um=0.0):
     return bool(np.all(err <= k * se + floor_um)), err, se
 
 
+#: A sensor without a fixed pattern: the pixels' response and the columns' offsets are the
+#: same in every image of a camera, so they bias its field centroids (by ~0.05 um at 1 %
+#: PRNU) in a way that no number of seeds averages out; the optics' tests leave them out.
+NO_PATTERN = {"camera__ccd__pixel_response_sigma": 0.0,
+              "camera__ccd__column_offset_sigma_counts": 0.0}
+
+
 def test_ideal_optics_spot_matches_the_exact_constants(mitsuba_variant):
-    R = renderer(ideal_bench(), source="uniform")
+    R = renderer(ideal_bench(**NO_PATTERN), source="uniform")
     cam = R.optics.ideal_camera()
     for o, r in ((0, "near"), (270, "far")):
         exact = cam.image_of(mount_point(R, o, r, 6))
@@ -79,6 +86,41 @@ def test_mitsuba_agrees_with_the_reference_tracer_on_real_optics(mitsuba_variant
                 m, ref = R._scene.trace(rays), trace_reference(R.optics, rays)
                 assert np.abs(centroid_um(m) - centroid_um(ref)).max() < 0.02
                 assert abs(m["w"].sum() / ref["w"].sum() - 1) < 2e-3  # flux, Fresnel included
+
+
+FIGURED = {  # every kind of figure, on both mirrors and the filter plate
+    "zernike": {"camera__mirror1__zernike_waves": {"Z8": 1.0, "Z5": 0.5},
+                "camera__mirror2__zernike_waves": {"Z11": 1.0}},
+    "tilt and decentre": {"camera__mirror1__tilt_mrad": [1.0, -0.5],
+                          "camera__mirror2__decentre_mm": [0.3, -0.2],
+                          "camera__mirror2__sag_spherical_waves": 1.0},
+    "filter": {"camera__filter__front_zernike_waves": {"Z4": 2.0, "Z6": 1.0},
+               "camera__filter__back_zernike_waves": {"Z7": 1.0},
+               "camera__filter__wedge_mrad": 2.0}}
+
+
+@pytest.mark.parametrize("name", [*FIGURED, "height map"])
+def test_mitsuba_traces_the_same_figured_surfaces_as_the_reference(name, mitsuba_variant,
+                                                                   tmp_path):
+    """Same rays through both tracers: the meshes (vertices on the surface, exact vertex
+    normals) against the exact Newton intersection; what is left is Mitsuba's linear
+    interpolation of the normals (~0.005 um for a wave of coma on a 401 grid)."""
+    if name == "height map":
+        a = np.linspace(0, 1, 121)
+        np.save(tmp_path / "h.npy", 500 * np.sin(3 * a)[None, :] * np.cos(2 * a)[:, None])
+        changes = {"camera__mirror2__height_map_file": str(tmp_path / "h.npy")}
+    else:
+        changes = FIGURED[name]
+    R = renderer(default_bench().with_values(**changes), source="uniform")
+    for o, r, sid in ((0, "near", 5), (90, "far", 7)):
+        rays = source_rays(R.optics, R.hole(o, r, sid), n_rays=2 ** 14, seed=3)
+        m, ref = R._scene.trace(rays), trace_reference(R.optics, rays)
+        both = m["ok"] & ref["ok"]  # a ray at the stop's rim may pass in one (float32)
+        assert np.mean(m["ok"] != ref["ok"]) < 1e-3
+        for out in (m, ref):
+            out["w"] = np.where(both, out["w"], 0.0)
+        assert np.abs(centroid_um(m) - centroid_um(ref)).max() < 0.01, name
+        assert abs(m["w"].sum() / ref["w"].sum() - 1) < 1e-5
 
 
 def test_signs_and_parity_in_every_orientation(mitsuba_variant):
@@ -116,8 +158,11 @@ def test_offset_aperture_gives_appendix_one_constants(mitsuba_variant):
 
 def test_cylindrical_mirror_gives_the_distortion_its_sag_predicts(mitsuba_variant):
     """A convex cylinder (sag -1 wave at the edge, axis along u = mount x) on mirror 1
-    expands the image in the fold plane (image y) by d1 L2 phi / F: phi = 2 / (R cos 45) is the
-    mirror's power in the plane of incidence, R = h^2 / (2 |s|) its radius of curvature."""
+    expands the image in the fold plane (image y) by phi (d1 - g)(alpha - d1) / (alpha - g)
+    (the chief ray's height at the mirror over its height at the CCD, times the mirror's
+    distance to the CCD; the stop g behind the lens): phi = 2 / (R cos 45) is the mirror's
+    power in the plane of incidence, R = h^2 / (2 |s|) its radius of curvature. (Without
+    the stop's distance the formula is 6 % high.) Mitsuba's renders give it to 1 %."""
     flat = renderer(ideal_bench(), source="uniform")
     warped = renderer(ideal_bench(camera__mirror1__sag_cylindrical_waves=-1.0), source="uniform")
 
@@ -129,13 +174,13 @@ def test_cylindrical_mirror_gives_the_distortion_its_sag_predicts(mitsuba_varian
     sep = lambda s: (np.linalg.norm(s[0] - s[1]), np.linalg.norm(s[0] - s[3]))  # noqa: E731
     (ax, ay), (bx, by) = sep(a), sep(b)
     m = warped.optics.mirrors[0]
-    fold = warped.bench["camera.fold"]
+    fold, g = warped.bench["camera.fold"], warped.bench["camera.stop"]["distance_behind_lens_mm"]
     phi = 2 / (m.half_mm ** 2 / (2 * abs(m.cyl_mm)) * np.sqrt(0.5))
-    d1, F = fold["mirror1_distance_mm"], fold["ccd_path_mm"]
-    expected = d1 * (F - d1) * phi / F  # the fractional expansion across the fold
+    d1, alpha = fold["mirror1_distance_mm"], fold["ccd_path_mm"]
+    expected = phi * (d1 - g) * (alpha - d1) / (alpha - g)  # the fractional expansion
     # image y lies along mount y, in the fold plane; image x along the cylinder's axis
-    assert by / ay - 1 > 0 and abs((by / ay - 1) / expected - 1) < 0.15
-    assert abs(bx / ax - 1) < 0.1 * expected
+    assert by / ay - 1 > 0 and abs((by / ay - 1) / expected - 1) < 0.01
+    assert abs(bx / ax - 1) < 0.01 * expected
 
 
 @pytest.mark.slow

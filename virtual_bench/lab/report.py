@@ -17,12 +17,11 @@ from virtual_bench.core.atomic import write_text_atomic
 from .accuracy import bearing_uncertainty
 from .figures import draw_figures, truth_vector
 from .fit import compare_table, result_table
+from .report_budget import budget_lines, closure_lines
 from .results import PASS, CalibrationRun, Job
 from .session import Session, SessionError
-from .verdict import LIMITS, TABLE6_STD
-
-#: The note's Table 7 standard deviations (repeatability), `core.constants` order.
-TABLE7_STD = np.array([0.007, 0.007, 0.952, 0.006, 0.003, 0.105, 0.137, 0.104e-3, 0.071e-3])
+from .note_figures import TABLE6_STD, TABLE7_STD
+from .verdict import LIMITS
 
 #: The image of the spot figure: the first source of the 0-degree near-range data.
 SPOT_SHOT = "data_near_o000_s"
@@ -33,24 +32,49 @@ def _cells(v) -> str:
 
 
 def constants_table(run: CalibrationRun) -> str:
-    """Each method's constants and sigma (the note's Table 5 layout) beside the truth."""
+    """Each method's constants and sigma (the note's Table 5 layout) beside the truth,
+    with fit minus truth and its ratio to sigma for all nine constants."""
     rows = ["| | " + " | ".join(nine.LABELS) + " |", "|---" * (len(nine.LABELS) + 1) + "|"]
     truth = truth_vector(run.truth)
+    routes = run.truth.get("constants_truth") or {}
     if run.truth.get("camera"):
-        rows.append(f"| truth (exact) | {_cells(truth)} |")
+        rows.append(f"| truth (local fit of the exact map) | {_cells(truth)} |")
+        if routes.get("first_order"):
+            first = nine.printed(nine.from_json(routes["first_order"], where="first_order"))
+            rows.append(f"| truth (first-order theory) | {_cells(first)} |")
     elif run.truth.get("entrance_pupil_mount_mm") is not None:
         rows.append(f"| entrance pupil | {_cells(truth[:3])} |" + " |" * 6)
     for m, f in run.calibration.fits.items():
         v, s = nine.printed(f.constants()), nine.printed(f.sigma)
         rows.append(f"| {m} | {_cells(v)} |")
         rows.append(f"| {m} sigma | {_cells(s)} |")
-        with np.errstate(divide="ignore", invalid="ignore"):
-            z = (v - truth) / s
-        if np.all(~np.isfinite(z)):
+        if np.all(~np.isfinite(truth)):
             continue
-        rows.append(f"| {m} (error / sigma) | " + " | ".join(
+        raw = truth / nine.PRINT_SCALE  # the truth in the lab's units
+        d = nine.printed(nine.difference(f.constants(), raw) if np.all(np.isfinite(raw))
+                         else f.constants() - raw)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            z = d / s
+        rows.append(f"| {m} minus truth | " + " | ".join(
+            "" if not np.isfinite(x) else f"{x:+.4f}" for x in d) + " |")
+        rows.append(f"| {m} (minus truth) / sigma | " + " | ".join(
             "" if not np.isfinite(x) else f"{x:+.2f}" for x in z) + " |")
     return "\n".join(rows)
+
+
+def truth_lines(run: CalibrationRun) -> list:
+    """What the truth is and how far its two routes agree (a paragraph), if it has them."""
+    t = run.truth.get("constants_truth")
+    if not t:
+        return []
+    return [f"The truth's camera is the nine-constant model fitted to the float64 tracer's "
+            f"light centroids of point sources on a {t['grid']} x {t['grid']} grid over the "
+            f"calibration's field at each range ({', '.join(f'{r:.0f}' for r in t['ranges_mm'])}"
+            f" mm); what the model cannot hold there, the bench's model error, is "
+            f"{t['model_error_rms_um']:.4f} um RMS ({t['model_error_max_um']:.4f} um at most). "
+            f"First-order theory (the lens and the filter as phase screens, each mirror's "
+            f"figure to first order in the reflection law, cascaded through the fold) gives "
+            f"images {t['routes_rms_um']:.4f} um RMS from it over that field.", ""]
 
 
 def _md_table(title: str, header: list, rows: list, note: str = "") -> list:
@@ -123,7 +147,8 @@ def _quality_lines(run: CalibrationRun) -> list:
                 f"(x) {s[0, 1]:.3f} (y) um, far {s[1, 0]:.3f} (x) {s[1, 1]:.3f} (y) um.", ""]
     rows = [[f"{m} ({part})", *[f"{x:.4f}" for x in nine.printed(f.diagnostics[key])]]
             for m, f in run.calibration.fits.items()
-            for part, key in (("spot noise", "sigma_spot_noise"), ("apparatus", "sigma_apparatus"))
+            for part, key in (("spot noise", "sigma_spot_noise"), ("apparatus", "sigma_apparatus"),
+                              ("placements", "sigma_placement"))
             if key in f.diagnostics]
     if rows:
         out += _md_table("Each method's sigma, by source", ["method", *nine.LABELS], rows)
@@ -193,17 +218,6 @@ def _freiburg_lines(run: CalibrationRun) -> list:
                      "note's figures are in the setup column.")
 
 
-def _budget_lines(job: Job) -> list:
-    if not job.budget:
-        return []
-    rows = [[name] + [f"{b[s][k]:.2f}" for s in ("freiburg_4m", "freiburg_16m")
-                      for k in ("sagitta_rms_urad", "absolute_rms_urad")]
-            for name, b in job.budget.items()]
-    return _md_table("Error budget: each error source alone (joint fit), urad",
-                     ["error source", "4 m sagitta", "4 m absolute", "16 m sagitta",
-                      "16 m absolute"], rows)
-
-
 def _repeat_lines(job: Job) -> list:
     if not job.repeatability:
         return []
@@ -245,14 +259,15 @@ def write_report(session_dir: str, job: Job) -> str:
     lines += _verdict_lines(run)
     lines += ["## Recommended method", "", recommendation(run)[1] + ".", "",
               "## Constants (the note's Table 5), truth beside them", "",
-             "The truth: the exact constants for ideal optics; for a real lens the pivot's "
-             "truth is the entrance pupil, found from the geometry (the other constants of a "
-             "real lens have no exact value). Sigma: each method's covariance from the spot "
-             "noise measured on the images and the apparatus's stated errors, to first "
-             "order; never scaled by the residuals.", "",
+              *truth_lines(run),
+              "Sigma: each method's covariance from the spot noise measured on the images and "
+              "the apparatus's stated errors, to first order; never scaled by the residuals. "
+              "Minus truth: D is compared up to its sign (D and -D are the same "
+              "distortion).", "",
              constants_table(run), ""]
     lines += _quality_lines(run) + _left_out_lines(run) + _block_lines(run) + _note_tables(run)
-    lines += _freiburg_lines(run) + _budget_lines(job) + _repeat_lines(job)
+    lines += _freiburg_lines(run) + budget_lines(job) + _repeat_lines(job) \
+        + closure_lines(job)
     lines += ["## Time per stage (s)", "", "| stage | s |", "|---|---|"]
     lines += [f"| {k} | {v:.1f} |" for k, v in job.timings_s.items()]
     lines += ["", "## Figures", ""] + [f"![{f}](figures/{f})" for f in figs]

@@ -21,6 +21,8 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from virtual_bench.core import constants as nine
+
 from virtual_bench.core.apparatus import Apparatus, Measurements
 from virtual_bench.core.apparatus_errors import ApparatusSpec
 from virtual_bench.core.atomic import write_json_atomic
@@ -79,6 +81,10 @@ class Verdict:
                 f"{n[FAIL]} fail)")
 
 
+def _json_or_none(x):
+    return None if x is None else x.to_json()
+
+
 class ResultsError(ValueError):
     """A session folder whose result files are missing or malformed; names the file."""
 
@@ -100,7 +106,7 @@ class Calibration:
     plan: list[Shot]
     spots: dict[str, tuple[float, float]]
     taken: int | None
-    magnifications: Magnifications
+    magnifications: Magnifications | None  # None: the block calibration was given
     block_xy_mm: np.ndarray
     rotation_bias_mrad: float
     rotation_bias_sigma_mrad: float
@@ -114,6 +120,9 @@ class Calibration:
     excluded_spots: dict[str, str] = field(default_factory=dict)
     refused: dict[str, str] = field(default_factory=dict)
     threshold: str = "10 #"
+    #: (64, 64) um^2 the stated apparatus and placement errors as moves of the 64 numbers
+    #: (for the verdict; not saved: it is derived)
+    numbers_covariance: np.ndarray | None = field(default=None, repr=False, compare=False)
 
     def raw_measurements(self) -> Measurements:
         """The 64 numbers as measured, those left out of the fits included (what a
@@ -123,7 +132,7 @@ class Calibration:
     def to_json(self) -> dict:
         return {"plan": [s.to_json() for s in self.plan],
                 "spots": {k: list(v) for k, v in self.spots.items()},
-                "magnifications": self.magnifications.to_json(),
+                "magnifications": _json_or_none(self.magnifications),
                 "block_xy_mm": np.asarray(self.block_xy_mm).tolist(),
                 "rotation_bias_mrad": self.rotation_bias_mrad,
                 "rotation_bias_sigma_mrad": self.rotation_bias_sigma_mrad,
@@ -150,7 +159,8 @@ class Calibration:
         spots = {k: tuple(np.nan if x is None else float(x) for x in v)
                  for k, v in d["spots"].items()}
         return cls(plan, spots, None,
-                   Magnifications.from_json(d["magnifications"]),
+                   None if d["magnifications"] is None
+                   else Magnifications.from_json(d["magnifications"]),
                    np.array(d["block_xy_mm"], float), float(d["rotation_bias_mrad"]),
                    float(d["rotation_bias_sigma_mrad"]), d["granite_track_mrad"], app,
                    Measurements.from_numbers(np.array(d["measurements_um"], float)),
@@ -180,12 +190,17 @@ class CalibrationRun:
     timings_s: dict = field(default_factory=dict)
 
     def methods_json(self) -> dict:
-        """Each method's public result (`fit --json` form, with its covariance)."""
+        """Each method's public result (`fit --json` form, with its covariance, and on
+        the virtual bench its constants minus the truth's, all nine)."""
         out = {}
+        truth = self.truth.get("camera") if self.truth else None
         for m, f in self.calibration.fits.items():
             out[m] = result_json(f, self.device_id)
             if f.covariance is not None:
                 out[m]["covariance"] = f.covariance.tolist()
+            if truth:
+                out[m]["minus_truth"] = nine.to_json(nine.difference(
+                    f.constants(), nine.from_json(truth, where="truth")))
         return out
 
     def constants_json(self) -> dict:
@@ -197,7 +212,7 @@ class CalibrationRun:
             out["errors"], out["spp"] = self.errors, self.spp
         if self.camera is not None:
             out["camera"] = self.camera
-        out.update({"truth": self.truth, "magnifications": cal.magnifications.to_json(),
+        out.update({"truth": self.truth, "magnifications": _json_or_none(cal.magnifications),
                     "block_xy_mm": np.asarray(cal.block_xy_mm).tolist(),
                     "rotation_bias_mrad": cal.rotation_bias_mrad,
                     "rotation_bias_sigma_mrad": cal.rotation_bias_sigma_mrad,
