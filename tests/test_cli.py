@@ -192,6 +192,9 @@ def test_image_and_bearing_agree_with_the_library(capsys, tmp_path, calfile):
     (["calibrate", "--sensor-code", "2", "--out", "{out}"], "they contradict"),
     (["calibrate", "--device-id", "a b", "--out", "{out}"], "--device-id 'a b': expected one word"),
     (["calibrate", "--append-to", "{dir}", "--out", "{out}"], "a folder"),
+    (["calibrate", "--errors", "all,-cmmm", "--out", "{out}"],
+     "error term 'cmmm': expected one of all, none, spot_noise"),
+    (["calibrate", "--jobs", "0", "--out", "{out}"], "--jobs 0: expected"),
 ])
 def test_bad_input_exits_2_with_one_line(capsys, tmp_path, calfile, argv, needle):
     argv = [a.replace("{cal}", str(calfile[0])).replace("{out}", str(tmp_path / "o"))

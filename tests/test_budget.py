@@ -1,0 +1,103 @@
+"""The error budget's parts against independent truths: its first-order spot shifts
+against the tracer's spots of a moved set-up, Freiburg's mechanical bearings against
+a hand-made rotation, and the budget's own bookkeeping."""
+import numpy as np
+import pytest
+
+from conftest import ideal_bench
+from virtual_bench.core import constants as nine
+from virtual_bench.core.camera import Camera
+from virtual_bench.core.placements import N_VECTOR, Placements, placement_sigmas
+from virtual_bench.lab import budget as bg
+from virtual_bench.lab.accuracy import evaluate, mechanical_moved
+from virtual_bench.lab.plan import acquisition_plan
+
+
+def test_first_order_spot_shifts_match_the_tracer_of_a_moved_set_up():
+    """Placements 10x the bench's sizes: the tracer's spot moves (float64 tracer, the same
+    rays) against the budget's Jacobian through the ideal camera's exact constants: equal
+    to 1 % (the light centroid goes through the pupil, not exactly the pinhole of the
+    constants, and the second order of a move 10x the real ones)."""
+    from scenes.render import BenchRenderer
+    bench = ideal_bench()
+    renderer = BenchRenderer(bench, tracer="reference", source="uniform", diffraction=False)
+    camera = renderer.optics.ideal_camera()
+    shots = [s for s in acquisition_plan() if s.name in (
+        "data_near_o000_s5", "data_far_o090_s7", "data_near_o270_s8", "stage_o090_i03")]
+    G = bg._spot_jacobian(camera, renderer.apparatus, renderer.p_sources_global, shots)
+    model = bench.error_model()
+    sizes = placement_sigmas(model)
+    v = np.random.default_rng(5).normal(0, 1, N_VECTOR) * sizes * 10
+    moved = renderer.with_placements(Placements.from_vector(v))
+    for i, s in enumerate(shots):
+        kw = dict(n_rays=4096, seed=11, pixels=False, shift_global_mm=(*s.stage_mm, 0.0))
+        a = renderer.spot(s.orientation_deg, s.range_name, s.source_id, **kw).centroid_um
+        b = moved.spot(s.orientation_deg, s.range_name, s.source_id, **kw).centroid_um
+        predicted = G[i, :, :-1] @ v
+        assert np.linalg.norm(predicted) > 0.1  # a move worth testing, um
+        assert np.allclose(np.asarray(b) - a, predicted, atol=0.005 + 0.01 * np.abs(predicted))
+
+
+def test_a_mount_measured_turned_turns_every_mechanical_bearing():
+    """The flat and slot balls moved so that the measured frame turns by 20 urad about
+    mount y: every absolute bearing error about -20 urad in x, sagittas unchanged."""
+    camera = Camera.from_constants([10, 17, -16, 0, 0, 154, 0, 0, 0], sensor_code=1)
+    pts = camera.pivot_mm + np.array([[0, 0, 2000.0], [5, -3, 2200.0], [1, 1, 4400.0]])
+    obs = {"points": pts, "spots": camera.image_of(pts), "pairs": np.array([[0, 2], [1, 2]])}
+    balls = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, -40.0], [30.0, 0.0, -20.0]])
+    assert evaluate(camera, mechanical_moved(obs, balls, 0.0, np.zeros((3, 3)))
+                    ).absolute_rms_urad < 1e-6
+    th = 20e-6
+    R = np.array([[np.cos(th), 0, np.sin(th)], [0, 1, 0], [-np.sin(th), 0, np.cos(th)]])
+    d = balls @ R.T - balls  # the measured balls, turned about the cone
+    e = evaluate(camera, mechanical_moved(obs, balls, 0.0, d))
+    err = np.array(e.absolute_errors_urad)
+    assert np.allclose(err[:, 0], err[0, 0], atol=0.5) and abs(abs(err[0, 0]) - 20) < 1.0
+    assert e.sagitta_rms_urad < 0.5
+
+
+@pytest.fixture(scope="module")
+def tiny_clean():
+    return make_tiny_clean()
+
+
+def make_tiny_clean():
+    """Clean data made by hand (no tracer): spots of the ideal camera, its exact truth."""
+    from scenes.optics import Optics
+    bench = ideal_bench()
+    camera = Optics.from_bench(bench).ideal_camera()
+    app = bench.apparatus()
+    plan = acquisition_plan()
+    pts = bg._shot_points_mount(app, app.sources_global(), Placements.none(), plan, 1.0)
+    spots = dict(zip([s.name for s in plan], camera.image_of(pts)))
+    G = bg._spot_jacobian(camera, app, app.sources_global(), plan)
+    fp = camera.pivot_mm + np.array([[0, 0, 2200.0], [3, 2, 2200.0], [1, -1, 4400.0]])
+    obs = {"freiburg_4m": {"points": fp, "spots": camera.image_of(fp),
+                           "pairs": np.array([[0, 2], [1, 2]])}}
+    T0 = app.T_global_mount(0)
+    return bg.CleanData(spots, {s.name: G[i] for i, s in enumerate(plan)}, obs, app,
+                        np.asarray(bench["source_block"]["sources_xy_global_mm"]),
+                        camera.constants(), T0.inverse().apply(app.balls_global[0]), plan,
+                        1), bench
+
+
+def test_the_budget_is_seeded_and_its_terms_are_the_models(tiny_clean):
+    from virtual_bench.lab.calibration import apparatus_spec
+    from virtual_bench.lab.uncertainty import SpotNoise
+    clean, bench = tiny_clean
+    model = bench.error_model().with_switches("none,cmm,block_range,freiburg_mount")
+    noise = SpotNoise(np.full((2, 2), 0.15), np.full(2, 40.0), "test")
+    kw = dict(noise=noise, spec=apparatus_spec(model), seed=4, draws=3,
+              methods=("joint", "analytic", "global"))
+    a, b = bg.run_budget(clean, model, **kw), bg.run_budget(clean, model, **kw)
+    assert a == b and a["terms"] == ["cmm", "block_range", "freiburg_mount"]
+    c = bg.run_budget(clean, model, **{**kw, "seed": 5})
+    assert c["rows"]["cmm"] != a["rows"]["cmm"]
+    # the Freiburg mount's term moves no constant, only the bearings
+    row = a["rows"]["freiburg_mount"]["joint"]
+    assert not np.any(row["constants"]) and row["freiburg_4m"]["absolute_rms_urad"] > 5
+    # the range's placement moves Pz (the note: the block's ranges set Pz and F)
+    assert a["rows"]["block_range"]["analytic"]["constants"][2] > 0.05
+    # exact spots, exact apparatus: the reference is the truth (model error 0)
+    ref = np.array(a["bias"]["model and method"]["joint"]["constants"])
+    assert np.all(np.abs(nine.printed(ref)) < 1e-3), ref
