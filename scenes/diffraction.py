@@ -10,7 +10,9 @@ How (and why it is cheap): a spot is the source's image S (the hole's radiance m
 through the camera's local affine map, noise-free) blurred by the point-spread function
 of its field point. The ray tracers render S (x) P_g, the geometric PSF; the diffracted
 spot is S (x) P_d. So the image is the tracer's render plus S (x) (P_d - P_g), computed
-once per field point (cached by the hole's position to 0.5 mm, ~0.4 mrad of field) on a
+once per field point (cached by the hole's exact position: a kernel is a function of the
+optics and the hole alone, never of which holes a process rendered before, so that a
+resumed session renders the images of an uninterrupted one) on a
 grid PIXEL_CELLS times finer than the pixels, by an FFT convolution (scipy), and
 integrated over the pixels. P_d and P_g come from one set of rays: from the source's
 centre through a PUPIL_SAMPLES^2 grid of the stop (aimed, `scenes.aim`; the grid along
@@ -47,7 +49,6 @@ PUPIL_SAMPLES = 48  # grid cells across the exit pupil's diameter
 PIXEL_CELLS = 4     # fine cells per pixel side (2.5 um on a TC255P)
 WING_PX = 24        # the kernel's reach beyond the geometric blur, pixels
 COVERAGE_SUB = 8    # sub-samples per cell side for the rim's covered fraction
-CACHE_MM = 0.5      # holes within this of each other share a kernel
 
 
 @dataclass
@@ -243,8 +244,9 @@ def pupil_psf(defocus_waves: float, f_number: float, cell_um: float, half_cells:
     return P / P.sum()
 
 
-#: Kernels shared by every renderer of the same optics in a process (a calibration's
-#: repeat and budget runs see the same field points): key -> (P_d - P_g as float32, info).
+#: Kernels shared by every renderer of the same optics in a process (a source seen from
+#: the same pose in several images, a budget's runs of an unmoved set-up): key -> (P_d -
+#: P_g as float32, info).
 _KERNELS: dict = {}
 CACHE_SIZE = 600  # ~160 MB of float32 kernels: a calibration, its repeat and budget
 
@@ -266,8 +268,10 @@ class Diffraction:
         self.last_info: dict = {}
 
     def kernel(self, hole: Hole) -> tuple[np.ndarray, dict]:
-        """(P_d - P_g (m, m), info) of the hole's centre, cached per CACHE_MM."""
-        key = (self.cache_key, *np.round(hole.centre / CACHE_MM).astype(int))
+        """(P_d - P_g (m, m), info) of the hole's centre, cached by its exact position (a
+        hole near a cached one gets its own kernel: a shared one would make the image
+        depend on the order the holes came in)."""
+        key = (self.cache_key, np.asarray(hole.centre, float).tobytes())
         if key not in _KERNELS:
             wf = wavefront(self.optics, hole.centre)
             Pd, Pg, _, info = psf_pair(wf, self.wavelengths_nm, self.weights, self.cell_um)

@@ -9,6 +9,7 @@ import subprocess
 import sys
 import time
 
+import numpy as np
 import pytest
 
 from hardware.replay import ReplayCamera, ReplayError
@@ -72,6 +73,30 @@ def test_a_resumed_acquisition_is_the_uninterrupted_one(tmp_path):
                                        s.stage_mm) == (0, "near", 5, (0.0, 0.0))]
     assert len(shared) >= 2 and len({a[f"images/{n}.daq"] for n in shared}) == len(shared)
 
+
+
+def test_a_diffraction_kernel_is_its_holes_whatever_was_rendered_before():
+    """A resumed process renders the images an uninterrupted one did only if no image
+    depends on what the process rendered earlier: the diffraction kernel of a hole 10 um
+    from one already cached is that hole's own (as a fresh process computes it), not the
+    cached neighbour's (with a cache by position to 0.5 mm, a killed and resumed
+    `bcam-lab calibrate` gave other pixels for a whole image set)."""
+    from dataclasses import replace
+
+    import scenes.diffraction as D
+    from scenes.render import BenchRenderer
+    from virtual_bench.core.bench import default_bench
+    renderer = BenchRenderer(default_bench(), tracer="reference", source="uniform")
+    a = renderer.hole(90, "far", 7)
+    b = replace(a, centre=a.centre + 0.01)
+    D._KERNELS.clear()
+    fresh = renderer.diffraction.kernel(b)[0].copy()
+    D._KERNELS.clear()
+    renderer.diffraction.kernel(a)
+    after = renderer.diffraction.kernel(b)[0]
+    assert np.array_equal(after, fresh)
+    assert not np.array_equal(renderer.diffraction.kernel(a)[0], fresh)  # b has its own
+    D._KERNELS.clear()
 
 def test_out_rules_refuse_before_anything_is_written(tmp_path):
     user = tmp_path / "user"
