@@ -35,7 +35,9 @@ def test_first_order_spot_shifts_match_the_tracer_of_a_moved_set_up():
         b = moved.spot(s.orientation_deg, s.range_name, s.source_id, **kw).centroid_um
         predicted = G[i, :, :-1] @ v
         assert np.linalg.norm(predicted) > 0.1  # a move worth testing, um
-        assert np.allclose(np.asarray(b) - a, predicted, atol=0.005 + 0.01 * np.abs(predicted))
+        # 1 % of the move (its second order is the move times the angles, not per axis)
+        assert np.linalg.norm(np.asarray(b) - a - predicted) \
+            < 0.005 + 0.01 * np.linalg.norm(predicted)
 
 
 def test_a_mount_measured_turned_turns_every_mechanical_bearing():

@@ -63,8 +63,9 @@ def test_resume_loses_nothing_and_repeats_nothing(tmp_path, mitsuba_variant):
                         errors=bench.error_model().only(None))
     r = run_calibration(bench, out_dir=out, seed=2, spp=SPP, freiburg=False, resume=True,
                         errors=bench.error_model().only(None))
-    plan = acquisition_plan()
-    assert r.calibration.taken == len(plan) - 10  # the ten taken before are not taken again
+    # a perfect block calibration is not taken (its truth is known): the run's own plan
+    assert len(r.calibration.plan) < len(acquisition_plan())
+    assert r.calibration.taken == len(r.calibration.plan) - 10  # the ten are not taken again
     assert all(os.stat(os.path.join(out, "images", n + ".json")).st_mtime_ns == t
                for n, t in first.items())
     with pytest.raises(SessionError, match="another seed"):
@@ -124,11 +125,16 @@ def test_calibrate_command_json(tmp_path, capsys, mitsuba_variant):
     # the session's database file is the field's format: bcam-lab fit reads it
     assert main(["fit", str(out / "calibration.txt"), "--json"]) == 0
     fit = json.loads(capsys.readouterr().out)
-    # the command's joint fit has no apparatus priors, the session's has (errors in
-    # variables): the same data, the two within a fraction of the session's sigma
+    # the command's joint fit has no apparatus priors and knows nothing of the set-up's
+    # placements, the session's has both (errors in variables): on the same data the
+    # command's is the poorer (the block placed 0.1-0.2 mm off in range moves it ~0.3 mm in
+    # F) and says so; the session's is within its sigma of the truth
     joint = js["methods"]["joint"]
-    assert abs(fit["ccd_to_pivot_mm"] - joint["constants"]["ccd_to_pivot_mm"]) \
-        < joint["sigma"]["ccd_to_pivot_mm"]
+    true_f = joint["truth"]["camera"]["ccd_to_pivot_mm"]
+    assert abs(joint["constants"]["ccd_to_pivot_mm"] - true_f) \
+        < 3 * joint["sigma"]["ccd_to_pivot_mm"]
+    assert fit["sigma"]["ccd_to_pivot_mm"] > joint["sigma"]["ccd_to_pivot_mm"]
+    assert abs(fit["ccd_to_pivot_mm"] - true_f) < 2 * fit["sigma"]["ccd_to_pivot_mm"]
 
 
 @pytest.mark.slow

@@ -56,31 +56,38 @@ TERMS: tuple[ErrorTerm, ...] = (
     ErrorTerm("cage_placement", "the roll cage placed on its brass base for each image set, "
               "8 per calibration (5.1.2): a rigid error per orientation and range",
               {"translation_mm": "per axis, 1-sigma", "rotation_mrad": "per axis, 1-sigma"},
-              "inferred", "Table 6 (analytic minus global): the solvers only disagree on "
-              "residuals the nine constants cannot take; per image set they are such"),
+              "inferred", "Table 7 (repeatability): its Px, Py, tx, ty std, after the "
+              "spot noise's share (benchmarks/infer_error_sizes.py)"),
     ErrorTerm("block_range", "the source block's range when it is placed, twice per "
               "calibration (near, far; 5.1.2): an error along z per placement",
               {"sigma_mm": "per placement, 1-sigma"}, "inferred",
-              "Table 7 (repeatability): its Pz and F std with first-order sensitivities"),
+              "Table 7 (repeatability): its Pz std after the spot noise's share (F follows; "
+              "benchmarks/infer_error_sizes.py)"),
     ErrorTerm("block_rotation", "the source block's rotation about z when it is placed, "
               "twice per calibration: the granite bar's correction is measured once",
               {"sigma_mrad": "per placement, 1-sigma"}, "inferred",
-              "Table 7 (repeatability): its psi std"),
+              "Table 7 (repeatability): its psi std, the repeat keeping the first's rotation "
+              "bias (benchmarks/infer_error_sizes.py)"),
     ErrorTerm("block_transverse", "the source block's transverse position when it is "
               "placed, twice per calibration: the fits take one offset for both",
               {"sigma_mm": "per placement and axis, 1-sigma"}, "assumed",
-              "a block placed against a straightedge by hand"),
+              "a block slid along a straightedge on a flat table; the analytic fit's flips "
+              "cancel it, the joint fit's single offset does not (0.3 mm gives it Pz errors "
+              "of ~20 mm)"),
     ErrorTerm("mirror_figure", "the mirrors' and the IR filter's figure ([camera.mirror1], "
               "[camera.mirror2], [camera.filter]); off: flat surfaces", {}, "assumed",
               "the bench file's figure"),
     ErrorTerm("freiburg_sources", "the Freiburg stations' source positions against their "
               "mechanical reference (the 'mechanical' bearings of 5.2)",
               {"sigma_mm": "per source and axis, 1-sigma"}, "inferred",
-              "the 16 m test's errors scaling as 1/range: 6 urad at 4 m, 2 urad at 12 m"),
+              "the 16 m test's errors scaling as 1/range (6 urad at 4 m, 2 urad at 12 m) "
+              "and the 4 m sagitta (7.2 urad), which disagree: a compromise "
+              "(benchmarks/infer_error_sizes.py)"),
     ErrorTerm("freiburg_mount", "the Freiburg CMM's measurement of each camera's three "
               "balls in situ: the camera's frame as the mechanical bearings take it",
               {"sigma_mm": "per ball and axis, 1-sigma"}, "inferred",
-              "the 4 m test's 42 urad absolute error beyond what the calibration gives"),
+              "the 4 m test's 42 urad absolute error beyond what the calibration and the "
+              "sources give (benchmarks/infer_error_sizes.py)"),
     ErrorTerm("freiburg_spot_noise", "the Freiburg images' noise and analysis; each spot "
               "the mean of images_averaged images; off: noise-free light centroids",
               {"images_averaged": "images per spot, averaged"}, "note",

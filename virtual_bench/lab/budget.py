@@ -160,8 +160,8 @@ class Draw:
     obs_noise: dict = field(default_factory=dict)
 
 
-def _draw(term: str, clean: CleanData, model: ErrorModel, noise_um: np.ndarray,
-          rng: np.random.Generator) -> Draw:
+def draw_term(term: str, clean: CleanData, model: ErrorModel, noise_um: np.ndarray,
+              rng: np.random.Generator) -> Draw:
     """One draw of one term (noise_um (2, 2) [range, axis]: the measured spot noise)."""
     d = Draw()
     one = model.only(term)
@@ -193,7 +193,7 @@ def _draw(term: str, clean: CleanData, model: ErrorModel, noise_um: np.ndarray,
     return d
 
 
-def _superposed(draws: list[Draw]) -> Draw:
+def superposed(draws: list[Draw]) -> Draw:
     """The draws of several terms at once (each term's perturbation added)."""
     out = Draw()
     for d in draws:
@@ -209,7 +209,13 @@ def _superposed(draws: list[Draw]) -> Draw:
 
 
 def _fits(clean: CleanData, d: Draw, methods, options, kept) -> dict:
-    """{method: FitResult} of one draw's analysis (`lab.analysis`, no uncertainties)."""
+    """{method: FitResult} of one draw's analysis."""
+    return analysis_of(clean, d, methods, options, kept).fits
+
+
+def analysis_of(clean: CleanData, d: Draw, methods, options, kept=None):
+    """The `results.Calibration` of one draw's analysis (`lab.analysis`, without
+    uncertainties); kept: block_xy_mm and rotation_bias_mrad given."""
     spots = {s: tuple(clean.spots[s] + d.shifts.get(s, 0.0)) for s in clean.spots}
     app = clean.apparatus if d.balls is None else Apparatus(
         balls_global=d.balls, ranges_z_mm=clean.apparatus.ranges_z_mm,
@@ -218,10 +224,10 @@ def _fits(clean: CleanData, d: Draw, methods, options, kept) -> dict:
         source_ids=clean.apparatus.source_ids)
     return analyse(spots, {}, clean.plan, app, sensor_code=clean.sensor_code,
                    nominal_xy_mm=clean.nominal_xy_mm, uncertainty=False, methods=methods,
-                   method_options=options, **(kept or {})).fits
+                   method_options=options, **(kept or {}))
 
 
-def _outcome(clean: CleanData, d: Draw, methods, options, kept=None, fits=None) -> dict:
+def outcome(clean: CleanData, d: Draw, methods, options, kept=None, fits=None) -> dict:
     """{method: {"constants": (9,), setup: {figure: (n, 2) errors urad}}} of one draw's
     analysis, and "analytic-global": {"constants": their difference} (the note's Table
     6). kept: the block positions and rotation bias given (the note's repeat); fits: the
@@ -286,14 +292,14 @@ def budget_draws(clean: CleanData, model: ErrorModel, *, noise, seed: int, draws
     (their spots and balls unmoved) need no refit."""
     terms = [t for t in RANDOM if model.is_on(t)]
     noise_um = np.asarray(noise.sigma_um, float)
-    per_term = {t: [_draw(t, clean, model, noise_um,
-                          np.random.default_rng([seed, 7000, RANDOM.index(t), k]))
+    per_term = {t: [draw_term(t, clean, model, noise_um,
+                              np.random.default_rng([seed, 7000, RANDOM.index(t), k]))
                     for k in range(draws)] for t in terms}
     jobs = [("reference", Draw())]
     for t in terms:
         jobs += [(t, d) for d in per_term[t]]
     if terms:
-        jobs += [("total", _superposed([per_term[t][k] for t in terms])) for k in range(draws)]
+        jobs += [("total", superposed([per_term[t][k] for t in terms])) for k in range(draws)]
     return jobs
 
 
@@ -306,9 +312,9 @@ def budget_outcomes(clean: CleanData, jobs: list, *, options: dict, methods=ALL_
     for _, d in jobs:
         if not d.shifts and d.balls is None:
             ref = ref or _fits(clean, Draw(), methods, options, kept)
-            out.append(_outcome(clean, d, methods, options, kept, fits=ref))
+            out.append(outcome(clean, d, methods, options, kept, fits=ref))
         else:
-            out.append(_outcome(clean, d, methods, options, kept))
+            out.append(outcome(clean, d, methods, options, kept))
     return out
 
 
@@ -386,14 +392,14 @@ def summarise(jobs: list, results: list, clean: CleanData, model: ErrorModel, *,
            "quadrature": _quadrature(rows, ref) if terms else None}
     bias = {"model and method": _bias_row(ref, _truths(ref, clean.truth))}
     if flat is not None:
-        flat_ref = _outcome(flat, Draw(), methods, options, kept)
+        flat_ref = outcome(flat, Draw(), methods, options, kept)
         bias["model and method"] = _bias_row(flat_ref, _truths(flat_ref, flat.truth))
         bias["mirror_figure"] = {m: {"constants": (
             nine.difference(ref[m]["constants"], clean.truth)
             - nine.difference(flat_ref[m]["constants"], flat.truth)).tolist()}
             for m in ref if m in flat_ref and m != TABLE6}
     if "analytic" in options and "analytic" in ref:
-        plain = _outcome(clean, Draw(), ("analytic",), None, kept)
+        plain = outcome(clean, Draw(), ("analytic",), None, kept)
         bias["analytic_d_grid"] = {"analytic": {"constants": nine.difference(
             ref["analytic"]["constants"], plain["analytic"]["constants"]).tolist()}}
     out["bias"] = bias

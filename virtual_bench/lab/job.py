@@ -33,8 +33,8 @@ import numpy as np
 from virtual_bench.core import constants as nine
 from virtual_bench.core.atomic import write_text_atomic
 from virtual_bench.core.bench import Bench
-
 from virtual_bench.core.error_model import ErrorModel
+from virtual_bench.core.placements import placement_sigmas
 
 from .budget import budget_clean, gather_budget, submit_budget
 from .calibration import apparatus_spec, run_calibration
@@ -197,7 +197,9 @@ def run_camera_job(camera, kind: str, bench: Bench, *, out_dir: str, seed: int,
                    record: DeviceRecord = DeviceRecord()) -> Job:
     """The procedure with any camera (a real one through LWDAQ, a replay): acquisition,
     block calibration, rotation bias, the solvers, the files and the report. There is no
-    truth and no Freiburg test: those need the virtual bench. record: the database
+    truth and no Freiburg test: those need the virtual bench. The stated uncertainties are
+    the bench file's error model (its CMM, block calibration and placements: the default
+    bench states the note's). record: the database
     entries' values (default: the camera's id, the user's login name as operator, the
     type of the images' sensor, front-facing); it is resolved against the images' sensor
     before the fits."""
@@ -212,9 +214,12 @@ def run_camera_job(camera, kind: str, bench: Bench, *, out_dir: str, seed: int,
         resolved["r"] = record.resolve(sensor_name, default_id=camera.describe()["id"],
                                        default_operator=login_name())
         return resolved["r"].sensor_code
+    model = bench.error_model()  # the set-up's stated errors: a real bench has them too
     cal = calibrate_with_camera(camera, session, apparatus,
                                 nominal_xy_mm=apparatus.sources_xy_mm, progress=progress,
                                 positioner=positioner, seed=seed, timings=timings,
+                                spec=apparatus_spec(model),
+                                placement_sigmas=placement_sigmas(model),
                                 stage_centres_mm=stage_centres_mm(bench), sensor_code_of=code_of)
     r = resolved["r"]
     run = CalibrationRun(seed=seed, device_id=r.device_id, calibration=cal,
