@@ -4,7 +4,8 @@
 #     have password-less sudo), otherwise only detected; without it the forward tracer falls
 #     back to Mitsuba's scalar_rgb variant (one ray at a time, about 30 times slower) and
 #     says so; the backward tracer (--tracer mitsuba-ccd) then refuses, with the reason.
-#  2. A virtual environment in .venv with the project installed (editable) and its extras.
+#  2. A virtual environment in .venv with the project installed (editable) and its extras,
+#     at the versions of constraints.txt (those the stored renders were made with).
 #  3. A check of which Mitsuba variant runs here.
 # Usage: scripts/setup.sh [--no-render]   (--no-render: skip Mitsuba and libLLVM)
 set -euo pipefail
@@ -51,7 +52,7 @@ if [ ! -x .venv/bin/python ]; then
 fi
 extras="test"
 [ "$render" = 1 ] && extras="render,test"
-.venv/bin/python -m pip install -q --disable-pip-version-check -e ".[$extras]"
+.venv/bin/python -m pip install -q --disable-pip-version-check -c constraints.txt -e ".[$extras]"
 say "installed bcam-lab[$extras] into .venv"
 if [ "$render" = 1 ]; then
   .venv/bin/python -m scenes.render_backend | sed 's/^/setup: /' || true
