@@ -13,7 +13,8 @@ cached kernel per field point), then the CCD's charge diffusion (`scenes.sensor_
 the bench's camera.ccd); the region grows by each one's reach. The fast path
 (`pixels=False`) gives the rays' light centroid only. The exposure adds the camera's
 fixed pattern (column offsets, pixel response, hot pixels; its own seed) and the
-image's noise (the image's seed).
+image's noise (the image's seed; shot and read noise each from its own stream, the shot
+noise by inversion, so a small change of one pixel's light changes that pixel only).
 
 Light from several lit sources is traced separately and added (light adds linearly; no
 source shadows another, since each bundle starts at its own hole). Pixels outside every
@@ -40,7 +41,8 @@ from .diffraction import Diffraction, gauss_wavelengths
 from .optics import Optics
 from .rays import Hole, RadianceMap, source_rays, uniform_radiance
 from .reference import centroid_um, trace_reference
-from .sensor_model import FixedPattern, diffuse, diffusion_kernel, expose
+from .sensor_model import (FixedPattern, diffuse, diffusion_kernel, digitise, expose,
+                           mean_electrons, noise_streams, read_noise, shot_noise)
 
 TRACERS = ("mitsuba", "mitsuba-ccd", "reference")  # forward, backward (CCD sensor), numpy
 SOURCES = ("model", "uniform")  # the LED + opal + hole render, or a uniformly lit hole
@@ -277,10 +279,16 @@ class BenchRenderer:
 
     def image(self, orientation_deg: int, range_name: str, source_ids, *, n_rays: int,
               seed: int, radiance: RadianceMap | None = None,
-              shift_global_mm=(0.0, 0.0, 0.0)) -> tuple[Image, list]:
+              shift_global_mm=(0.0, 0.0, 0.0),
+              exposure_scale: float | None = None) -> tuple[Image, list]:
         """The counts image with source_ids lit, and the SpotRender of each source.
 
-        The seed draws every source's rays (seed + its index) and the sensor noise."""
+        The seed draws every source's rays (seed + its index) and the sensor noise.
+        exposure_scale: electrons per unit of the rendered light (the flash), recorded in
+        the sidecar's exposure; default: the auto-exposure's (the brightest pixel gets
+        the bench's peak_electrons). A render made again with the recorded scale differs
+        from the first only where its light does: the auto-exposure follows the
+        brightest pixel, which one ray moved across a pixel border changes."""
         ids = list(source_ids)
         if not ids:
             raise ValueError("no source is lit: expected one or more source ids")
@@ -290,15 +298,20 @@ class BenchRenderer:
         sensor = self.optics.sensor
         full, bounds = self.full_frame(spots)
         exp = self.bench["exposure"]
-        counts, info = self.expose(full, rng=np.random.default_rng([seed, 1]))
-        # the same exposure (same noise draws) through a 16-bit ADC of the same range
+        # one exposure's noise (sensor_model: shot and read noise from their own streams),
+        # digitised by the camera's ADC and by a 16-bit ADC of the same range
+        shot_rng, read_rng = noise_streams(np.random.default_rng([seed, 1]))
+        mean, scale = mean_electrons(full, exp, scale=exposure_scale, pattern=self.pattern)
+        shot, read_e = shot_noise(mean, shot_rng), read_noise(exp, mean.shape, read_rng)
+        counts, saturated = digitise(shot, read_e, exp, pattern=self.pattern)
         top = 2 ** exp["bits"] - 1
         twin = dict(exp, bits=16, gain_electrons_per_count=exp["gain_electrons_per_count"]
                     * top / 65535, dark_counts=exp["dark_counts"] * 65535 / top)
-        counts16, _ = expose(full, twin, rng=np.random.default_rng([seed, 1]),
-                             pattern=self.pattern, counts_scale=65535 / top)
+        counts16, _ = digitise(shot, read_e, twin, pattern=self.pattern,
+                               counts_scale=65535 / top)
         meta = self.sidecar(orientation_deg, range_name, spots, n_rays=n_rays, seed=seed)
-        meta["exposure"] = info
+        meta["exposure"] = {"scale": scale, "saturated_pixels": saturated,
+                            "peak_electrons": float(mean.max())}
         meta["png16"] = {"gain_electrons_per_count": twin["gain_electrons_per_count"],
                          "dark_counts": twin["dark_counts"]}
         img = Image(counts, pitch_um=sensor.pitch_um, bounds=bounds, metadata=meta,

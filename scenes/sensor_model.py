@@ -4,12 +4,22 @@ Order of calls: `FixedPattern.from_ccd(ccd, exposure, shape)` once per camera (i
 seed: the same pattern in every image); `diffuse(electrons, kernel)` with
 `diffusion_kernel(...)` spreads the photo-electrons as charge diffusion does, before the
 pixels collect them; `expose(electrons, exposure, rng=..., scale=..., pattern=...)` ->
-(counts, info). The exposure, in this order: a scale (the field's cameras adjust their
-flash time so the brightest pixel reaches a target: `peak_electrons`), the pixels'
-response (PRNU), photon shot noise (Poisson), the full well (electrons beyond it are
-lost: no blooming into neighbours), gain (electrons per count), a dark level with the
-columns' offsets and the hot pixels' excess, Gaussian read noise, rounding, clipping to
-the ADC's range (8 or 16 bits).
+(counts, info), which is `noise_streams(rng)`, `mean_electrons(...)`, `shot_noise(...)`,
+`read_noise(...)` and `digitise(...)` in a row (a caller that digitises one exposure
+twice, e.g. through an 8- and a 16-bit ADC, calls them itself). The exposure, in this
+order: a scale (the field's cameras adjust their flash time so the brightest pixel
+reaches a target: `peak_electrons`), the pixels' response (PRNU), photon shot noise
+(Poisson), the full well (electrons beyond it are lost: no blooming into neighbours),
+gain (electrons per count), a dark level with the columns' offsets and the hot pixels'
+excess, Gaussian read noise, rounding, clipping to the ADC's range (8 or 16 bits).
+
+The noise is robust to small changes of the light: shot noise and read noise draw from
+two separate streams of the image's generator, and the shot noise is drawn by inversion,
+one uniform number per pixel whatever its mean, so a change of one pixel's expected
+electrons (a ray that a CPU with other vector instructions bins into the neighbouring
+pixel, a renderer change of 1e-5) changes that pixel's draw only, never the rest of the
+image. numpy's Poisson sampler, used before, consumes its stream by value: such a change
+reshuffled the noise of every later pixel.
 
 Charge diffusion at 875 nm (light absorbed ~30 um deep in silicon, below the depletion
 layer of a front-illuminated CCD): a share `diffusion_fraction` of the electrons spreads
@@ -22,12 +32,17 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy import special, stats
 from scipy.signal import fftconvolve
 
 #: Sub-samples per cell side when a kernel is integrated over its cells.
 KERNEL_SUB = 8
 #: How far the diffusion kernel reaches, in diffusion lengths (holds 1 - e^-6 of it).
 KERNEL_LENGTHS = 6.0
+#: Above this mean (electrons) a pixel's shot noise is drawn from the Poisson law's Normal
+#: limit, N(mean, mean) rounded (its skewness 1/sqrt(mean) is below 0.032 there, its
+#: excess kurtosis below 1e-3); below it from the Poisson law itself. Both by inversion.
+NORMAL_LIMIT_ELECTRONS = 1000.0
 
 
 def diffusion_kernel(fraction: float, length_um: float, cell_um: float) -> np.ndarray:
@@ -84,6 +99,69 @@ class FixedPattern:
         return cls(offsets, response, int(ccd["fixed_pattern_seed"]))
 
 
+def noise_streams(rng: np.random.Generator) -> tuple[np.random.Generator, np.random.Generator]:
+    """(shot-noise generator, read-noise generator): two independent children of rng
+    (`Generator.spawn`), the same two for a generator made from the same seed."""
+    shot, read = rng.spawn(2)
+    return shot, read
+
+
+def mean_electrons(electrons: np.ndarray, exposure: dict, *, scale: float | None = None,
+                   pattern: FixedPattern | None = None) -> tuple[np.ndarray, float]:
+    """(mean photo-electrons per pixel (rows, columns), the scale used): electrons times
+    scale (default: so that the maximum becomes exposure["peak_electrons"]), clipped at
+    zero, times the pixels' response. No noise."""
+    e = np.asarray(electrons, dtype=float)
+    if scale is None:
+        top = e.max() if e.size else 0.0
+        scale = exposure["peak_electrons"] / top if top > 0 else 0.0
+    mean = np.clip(e * scale, 0, None)
+    if pattern is not None:
+        mean = mean * pattern.response
+    return mean, float(scale)
+
+
+def shot_noise(mean: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Photo-electrons (same shape, float, integer values) drawn about mean (electrons)
+    by inversion of one uniform number per pixel: the Poisson law's inverse CDF (scipy)
+    below NORMAL_LIMIT_ELECTRONS, its Normal limit above. Every pixel consumes one number
+    whatever its mean, so a changed mean changes that pixel's draw only. It does not
+    clip at the full well (`digitise` does)."""
+    m = np.asarray(mean, dtype=float)
+    u = rng.random(m.shape)
+    out = np.zeros(m.shape)
+    low = (m > 0) & (m < NORMAL_LIMIT_ELECTRONS)
+    out[low] = stats.poisson.ppf(u[low], m[low])
+    high = m >= NORMAL_LIMIT_ELECTRONS
+    out[high] = np.rint(m[high] + np.sqrt(m[high]) * special.ndtri(u[high]))
+    return np.clip(np.nan_to_num(out, nan=0.0, posinf=0.0), 0, None)  # u = 0 gives -1
+
+
+def read_noise(exposure: dict, shape: tuple[int, int], rng: np.random.Generator) -> np.ndarray:
+    """Read noise (shape) electrons: Gaussian, exposure["read_noise_electrons"] sigma."""
+    return rng.normal(0.0, exposure["read_noise_electrons"], shape)
+
+
+def digitise(shot: np.ndarray, read_e: np.ndarray, exposure: dict, *,
+             pattern: FixedPattern | None = None,
+             counts_scale: float = 1.0) -> tuple[np.ndarray, int]:
+    """(counts (same shape, uint8 or uint16), saturated pixels): the photo-electrons shot
+    clipped at the full well, plus the read noise read_e (electrons), through the gain,
+    on the dark level with the pattern's offsets (scaled by counts_scale), rounded and
+    clipped to the ADC's range. It draws nothing."""
+    full = exposure["full_well_electrons"]
+    kept = np.minimum(shot, full)
+    dark = exposure["dark_counts"]
+    if pattern is not None:
+        dark = dark + counts_scale * pattern.offsets_counts
+    counts = dark + (kept + read_e) / exposure["gain_electrons_per_count"]
+    top_count = 2 ** exposure["bits"] - 1
+    counts = np.clip(np.rint(counts), 0, top_count)
+    dtype = np.uint8 if exposure["bits"] == 8 else np.uint16
+    saturated = int(np.sum(counts >= top_count) + np.sum((shot >= full) & (counts < top_count)))
+    return counts.astype(dtype), saturated
+
+
 def expose(electrons: np.ndarray, exposure: dict, *, rng: np.random.Generator,
            scale: float | None = None, pattern: FixedPattern | None = None,
            counts_scale: float = 1.0) -> tuple[np.ndarray, dict]:
@@ -92,29 +170,16 @@ def expose(electrons: np.ndarray, exposure: dict, *, rng: np.random.Generator,
     electrons: (rows, columns) relative irradiance times pixel area (any unit) unless
     scale is given; scale multiplies it into electrons (default: so that the maximum
     becomes exposure["peak_electrons"]). exposure: the bench's [exposure] table.
-    pattern: the camera's fixed pattern over the same (whole-sensor) shape, or None;
-    counts_scale: its offsets' scale (an ADC of another range sees them scaled).
+    rng: the image's generator; its two streams (`noise_streams`) draw the shot and the
+    read noise. pattern: the camera's fixed pattern over the same (whole-sensor) shape,
+    or None; counts_scale: its offsets' scale (an ADC of another range sees them scaled).
     Returns (counts, info) with info = {"scale", "saturated_pixels", "peak_electrons"}.
     """
-    e = np.asarray(electrons, dtype=float)
-    if scale is None:
-        top = e.max()
-        scale = exposure["peak_electrons"] / top if top > 0 else 0.0
-    mean = np.clip(e * scale, 0, None)
-    if pattern is not None:
-        mean = mean * pattern.response
-    shot = rng.poisson(mean).astype(float)
-    full = exposure["full_well_electrons"]
-    shot = np.minimum(shot, full)
-    dark = exposure["dark_counts"]
-    if pattern is not None:
-        dark = dark + counts_scale * pattern.offsets_counts
-    counts = dark + (shot + rng.normal(0.0, exposure["read_noise_electrons"], e.shape)) \
-        / exposure["gain_electrons_per_count"]
-    top_count = 2 ** exposure["bits"] - 1
-    counts = np.clip(np.rint(counts), 0, top_count)
-    dtype = np.uint8 if exposure["bits"] == 8 else np.uint16
-    info = {"scale": float(scale), "saturated_pixels": int(np.sum(counts >= top_count)
-                                                           + np.sum((shot >= full) & (counts < top_count))),
+    shot_rng, read_rng = noise_streams(rng)
+    mean, scale = mean_electrons(electrons, exposure, scale=scale, pattern=pattern)
+    shot = shot_noise(mean, shot_rng)
+    counts, saturated = digitise(shot, read_noise(exposure, mean.shape, read_rng), exposure,
+                                 pattern=pattern, counts_scale=counts_scale)
+    info = {"scale": scale, "saturated_pixels": saturated,
             "peak_electrons": float(mean.max()) if mean.size else 0.0}
-    return counts.astype(dtype), info
+    return counts, info

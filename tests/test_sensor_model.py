@@ -67,3 +67,52 @@ def test_a_rendered_dark_background_is_the_real_cameras(name, samples):
     assert np.median(rendered) == med
     assert abs(rendered.mean() - real.mean()) < 0.1
     assert abs(rendered.std() - real.std()) < 0.1
+
+
+def test_shot_noise_is_poisson_at_every_mean():
+    """By inversion (exact Poisson below NORMAL_LIMIT_ELECTRONS, its Normal limit above):
+    the mean and variance of 200,000 draws are the mean's within 4 standard errors, and
+    at a small mean the frequencies are the Poisson law's (scipy's pmf)."""
+    from scipy import stats
+
+    from scenes.sensor_model import shot_noise
+    rng = np.random.default_rng(3)
+    n = 200_000
+    for lam in (2.0, 300.0, 3000.0, 1.5e5):
+        x = shot_noise(np.full(n, lam), rng)
+        assert np.all(x == np.rint(x)) and x.min() >= 0
+        assert abs(x.mean() - lam) < 4 * np.sqrt(lam / n), lam
+        # the variance's standard error: sqrt(2 / n) lam for a near-Gaussian law
+        assert abs(x.var() - lam) < 4 * np.sqrt(2 / n) * lam + 4 * np.sqrt(lam / n), lam
+    x = shot_noise(np.full(n, 2.0), rng)
+    for k in range(6):
+        p = stats.poisson.pmf(k, 2.0)
+        assert abs(np.mean(x == k) - p) < 4 * np.sqrt(p * (1 - p) / n), k
+
+
+def test_a_small_change_of_the_light_changes_those_pixels_only():
+    """The same seed with one ray (2 % of the peak) moved into the next pixel, as a CPU
+    with other vector instructions bins it: every other pixel keeps its counts, in 8 and
+    16 bits (one uniform per pixel, read noise on its own stream). With every pixel's
+    light changed by 1e-5 (a renderer's correction), a count changes only where the
+    change crosses a rounding step: about 1.5 e / 1000 e per bright pixel."""
+    exp = default_bench()["exposure"]
+    jj, ii = np.indices((120, 160))
+    r2 = (ii - 80) ** 2 + (jj - 60) ** 2
+    e = np.exp(-r2 / 200.0) + 1e-4 / (1 + r2 / 100.0)  # a spot with faint wings
+    moved = e.copy()
+    moved[55, 73] -= 0.02
+    moved[55, 74] += 0.02
+    other = np.ones(e.shape, bool)
+    other[55, 73:75] = False
+    for bits in (8, 16):
+        ex = dict(exp, bits=bits)
+        a, _ = expose(e, ex, rng=np.random.default_rng([7, 1]), scale=150000.0)
+        b, _ = expose(moved, ex, rng=np.random.default_rng([7, 1]), scale=150000.0)
+        assert np.array_equal(a[other], b[other]), bits
+        assert not np.array_equal(a, b)
+    bright = np.count_nonzero(e > 0.1)
+    for seed in range(5):
+        a, _ = expose(e, exp, rng=np.random.default_rng(seed), scale=150000.0)
+        b, _ = expose(e * (1 + 1e-5), exp, rng=np.random.default_rng(seed), scale=150000.0)
+        assert np.count_nonzero(a != b) <= max(3, 0.01 * bright), seed
