@@ -71,7 +71,7 @@ def true_apparatus(bench: Bench, rng, errors: ErrorSources) -> tuple[Apparatus, 
     return Apparatus(balls_global=balls_true, **kw), Apparatus(balls_global=cmm, **kw)
 
 
-def _spec_for(errors: ErrorSources) -> ApparatusSpec:
+def spec_for(errors: ErrorSources) -> ApparatusSpec:
     """The stated specs of the error sources that are on (the others are perfect)."""
     return ApparatusSpec(
         cmm_accuracy_mm=SPEC.cmm_accuracy_mm * errors.cmm,
@@ -100,10 +100,13 @@ def camera_truth_json(renderer: BenchRenderer) -> dict:
 
 def _truth(bench: Bench, renderer: BenchRenderer, eps: float) -> dict:
     """The truth of a simulated calibration: the camera's constants (scenes.truth), the
-    entrance pupil (scenes.pupil), the light's centroids, the apparatus's errors."""
+    entrance pupil (scenes.pupil), the light's centroids, the apparatus's errors (the
+    true apparatus in the field's 48 numbers: where the camera truly sat, which with the
+    stage's scale error and each image's sidecar renders every image again)."""
     light = radiance_centroid_mm(renderer.radiance, renderer.hole_radius_mm)
     true_xy = renderer.p_sources_global[0, :, :2] + light  # the light's centroids, global
     truth = {"entrance_pupil_mount_mm": entrance_pupil_mount(renderer.optics).tolist(),
+             "apparatus_true_numbers": renderer.apparatus.to_numbers().tolist(),
              "stage_scale_error": float(eps), "light_centroid_offset_mm": light.tolist(),
              "sources_xy_true_mm": true_xy.tolist(),
              "block_rotation_mrad": bench["source_block"]["rotation_mrad"]}
@@ -145,31 +148,38 @@ def run_calibration(bench: Bench, *, out_dir: str, seed: int, errors: ErrorSourc
                     rotation_bias_mrad: float | None = None,
                     rotation_bias_sigma_mrad: float = 0.0, tracer: str = "mitsuba",
                     source: str = "model", progress=None, sensor_code: int | None = None,
-                    stage_centres_mm: dict | None = None, device_id: str | None = None
-                    ) -> CalibrationRun:
+                    stage_centres_mm: dict | None = None, device_id: str | None = None,
+                    image_seed: int | None = None) -> CalibrationRun:
     """The whole virtual calibration (module docstring), saved in out_dir. tracer, source:
     as for scenes.render.BenchRenderer (reference + uniform runs without Mitsuba).
     sensor_code: of the fits (default: the bench's sensor, front-facing; a different
     sensor is an error); stage_centres_mm: the stage scan's (default: `lab.stage_scan`
-    from the bench's nominal geometry); device_id: default the bench camera's id."""
+    from the bench's nominal geometry); device_id: default the bench camera's id.
+    image_seed: the simulated camera's seed (its rays and noise; default seed): another
+    one takes new images of the same apparatus (seed draws the apparatus's errors), as a
+    reference set measures its seed-to-seed spread."""
     timings = {}
     t0 = time.perf_counter()
     rng = np.random.default_rng([seed, 2000])
     bench = bench if errors.mirror_figure else bench.with_flat_mirrors()
     app_true, app_cmm = true_apparatus(bench, rng, errors)
     eps = rng.normal(0, SPEC.block_scale) if errors.block_calibration else 0.0
-    camera = SimulatedCamera(bench, seed=seed, spp=spp, apparatus=app_true,
+    camera = SimulatedCamera(bench, seed=seed if image_seed is None else image_seed, spp=spp,
+                             apparatus=app_true,
                              stage_scale=1 + eps, tracer=tracer, source=source)
     truth = _truth(bench, camera.renderer, eps)
+    truth["apparatus_cmm_numbers"] = app_cmm.to_numbers().tolist()  # what the fits were given
     timings["setup_s"] = time.perf_counter() - t0
     header = {"bench": bench.to_dict(), "seed": seed, "camera_kind": "simulated",
               "errors": asdict(errors), "spp": spp, "tracer": tracer, "source": source}
+    if image_seed is not None:
+        header["image_seed"] = image_seed
     session = Session.open(out_dir, header, resume=resume)
     if stage_centres_mm is None:
         stage_centres_mm = stage_scan.stage_centres_mm(bench)
     cal = calibrate_with_camera(
         camera, session, app_cmm, nominal_xy_mm=bench["source_block"]["sources_xy_global_mm"],
-        spec=_spec_for(errors), seed=seed,
+        spec=spec_for(errors), seed=seed,
         true_xy_mm=None if errors.block_calibration else truth["sources_xy_true_mm"],
         spot_source="field" if errors.spot_noise else "render",
         rotation_bias_mrad=rotation_bias_mrad, rotation_bias_sigma_mrad=rotation_bias_sigma_mrad,

@@ -16,6 +16,9 @@ Order of calls: `calibrate_with_camera(camera, session, apparatus_cmm, nominal_x
    each method's covariance from the spot noise measured on the images and the
    apparatus's stated errors (`lab.uncertainty`); a method that needs every spot (the
    analytic one) and lacks one is refused, by name.
+Steps 4-7 are `fit_spots(measured, excluded, plan, apparatus_cmm, sensor=..., ...)`, which
+a caller with spots of its own (`lab.regress`: the images of a reference set analysed
+again, or another program's spots) calls without a camera or a session.
 The camera reaches here as an object (`hardware.adapter.CameraAdapter`). There is no truth
 here: `lab.calibration` adds it for the virtual bench.
 """
@@ -82,9 +85,28 @@ def calibrate_with_camera(camera, session: Session, apparatus_cmm: Apparatus, *,
     timings["acquisition_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     measured, excluded = measure(session, plan, source=spot_source, threshold=threshold)
-    spots = for_fits(measured, excluded)  # NaN where left out
     timings["spot_analysis_s"] = time.perf_counter() - t0
-    sensor = images_sensor(session, plan)
+    return fit_spots(measured, excluded, plan, apparatus_cmm, sensor=images_sensor(session, plan),
+                     nominal_xy_mm=nominal_xy_mm, true_xy_mm=true_xy_mm,
+                     rotation_bias_mrad=rotation_bias_mrad,
+                     rotation_bias_sigma_mrad=rotation_bias_sigma_mrad, spec=spec, seed=seed,
+                     sensor_code_of=sensor_code_of, taken=taken, threshold=threshold,
+                     warnings=image_warnings(session, plan), timings=timings)
+
+
+def fit_spots(measured: dict, excluded: dict, plan, apparatus_cmm: Apparatus, *, sensor: str,
+              nominal_xy_mm, true_xy_mm=None, rotation_bias_mrad: float | None = None,
+              rotation_bias_sigma_mrad: float = 0.0, spec: ApparatusSpec | None = None,
+              seed: int = 0, sensor_code_of: Callable[[str], int] | None = None,
+              taken: int = 0, threshold: str = THRESHOLD, warnings: dict | None = None,
+              timings: dict | None = None) -> Calibration:
+    """Steps 4-7 of the procedure on spots already measured: measured {shot name: (x_um,
+    y_um)} of every shot of plan (NaN: no spot), excluded {shot name: why} of those left
+    out of every fit; sensor: the images' sensor name. The options are
+    `calibrate_with_camera`'s; taken, threshold and warnings ({shot name: [warnings]}, for
+    the verdict) are recorded. It reads and writes no file."""
+    timings = {} if timings is None else timings
+    spots = for_fits(measured, excluded)  # NaN where left out
     code = sensor_code_of(sensor) if sensor_code_of else sensor_by_name(sensor).code
     t0 = time.perf_counter()
     mags = bc.magnifications(spots, plan)
@@ -126,6 +148,6 @@ def calibrate_with_camera(camera, session: Session, apparatus_cmm: Apparatus, *,
     cal = Calibration(plan, measured, taken, mags, xy, float(rho), float(rho_sigma),
                       None if rb is None else rb.measured_track_mrad, apparatus, meas, fits, noise, spec,
                       excluded_spots=excluded, refused=failed, threshold=threshold)
-    cal.verdict = judge(cal, warnings=image_warnings(session, plan), failed=failed,
+    cal.verdict = judge(cal, warnings=warnings or {}, failed=failed,
                         cov_numbers=linear.diagonal(noise.per_number()) + cov_app)
     return cal
