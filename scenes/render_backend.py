@@ -3,10 +3,14 @@
 Order of calls: `find_libllvm()` -> path or None; `probe_variant(name)` runs the variant in
 a child process (a wrong libLLVM aborts the process, so it is never tried in-process);
 `choose_variant()` picks the first that works and says why, which the set-up script prints
-(`python -m scenes.render_backend`). It does not import Mitsuba itself.
+(`python -m scenes.render_backend`); `jit_target()` says what CPU the LLVM variants'
+kernels are compiled for (a reference set's stamp: Dr.Jit compiles for the CPU at hand, so
+the same seed gives the same bytes only on a machine whose target is the same). It does
+not import Mitsuba itself.
 """
 from __future__ import annotations
 
+import ctypes
 import glob
 import os
 import re
@@ -36,6 +40,41 @@ def find_libllvm() -> str | None:
             if m and int(m.group(1)) >= MIN_LLVM:
                 found.append((int(m.group(1)), path))
     return max(found)[1] if found else None
+
+
+def jit_target(lib: str | None = None) -> dict | None:
+    """What Dr.Jit's LLVM backend compiles for here, asked of libLLVM (lib, default
+    `find_libllvm()`) as Dr.Jit asks it when it starts: {"libllvm": path, "llvm_version":
+    "19.1.7", "cpu": LLVMGetHostCPUName, "features": the enabled LLVMGetHostCPUFeatures
+    (sorted), "vector_width": Dr.Jit's rule, 16 lanes with +avx512vl, 8 with +avx, 4 with
+    +sse4.2}. None without libLLVM. It loads the library but starts no Dr.Jit; a CPU
+    mitsuba's scalar variants were compiled for is not named here (fixed by the wheel)."""
+    lib = lib or find_libllvm()
+    if lib is None:
+        return None
+    try:
+        llvm = ctypes.CDLL(lib)
+    except OSError:
+        return None
+    for name in ("LLVMGetHostCPUName", "LLVMGetHostCPUFeatures"):
+        getattr(llvm, name).restype = ctypes.c_void_p
+    out = {"libllvm": lib}
+    for key, name in (("cpu", "LLVMGetHostCPUName"), ("features", "LLVMGetHostCPUFeatures")):
+        p = getattr(llvm, name)()
+        out[key] = ctypes.string_at(p).decode() if p else ""
+        if p:
+            llvm.LLVMDisposeMessage(ctypes.c_void_p(p))
+    feats = sorted(f[1:] for f in out["features"].split(",") if f.startswith("+"))
+    out["features"] = feats
+    out["vector_width"] = 16 if "avx512vl" in feats else 8 if "avx" in feats \
+        else 4 if "sse4.2" in feats else 1
+    try:
+        v = [ctypes.c_uint() for _ in range(3)]
+        llvm.LLVMGetVersion(*(ctypes.byref(x) for x in v))
+        out["llvm_version"] = ".".join(str(x.value) for x in v)
+    except AttributeError:  # LLVM before 16 has no LLVMGetVersion
+        out["llvm_version"] = None
+    return out
 
 
 def probe_variant(variant: str, *, timeout_s: float = 120.0) -> tuple[bool, str]:
