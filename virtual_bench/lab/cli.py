@@ -1,7 +1,8 @@
 """`bcam-lab`: thin command-line wrappers over the library.
 
 Commands: fit, compare, image, bearing, spots, render, calibrate, report, acquire,
-calibrate-model. Bad input exits with code 2 and one line on stderr, and writes nothing.
+calibrate-model, reference-sets, regress. Bad input exits with code 2 and one line on
+stderr, and writes nothing; `regress` exits 1 when something moved.
 Start-up time is the reason for every import inside a command here: the lab (solvers,
 scenes, hardware, matplotlib) is imported by the commands that need it, so that `image`
 and `bearing` answer fast.
@@ -363,6 +364,49 @@ def cmd_render(a) -> int:
     return 0
 
 
+def cmd_reference_sets(a) -> int:
+    from scenes.render_backend import RenderBackendError
+
+    from .reference_sets import DEFAULT_SETS, make_sets
+    try:
+        names = [n.strip() for n in a.sets.split(",")] if a.sets is not None else DEFAULT_SETS
+        folders = make_sets(a.out, names=names, seed=a.seed, spread_seeds=a.spread_seeds,
+                            progress=lambda text: print(f"bcam-lab: {text}", file=sys.stderr))
+    except RenderBackendError as e:
+        raise UsageError(f"rendering: {e}") from None
+    for name, folder in folders.items():
+        print(f"reference set {name}: {folder} (bcam-lab regress {folder})")
+    return 0
+
+
+def cmd_regress(a) -> int:
+    """Exit 0 when nothing moved, 1 when something did; bad input 2 (before any output)."""
+    from virtual_bench.core.atomic import write_bytes_atomic
+    from scenes.render_backend import RenderBackendError
+
+    from .reference_sets import ReferenceError, load_reference
+    from .regress import RegressInputError, junit_xml, read_field_lines, regress, text_report
+    if a.junit and (os.path.isdir(a.junit) or not os.path.isdir(
+            os.path.dirname(os.path.abspath(a.junit)))):
+        raise UsageError(f"--junit {a.junit}: expected a file in an existing folder")
+    try:
+        ref = load_reference(a.set)
+        spots = read_field_lines(a.spots_from) if a.spots_from else None
+        checks = None
+        if a.render:
+            from .rerender import render_checks as checks  # Mitsuba: only when asked for
+        reg = regress(ref, threshold=a.threshold, spots=spots, spots_path=a.spots_from,
+                      render_checks=checks)
+    except (ReferenceError, RegressInputError) as e:
+        raise UsageError(str(e)) from None
+    except RenderBackendError as e:
+        raise UsageError(f"--render: {e}") from None
+    if a.junit:
+        write_bytes_atomic(a.junit, junit_xml(reg))
+    print(json.dumps(reg.to_json()) if a.json else text_report(reg), end="\n" if a.json else "")
+    return 0 if reg.passed else 1
+
+
 def _sensor_code(text: str) -> int:
     try:
         code = int(text)
@@ -496,7 +540,31 @@ def build_parser() -> argparse.ArgumentParser:
     _record_options(k)
     k.add_argument("--json", action="store_true")
     k.set_defaults(run=cmd_calibrate_model)
+    _regress_parsers(sub)
     return p
+
+
+def _regress_parsers(sub) -> None:
+    """reference-sets and regress (the sets' names are checked by lab.reference_sets)."""
+    rs = sub.add_parser("reference-sets", help="render reference sets for regression tests")
+    rs.add_argument("--out", required=True, help="folder to hold one folder per set")
+    rs.add_argument("--sets", help="comma-separated set names (default: every set but "
+                    "renders, the lab's own test set; an unknown name lists them)")
+    rs.add_argument("--seed", type=int, default=1)
+    rs.add_argument("--spread-seeds", type=int, default=4,
+                    help="further image seeds for each set's seed-to-seed spread (>= 2)")
+    rs.set_defaults(run=cmd_reference_sets)
+    g = sub.add_parser("regress", help="analyse a reference set's images again and refit; "
+                       "exit 1 when a spot or a constant moved beyond its tolerance")
+    g.add_argument("set", help="a reference set's folder (bcam-lab reference-sets)")
+    g.add_argument("--spots-from", help="another program's spots: the field's text line per "
+                   "image (name, then x y pixels peak accuracy threshold per spot)")
+    g.add_argument("--threshold", help="the analysis threshold (default: the set's)")
+    g.add_argument("--render", action="store_true", help="also render every image again "
+                   "and compare (exact bytes when the set's stamp matches this machine)")
+    g.add_argument("--junit", help="write a JUnit XML report to this file")
+    g.add_argument("--json", action="store_true")
+    g.set_defaults(run=cmd_regress)
 
 
 def main(argv: list[str] | None = None) -> int:
