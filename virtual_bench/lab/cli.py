@@ -155,6 +155,18 @@ def _record(a):
         raise UsageError(str(e)) from None
 
 
+def _errors(a, bench):
+    """The bench's error model with --errors applied (UsageError naming the term)."""
+    from virtual_bench.core.error_model import ErrorModelError
+    model = bench.error_model()
+    if not a.errors:
+        return model
+    try:
+        return model.with_switches(a.errors)
+    except ErrorModelError as e:
+        raise UsageError(f"--errors {a.errors}: {e}") from None
+
+
 def cmd_calibrate(a) -> int:
     from scenes.render_backend import RenderBackendError
 
@@ -168,12 +180,18 @@ def cmd_calibrate(a) -> int:
         record.type_and_code(bench["camera"]["sensor"])
     except ValueError as e:
         raise UsageError(str(e)) from None
+    errors = _errors(a, bench)
+    if a.jobs is not None and a.jobs < 1:
+        raise UsageError(f"--jobs {a.jobs}: expected a number of workers >= 1")
+    if a.budget_draws < 2:
+        raise UsageError(f"--budget-draws {a.budget_draws}: expected at least 2 draws")
     from tqdm import tqdm
     bar = tqdm(desc="images", unit="img", disable=a.json or not sys.stderr.isatty())
     try:
         job = run_job(bench, out_dir=a.out, seed=a.seed, resume=a.resume, budget=not a.quick,
                       repeat=not a.quick, spp=a.spp, progress=lambda shot: bar.update(1),
-                      tracer=a.tracer, source=a.source, record=record)
+                      tracer=a.tracer, source=a.source, record=record, errors=errors,
+                      budget_draws=a.budget_draws, workers=a.jobs)
     except SessionError as e:
         raise UsageError(str(e)) from None
     except RenderBackendError as e:
@@ -368,42 +386,30 @@ def cmd_reference_sets(a) -> int:
     from scenes.render_backend import RenderBackendError
 
     from .reference_sets import DEFAULT_SETS, make_sets
+    names = [n.strip() for n in a.sets.split(",")] if a.sets is not None else DEFAULT_SETS
     try:
-        names = [n.strip() for n in a.sets.split(",")] if a.sets is not None else DEFAULT_SETS
         folders = make_sets(a.out, names=names, seed=a.seed, spread_seeds=a.spread_seeds,
                             progress=lambda text: print(f"bcam-lab: {text}", file=sys.stderr))
     except RenderBackendError as e:
         raise UsageError(f"rendering: {e}") from None
-    for name, folder in folders.items():
-        print(f"reference set {name}: {folder} (bcam-lab regress {folder})")
+    print("\n".join(f"reference set {n}: {f} (bcam-lab regress {f})" for n, f in folders.items()))
     return 0
 
 
 def cmd_regress(a) -> int:
-    """Exit 0 when nothing moved, 1 when something did; bad input 2 (before any output)."""
-    from virtual_bench.core.atomic import write_bytes_atomic
+    """Exit 0 when nothing moved, 1 when something did; bad input 2, before any output."""
     from scenes.render_backend import RenderBackendError
 
-    from .reference_sets import ReferenceError, load_reference
-    from .regress import RegressInputError, junit_xml, read_field_lines, regress, text_report
-    if a.junit and (os.path.isdir(a.junit) or not os.path.isdir(
-            os.path.dirname(os.path.abspath(a.junit)))):
-        raise UsageError(f"--junit {a.junit}: expected a file in an existing folder")
+    from .regress import run_regress, text_report
+    from .rerender import render_checks
     try:
-        ref = load_reference(a.set)
-        spots = read_field_lines(a.spots_from) if a.spots_from else None
-        checks = None
-        if a.render:
-            from .rerender import render_checks as checks  # Mitsuba: only when asked for
-        reg = regress(ref, threshold=a.threshold, spots=spots, spots_path=a.spots_from,
-                      render_checks=checks)
-    except (ReferenceError, RegressInputError) as e:
-        raise UsageError(str(e)) from None
+        reg = run_regress(a.set, threshold=a.threshold, spots_from=a.spots_from,
+                          render_checks=render_checks if a.render else None, junit=a.junit)
     except RenderBackendError as e:
         raise UsageError(f"--render: {e}") from None
-    if a.junit:
-        write_bytes_atomic(a.junit, junit_xml(reg))
-    print(json.dumps(reg.to_json()) if a.json else text_report(reg), end="\n" if a.json else "")
+    except ValueError as e:  # the set, the spots file, the threshold, the --junit path
+        raise UsageError(str(e)) from None
+    print(json.dumps(reg.to_json()) if a.json else text_report(reg).rstrip("\n"))
     return 0 if reg.passed else 1
 
 
@@ -503,6 +509,12 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--spp", type=int, default=16, help="rays per pixel of each spot region")
     v.add_argument("--quick", action="store_true",
                    help="the calibration and its Freiburg tests only (no repeat, no budget)")
+    v.add_argument("--errors", help="switch the bench's error terms: a comma list of all, "
+                   "none, NAME (on) and -NAME (off), left to right, e.g. all,-cmm or "
+                   "none,spot_noise (the names: README, Error model)")
+    v.add_argument("--budget-draws", type=int, default=16,
+                   help="draws per error term of the budget (default 16)")
+    v.add_argument("--jobs", type=int, help="the budget's Dask workers (default: the cores)")
     v.add_argument("--camera", default="simulated",
                    help="simulated (default), lwdaq://HOST:PORT?driver=IP&... or replay:DIR")
     v.add_argument("--positioner", choices=("manual", "none", "standin"),
@@ -548,20 +560,16 @@ def _regress_parsers(sub) -> None:
     """reference-sets and regress (the sets' names are checked by lab.reference_sets)."""
     rs = sub.add_parser("reference-sets", help="render reference sets for regression tests")
     rs.add_argument("--out", required=True, help="folder to hold one folder per set")
-    rs.add_argument("--sets", help="comma-separated set names (default: every set but "
-                    "renders, the lab's own test set; an unknown name lists them)")
+    rs.add_argument("--sets", help="comma-separated names (default: all but renders)")
     rs.add_argument("--seed", type=int, default=1)
-    rs.add_argument("--spread-seeds", type=int, default=4,
-                    help="further image seeds for each set's seed-to-seed spread (>= 2)")
+    rs.add_argument("--spread-seeds", type=int, default=4, help="image seeds for the spread")
     rs.set_defaults(run=cmd_reference_sets)
-    g = sub.add_parser("regress", help="analyse a reference set's images again and refit; "
-                       "exit 1 when a spot or a constant moved beyond its tolerance")
+    g = sub.add_parser("regress", help="a reference set analysed again and refitted; exit 1 "
+                       "when a spot or a constant moved beyond its tolerance")
     g.add_argument("set", help="a reference set's folder (bcam-lab reference-sets)")
-    g.add_argument("--spots-from", help="another program's spots: the field's text line per "
-                   "image (name, then x y pixels peak accuracy threshold per spot)")
+    g.add_argument("--spots-from", help="another program's spots, the field's line per image")
     g.add_argument("--threshold", help="the analysis threshold (default: the set's)")
-    g.add_argument("--render", action="store_true", help="also render every image again "
-                   "and compare (exact bytes when the set's stamp matches this machine)")
+    g.add_argument("--render", action="store_true", help="render every image again, compare")
     g.add_argument("--junit", help="write a JUnit XML report to this file")
     g.add_argument("--json", action="store_true")
     g.set_defaults(run=cmd_regress)

@@ -39,6 +39,7 @@ from virtual_bench.core.apparatus import Apparatus
 from virtual_bench.core.atomic import write_json_atomic
 from virtual_bench.core.bench import Bench, default_bench
 from virtual_bench.core.images import read_image
+from virtual_bench.core.placements import Placements
 
 from scenes.rays import source_rays
 from scenes.reference import centroid_um, trace_reference
@@ -247,15 +248,27 @@ def _variant(folder: str, name: str) -> str:
         return json.load(f).get("variant", "unknown")
 
 
+def placements_of(truth: dict) -> Placements:
+    """The set-up's placements a calibration's truth recorded (`core.placements`): where
+    the camera, the roll cage and the block truly were for each image set."""
+    p = truth["placements"]
+    return Placements(np.array(p["seating"], float), np.array(p["cage"], float),
+                      np.array(p["block"], float))
+
+
+def apparatus_of(numbers, bench: Bench) -> Apparatus:
+    """An Apparatus from the field's 48 numbers with the bench's source ids."""
+    app = Apparatus.from_numbers(numbers)
+    return Apparatus(balls_global=app.balls_global, ranges_z_mm=app.ranges_z_mm,
+                     sources_xy_mm=app.sources_xy_mm, axis_direction=app.axis_direction,
+                     source_rotation_mrad=app.source_rotation_mrad,
+                     source_ids=tuple(bench["source_block"]["source_ids"]))
+
+
 def _truth_renderer(bench: Bench, source: str, truth: dict) -> BenchRenderer:
-    """The float64 tracer of the set's bench, with the camera where it truly sat."""
-    app = Apparatus.from_numbers(truth["apparatus_true_numbers"])
-    app = Apparatus(balls_global=app.balls_global, ranges_z_mm=app.ranges_z_mm,
-                    sources_xy_mm=app.sources_xy_mm, axis_direction=app.axis_direction,
-                    source_rotation_mrad=app.source_rotation_mrad,
-                    source_ids=tuple(bench["source_block"]["source_ids"]))
-    return BenchRenderer(bench, tracer="reference", source=source, apparatus=app,
-                         diffraction=False)
+    """The float64 tracer of the set's bench, with the set-up where it truly was."""
+    return BenchRenderer(bench, tracer="reference", source=source,
+                         placements=placements_of(truth), diffraction=False)
 
 
 def _true_centroid(renderer: BenchRenderer, hole, seed: int) -> list[float]:

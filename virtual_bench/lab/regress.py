@@ -9,14 +9,15 @@ Order of calls: `regress(load_reference(folder), threshold=..., spots=...)` -> `
 2. each spot against its expected spot: moved beyond its tolerance is a finding, with the
    move in um and in its seed-to-seed sigmas; and against its true light centroid (the
    distance before and after, so a move says whether it went towards the truth);
-3. a calibration set: the spots refitted by the procedure's own steps
-   (`lab.procedure.fit_spots`, with the apparatus as the set's CMM measured it and its
-   settings), each method's nine constants against the expectation (the same way) and
+3. a calibration set: the spots refitted by the procedure's own analysis
+   (`lab.analysis.analyse`, with the apparatus as the set's CMM measured it and the
+   options of its error model), each method's nine constants against the expectation (the same way) and
    the truth (in the method's own stated sigma too); a method refused where it fitted,
    or the reverse, is a finding;
 4. with render=True, `lab.rerender` renders every image again and compares it (exact
    bytes or statistics, by the set's stamp).
 `regression.to_json()`, `text_report(regression)` and `junit_xml(regression)` present it;
+`run_regress(folder, ...)` is the command: load, regress, write the --junit file.
 `regression.passed` is False when anything moved (`bcam-lab regress` then exits 1; bad
 input is a `RegressInputError` or `ReferenceError`, exit 2). It writes no file.
 """
@@ -31,15 +32,16 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from virtual_bench.core import constants as nine
-from virtual_bench.core.apparatus import Apparatus
+from virtual_bench.core.atomic import write_bytes_atomic
 from virtual_bench.core.bench import bench_from_dict
+from virtual_bench.core.error_model import ErrorModel
 from virtual_bench.core.images import ImageFileError, read_image
 from virtual_bench.core.spots import MISSING_SPOT, parse_threshold
 
-from .calibration import ErrorSources, spec_for
-from .measure import TOUCHES, spot_of
-from .procedure import fit_spots
-from .reference_sets import Reference
+from .analysis import analyse
+from .calibration import analysis_options
+from .measure import TOUCHES, for_fits, spot_of
+from .reference_sets import Reference, apparatus_of, load_reference
 from .results import Calibration
 
 #: Half the last digit of the field's text line (%.2f um): spots read from one are compared
@@ -218,27 +220,22 @@ def _spot_check(name: str, e: dict, spot: dict, widen_um: float) -> Check:
 
 def _refit(ref: Reference, spots: dict[str, dict], threshold: str) -> Calibration:
     """The set's calibration fitted again from spots (module docstring, step 3): the
-    apparatus as the set's CMM measured it, the set's error sources, seed and sensor
-    code; a spot that touches the analysis bounds is left out, as the procedure does."""
-    where = os.path.join(ref.folder, "session.json")
-    bench = bench_from_dict(ref.session["bench"], source=where)
-    errors = ErrorSources(**ref.session.get("errors", {}))
+    apparatus as the set's CMM measured it, the analysis options of its error model
+    (`lab.calibration.analysis_options`), its seed and sensor code; a spot that touches
+    the analysis bounds is left out, as the procedure does."""
+    bench = bench_from_dict(ref.session["bench"], source=os.path.join(ref.folder, "session.json"))
     truth = ref.constants["truth"]
-    app = Apparatus.from_numbers(truth["apparatus_cmm_numbers"])
-    app = Apparatus(balls_global=app.balls_global, ranges_z_mm=app.ranges_z_mm,
-                    sources_xy_mm=app.sources_xy_mm, axis_direction=app.axis_direction,
-                    source_rotation_mrad=app.source_rotation_mrad,
-                    source_ids=tuple(bench["source_block"]["source_ids"]))
     plan = Calibration.from_json(ref.calibration).plan
     measured = {s.name: (np.nan, np.nan) if spots[s.name]["x_um"] is None
                 else (spots[s.name]["x_um"], spots[s.name]["y_um"]) for s in plan}
     excluded = {s.name: TOUCHES for s in plan if spots[s.name].get("touches_bounds")}
-    code = int(ref.data["fit"]["sensor_code"])
-    return fit_spots(measured, excluded, plan, app, sensor=bench["camera"]["sensor"],
-                     nominal_xy_mm=bench["source_block"]["sources_xy_global_mm"],
-                     true_xy_mm=None if errors.block_calibration else truth["sources_xy_true_mm"],
-                     spec=spec_for(errors), seed=int(ref.session["seed"]),
-                     sensor_code_of=lambda _sensor: code, threshold=threshold)
+    options = analysis_options(ErrorModel.from_json(ref.session["errors"]), truth)
+    return analyse(for_fits(measured, excluded), excluded, plan,
+                   apparatus_of(truth["apparatus_cmm_numbers"], bench),
+                   sensor_code=int(ref.data["fit"]["sensor_code"]),
+                   nominal_xy_mm=bench["source_block"]["sources_xy_global_mm"],
+                   seed=int(ref.session["seed"]), measured=measured, threshold=threshold,
+                   **options)
 
 
 def _amount(x: float, c: nine.Constant) -> str:
@@ -324,6 +321,23 @@ def regress(ref: Reference, *, threshold: str | None = None,
         reg.checks += checks
         reg.notes += notes
     reg.seconds = time.perf_counter() - t0
+    return reg
+
+
+def run_regress(set_dir: str, *, threshold: str | None = None, spots_from: str | None = None,
+                render_checks=None, junit: str | None = None) -> Regression:
+    """`bcam-lab regress`: the junit path checked first (a file in an existing folder),
+    the set loaded, the spots file read, `regress`, then the JUnit report written (the
+    only file). ReferenceError or RegressInputError (ValueErrors) for bad input."""
+    if junit and (os.path.isdir(junit) or not os.path.isdir(
+            os.path.dirname(os.path.abspath(junit)))):
+        raise RegressInputError(f"--junit {junit}: expected a file in an existing folder")
+    ref = load_reference(set_dir)
+    spots = read_field_lines(spots_from) if spots_from else None
+    reg = regress(ref, threshold=threshold, spots=spots, spots_path=spots_from,
+                  render_checks=render_checks)
+    if junit:
+        write_bytes_atomic(junit, junit_xml(reg))
     return reg
 
 

@@ -6,8 +6,8 @@ Order of calls: `render_checks(ref)` -> (checks, notes), which `lab.regress` run
 1. each image rendered again (`rerender(ref, name, renderers)`): its sidecar's bench,
    pose, sources, seed, rays, tracer, sampler, source model and exposure (the flash: the
    auto-exposure would follow the brightest pixel, which one moved ray changes, and with
-   it every pixel's mean), and for a calibration set where the camera truly sat and the
-   stage's true scale (the set's truth);
+   it every pixel's mean), and for a calibration set where the set-up truly was (the
+   placements of camera, roll cage and block) and the stage's true scale (its truth);
 2. the tolerance mode (`lab.stamp.tolerance_mode`): "exact" when nothing that decides a
    render's bytes differs between the set's stamp and this machine's, else
    "statistical" (the note names what differs);
@@ -28,14 +28,14 @@ import os
 
 import numpy as np
 
-from virtual_bench.core.apparatus import Apparatus
 from virtual_bench.core.bench import bench_from_dict
 from virtual_bench.core.images import Image, read_image
+from virtual_bench.core.placements import Placements
 
 from scenes.render import BenchRenderer
 
 from .measure import spot_of
-from .reference_sets import Reference
+from .reference_sets import Reference, placements_of
 from .regress import Check
 from .stamp import differences, render_stamp, tolerance_mode
 
@@ -48,38 +48,44 @@ COUNTS_KEPT = 0.001
 RENDER_SIGMAS = 3.0
 
 
-def _apparatus(ref: Reference, bench) -> Apparatus | None:
-    """Where the camera truly sat (a calibration set's truth); None: the bench's own."""
-    if ref.kind != "calibration":
-        return None
-    app = Apparatus.from_numbers(ref.constants["truth"]["apparatus_true_numbers"])
-    return Apparatus(balls_global=app.balls_global, ranges_z_mm=app.ranges_z_mm,
-                     sources_xy_mm=app.sources_xy_mm, axis_direction=app.axis_direction,
-                     source_rotation_mrad=app.source_rotation_mrad,
-                     source_ids=tuple(bench["source_block"]["source_ids"]))
+def _placements(ref: Reference) -> Placements | None:
+    """Where the set-up truly was (a calibration set's truth); None: as the bench says."""
+    return placements_of(ref.constants["truth"]) if ref.kind == "calibration" else None
 
 
-def rerender(ref: Reference, name: str, renderers: dict) -> tuple[Image, dict, BenchRenderer]:
+def rerender(ref: Reference, name: str, renderers: dict, *, tracer: str | None = None
+             ) -> tuple[Image, dict, BenchRenderer]:
     """(the image `name` rendered again, its stored sidecar, the renderer); renderers: a
-    cache {key: BenchRenderer} shared between calls (a scene loads in seconds)."""
+    cache {key: BenchRenderer} shared between calls (a scene loads in seconds); tracer:
+    another tracer than the sidecar's (benchmarks/reproducibility.py compares them)."""
     with open(os.path.join(ref.folder, "images", name + ".json"), encoding="utf-8") as f:
         side = json.load(f)
     src = side.get("source_model", {"kind": "model", "spp": 256, "seed": 0})
-    key = json.dumps([side["bench"], side["tracer"], src, side.get("sampler"),
+    tracer = tracer or side["tracer"]
+    key = json.dumps([side["bench"], tracer, src, side.get("sampler"),
                       side.get("diffraction", True)], sort_keys=True)
     if key not in renderers:
         bench = bench_from_dict(side["bench"], source=f"{name}.json")
         renderers[key] = BenchRenderer(
-            bench, tracer=side["tracer"], source=src["kind"], source_spp=src["spp"],
+            bench, tracer=tracer, source=src["kind"], source_spp=src["spp"],
             source_seed=src["seed"], sampler=side.get("sampler", "sobol"),
-            apparatus=_apparatus(ref, bench), diffraction=side.get("diffraction", True))
+            placements=_placements(ref), diffraction=side.get("diffraction", True))
     R = renderers[key]
+    args = image_arguments(ref, side)
+    img, _ = R.image(*args["pose"], **args["options"])
+    return img, side, R
+
+
+def image_arguments(ref: Reference, side: dict) -> dict:
+    """BenchRenderer.image's arguments that made an image, from its sidecar and the set's
+    truth: {"pose": (orientation_deg, range, source ids), "options": {n_rays, seed,
+    shift_global_mm (the stage's nominal position times its true scale), exposure_scale}}."""
     scale = 1.0 + (ref.constants.get("truth", {}).get("stage_scale_error") or 0.0)
     stage = np.array(side.get("stage_mm", [0.0, 0.0]), float) * scale
-    img, _ = R.image(side["orientation_deg"], side["range"], side["sources"],
-                     n_rays=side["n_rays"], seed=side["seed"], shift_global_mm=(*stage, 0.0),
-                     exposure_scale=side.get("exposure", {}).get("scale"))
-    return img, side, R
+    return {"pose": (side["orientation_deg"], side["range"], side["sources"]),
+            "options": {"n_rays": side["n_rays"], "seed": side["seed"],
+                        "shift_global_mm": (*stage, 0.0),
+                        "exposure_scale": side.get("exposure", {}).get("scale")}}
 
 
 def compare(stored: Image, again: Image, stored16, entry: dict, *, mode: str,
