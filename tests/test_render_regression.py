@@ -91,3 +91,20 @@ def test_the_same_seed_gives_the_same_bytes_in_another_process(mitsuba_variant):
                            timeout=300, check=True)
     here = daq_bytes(rerender(load_reference(SET), "ideal_o000_near_s5", {})[0])
     assert len(child.stdout) == len(here) and child.stdout == here
+
+
+@pytest.mark.slow
+def test_another_variant_reproduces_the_renders_statistically(mitsuba_variant):
+    """Mitsuba's scalar_rgb variant (another float32 code path) renders the set again: the
+    stamp differs, the renders are compared by statistics and pass (measured: 14-23
+    pixels differ, benchmarks/reproducibility.py)."""
+    env = dict(os.environ, BCAM_LAB_VARIANT="scalar_rgb")
+    out = subprocess.run([sys.executable, "-m", "virtual_bench.lab.cli", "regress", SET,
+                          "--render", "--json"], capture_output=True, text=True, cwd=ROOT,
+                         env=env, timeout=600)
+    assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]
+    js = json.loads(out.stdout)
+    assert any("variant: llvm_ad_mono there, scalar_rgb here" in n for n in js["notes"])
+    renders = [c for c in js["all"] if c["kind"] == "render"]
+    assert all(c["mode"] == "statistical" and 0 < c["pixels_changed"] <= c["pixels_allowed"]
+               for c in renders), renders
