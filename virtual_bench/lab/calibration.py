@@ -145,12 +145,25 @@ def _check_code(sensor_name: str, sensor_code: int | None) -> int:
     return int(sensor_code)
 
 
+def analysis_options(model: ErrorModel, truth: dict) -> dict:
+    """The analysis's options (`lab.analysis.analyse` keywords) of a virtual calibration
+    under model: the apparatus's and the set-up's stated errors, the analytic method's D
+    search, and the true block positions where the block calibration is off. A
+    regression (`lab.regress`) refits a calibration's spots with the same."""
+    out = {"spec": apparatus_spec(model), "placement_sigmas": placement_sigmas(model),
+           "method_options": {"analytic": {"d_method": "successive"}}
+           if model.is_on("analytic_d_grid") else None}
+    if not model.is_on("block_calibration"):
+        out["block_xy_mm"] = truth["sources_xy_true_mm"]
+    return out
+
+
 def run_calibration(bench: Bench, *, out_dir: str, seed: int, errors: ErrorModel | None = None,
                     spp: int = 16, resume: bool = False, freiburg: bool = True,
                     repeat_of: Calibration | None = None, tracer: str = "mitsuba",
                     source: str = "model", progress=None, sensor_code: int | None = None,
-                    stage_centres_mm: dict | None = None, device_id: str | None = None
-                    ) -> CalibrationRun:
+                    stage_centres_mm: dict | None = None, device_id: str | None = None,
+                    image_seed: int | None = None) -> CalibrationRun:
     """The whole virtual calibration (module docstring), saved in out_dir. errors: the
     error model (default: the bench's). repeat_of: the note's repeat of that calibration
     (its CMM numbers, block positions and rotation bias kept; no stage scan, block images
@@ -158,13 +171,16 @@ def run_calibration(bench: Bench, *, out_dir: str, seed: int, errors: ErrorModel
     uniform runs without Mitsuba). sensor_code: of the fits (default: the bench's
     sensor, front-facing; a different sensor is an error); stage_centres_mm: the stage
     scan's (default: `lab.stage_scan` from the bench's nominal geometry); device_id:
-    default the bench camera's id."""
+    default the bench camera's id. image_seed: the simulated camera's seed (its rays and
+    noise; default seed): another one takes new images of the same set-up (seed draws the
+    set-up's errors), as a reference set measures its seed-to-seed spread."""
     model = bench.error_model() if errors is None else errors
     timings = {}
     t0 = time.perf_counter()
     bench = bench if model.is_on("mirror_figure") else bench.with_flat_mirrors()
     setup = draw_setup(bench, model, seed)
-    camera = SimulatedCamera(bench, seed=seed, spp=spp, apparatus=setup.apparatus,
+    camera = SimulatedCamera(bench, seed=seed if image_seed is None else image_seed, spp=spp,
+                             apparatus=setup.apparatus,
                              placements=setup.placements,
                              stage_scale=1 + setup.stage_scale_error, tracer=tracer,
                              source=source)
@@ -173,6 +189,8 @@ def run_calibration(bench: Bench, *, out_dir: str, seed: int, errors: ErrorModel
     header = {"bench": bench.to_dict(), "seed": seed, "camera_kind": "simulated",
               "errors": model.to_json(), "spp": spp, "tracer": tracer, "source": source,
               "repeat_of": None if repeat_of is None else "the first calibration"}
+    if image_seed is not None:
+        header["image_seed"] = image_seed
     session = Session.open(out_dir, header, resume=resume)
     if stage_centres_mm is None:
         stage_centres_mm = stage_scan.stage_centres_mm(bench)
@@ -180,22 +198,18 @@ def run_calibration(bench: Bench, *, out_dir: str, seed: int, errors: ErrorModel
                         sources_xy_mm=setup.apparatus.sources_xy_mm,
                         source_rotation_mrad=setup.apparatus.source_rotation_mrad,
                         source_ids=setup.apparatus.source_ids)
-    kept = {}
+    options = analysis_options(model, truth)
     if repeat_of is not None:
         app_cmm = repeat_of.apparatus
-        kept = {"block_xy_mm": repeat_of.block_xy_mm,
-                "rotation_bias_mrad": repeat_of.rotation_bias_mrad,
-                "rotation_bias_sigma_mrad": repeat_of.rotation_bias_sigma_mrad}
-    elif not model.is_on("block_calibration"):
-        kept = {"block_xy_mm": truth["sources_xy_true_mm"]}
+        options.update(block_xy_mm=repeat_of.block_xy_mm,
+                       rotation_bias_mrad=repeat_of.rotation_bias_mrad,
+                       rotation_bias_sigma_mrad=repeat_of.rotation_bias_sigma_mrad)
+    truth["apparatus_cmm_numbers"] = app_cmm.to_numbers().tolist()  # what the fits were given
     cal = calibrate_with_camera(
         camera, session, app_cmm, nominal_xy_mm=bench["source_block"]["sources_xy_global_mm"],
-        spec=apparatus_spec(model), placement_sigmas=placement_sigmas(model), seed=seed,
-        spot_source="field" if model.is_on("spot_noise") else "render",
-        method_options={"analytic": {"d_method": "successive"}}
-        if model.is_on("analytic_d_grid") else None,
+        seed=seed, spot_source="field" if model.is_on("spot_noise") else "render",
         progress=progress, timings=timings, stage_centres_mm=stage_centres_mm,
-        sensor_code_of=lambda name: _check_code(name, sensor_code), **kept)
+        sensor_code_of=lambda name: _check_code(name, sensor_code), **options)
     run = CalibrationRun(seed=seed, device_id=device_id or bench["camera"]["id"],
                          calibration=cal, truth=truth, errors=model.to_json(), spp=spp,
                          timings_s=timings)
