@@ -259,3 +259,19 @@ def test_source_date_epoch_is_the_start_time_and_is_checked(tmp_path, monkeypatc
     with pytest.raises(SessionError, match="SOURCE_DATE_EPOCH"):
         Session.open(str(tmp_path / "b"), {"seed": 1}, resume=False)
     assert time.time() > 1000000000
+
+
+def test_reference_sets_refuse_a_bad_out_seed_or_spread_before_rendering(tmp_path, capsys):
+    mine = tmp_path / "f"
+    mine.write_text("mine\n")
+    new = str(tmp_path / "o")
+    for argv, needle in [(["--out", str(mine)], "is a file, expected a folder"),
+                         (["--out", new, "--seed", "-1"], "--seed -1"),
+                         (["--out", new, "--seed", "nan"], "--seed"),
+                         (["--out", new, "--spread-seeds", "1"], "--spread-seeds 1"),
+                         (["--out", "bad\0name"], "NUL")]:
+        assert main(["reference-sets", "--sets", "renders", *argv]) == 2, argv
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and needle in err, (argv, err)
+    assert mine.read_text() == "mine\n" and sorted(os.listdir(tmp_path)) == ["f"]
+

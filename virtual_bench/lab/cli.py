@@ -1,12 +1,13 @@
 """`bcam-lab`: thin command-line wrappers over the library.
 
 Commands: fit, compare, image, bearing, spots, render, calibrate, report, acquire,
-calibrate-model. `main` is the one place where a command ends (`lab.exits`): every error
-becomes one line on stderr and an exit code (2 bad input, refused before anything is
-written; 1 a runtime or hardware fault; 3 a FAIL verdict under `calibrate --strict`), no
-traceback; numpy's warnings are silenced and others are one named line; stdout holds only
-the result. Every number of a flag is checked for finiteness and range (`lab.inputs`), and
-every `--out` against the folder rules of `lab.outdir` before anything is computed.
+calibrate-model, reference-sets, regress. `main` is the one place where a command ends
+(`lab.exits`): every error becomes one line on stderr and an exit code (2 bad input,
+refused before anything is written; 1 a runtime or hardware fault, or a `regress` whose
+set moved; 3 a FAIL verdict under `calibrate --strict`), no traceback; numpy's warnings
+are silenced and others are one named line; stdout holds only the result. Every number of
+a flag is checked for finiteness and range (`lab.inputs`), and every `--out` against the
+folder rules of `lab.outdir` before anything is computed.
 Start-up time is the reason for every import inside a command here: the lab (solvers,
 scenes, hardware, matplotlib) is imported by the commands that need it, so that `image`
 and `bearing` answer fast.
@@ -367,6 +368,43 @@ def cmd_render(a) -> int:
     return 0
 
 
+def cmd_reference_sets(a) -> int:
+    from scenes.render_backend import RenderBackendError
+
+    from .reference_sets import DEFAULT_SETS, make_sets
+    names = [n.strip() for n in a.sets.split(",")] if a.sets is not None else DEFAULT_SETS
+    inputs.seed(a.seed)
+    inputs.bounded(a.spread_seeds, "--spread-seeds", 2, 100)
+    _out(a.out, "sets")
+    try:
+        folders = make_sets(a.out, names=names, seed=a.seed, spread_seeds=a.spread_seeds,
+                            progress=lambda text: print(f"bcam-lab: {text}", file=sys.stderr))
+    except RenderBackendError as e:
+        raise UsageError(f"rendering: {e}") from None
+    print("\n".join(f"reference set {n}: {f} (bcam-lab regress {f})" for n, f in folders.items()))
+    return 0
+
+
+def cmd_regress(a) -> int:
+    """Exit 0 when nothing moved, 1 when something did; bad input 2, before any output."""
+    from scenes.render_backend import RenderBackendError
+
+    from .regress import run_regress, text_report
+    from .rerender import render_checks
+    try:
+        reg = run_regress(a.set, threshold=a.threshold, spots_from=a.spots_from,
+                          render_checks=render_checks if a.render else None, junit=a.junit)
+    except RenderBackendError as e:
+        raise UsageError(f"--render: {e}") from None
+    except ValueError as e:  # the set, the spots file, the threshold, the --junit path
+        raise UsageError(str(e)) from None
+    if a.json:
+        _print_json(reg.to_json())
+    else:
+        print(text_report(reg).rstrip("\n"))
+    return 0 if reg.passed else 1
+
+
 def _sensor_code(text: str) -> int:
     try:
         code = int(text)
@@ -506,7 +544,28 @@ def build_parser() -> argparse.ArgumentParser:
     _record_options(k)
     k.add_argument("--json", action="store_true")
     k.set_defaults(run=cmd_calibrate_model)
+    _regress_parsers(sub)
     return p
+
+
+def _regress_parsers(sub) -> None:
+    """reference-sets and regress (the sets' names are checked by lab.reference_sets)."""
+    rs = sub.add_parser("reference-sets", help="render reference sets for regression tests")
+    rs.add_argument("--out", required=True, help="folder to hold one folder per set")
+    rs.add_argument("--sets", help="comma-separated names (default: all but renders)")
+    rs.add_argument("--seed", type=integer, default=1)
+    rs.add_argument("--spread-seeds", type=integer, default=4,
+                    help="image seeds for the spread (2 to 100)")
+    rs.set_defaults(run=cmd_reference_sets)
+    g = sub.add_parser("regress", help="a reference set analysed again and refitted; exit 1 "
+                       "when a spot or a constant moved beyond its tolerance")
+    g.add_argument("set", help="a reference set's folder (bcam-lab reference-sets)")
+    g.add_argument("--spots-from", help="another program's spots, the field's line per image")
+    g.add_argument("--threshold", help="the analysis threshold (default: the set's)")
+    g.add_argument("--render", action="store_true", help="render every image again, compare")
+    g.add_argument("--junit", help="write a JUnit XML report to this file")
+    g.add_argument("--json", action="store_true")
+    g.set_defaults(run=cmd_regress)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -10,7 +10,8 @@ The exit codes (EXIT), documented in the README:
 - 0: done;
 - 1 (FAULT): a runtime or hardware fault: the camera's server, a full disk, a folder that
   became unwritable, an operator's abort, no memory, and a bug (an "internal error",
-  named as one; BCAM_LAB_DEBUG=1 shows its traceback instead);
+  named as one; BCAM_LAB_DEBUG=1 shows its traceback instead); and `regress` whose set
+  moved (its result, on stdout, says what: no error line);
 - 2 (USAGE): bad input: a flag, a file, a URL, an --out the command may not write into;
   refused with the file, the field and what was expected;
 - 3 (FAIL): `calibrate --strict` whose verdict FAILs;

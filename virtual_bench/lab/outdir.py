@@ -18,7 +18,10 @@ The rules (OutDirError, a ValueError, names the folder and what was expected):
 - "acquire": a new or empty folder, or one where only `acquire` wrote (`acquired_*`
   files), and never over an image already there;
 - "report": a session's folder (the report redraws report.md and figures/, which the
-  session's own command wrote, and nothing else).
+  session's own command wrote, and nothing else);
+- "sets" (`reference-sets`): any folder; each set goes into a new folder of its name
+  there, and one that exists already is refused before anything is rendered
+  (`lab.reference_sets.make_sets`), so nothing there is overwritten.
 Empty means nothing but this lab's lock file and crash leftovers. The lock is `fcntl.flock`
 on LOCK_FILE: the kernel drops it when its process dies, however it dies, so a lock left by
 a killed process is never in the way (the pid in the file only names the holder).
@@ -32,7 +35,7 @@ import re
 
 LOCK_FILE = ".bcam-lab.lock"
 LEFTOVER = re.compile(r"^\.tmp-")
-KINDS = ("session", "render", "model", "acquire", "report")
+KINDS = ("session", "render", "model", "acquire", "report", "sets")
 SESSION_HEADER = "session.json"
 ACQUIRED = re.compile(r"^acquired_.*\.(daq|png|json)$")
 
@@ -82,6 +85,8 @@ def check_out(path, kind: str, *, resume: bool = False, option: str = "--out") -
     if not os.path.exists(path):
         if kind in ("report",):
             raise OutDirError(f"{option} {path}: no such folder, expected a session")
+        return
+    if kind == "sets":  # its sets' own folders are checked by lab.reference_sets
         return
     content = _content(path)
     if kind == "report":
