@@ -275,3 +275,24 @@ def test_reference_sets_refuse_a_bad_out_seed_or_spread_before_rendering(tmp_pat
         assert err.count("\n") == 1 and needle in err, (argv, err)
     assert mine.read_text() == "mine\n" and sorted(os.listdir(tmp_path)) == ["f"]
 
+
+def test_regress_junit_replaces_only_a_report_of_its_own(tmp_path, capsys):
+    """--junit FILE: a new file, or the report regress wrote there before (a CI run
+    again); a user's file of that name is refused before the set is read, unchanged."""
+    from virtual_bench.lab.regress import JUNIT_ROOT
+    reference_set = os.path.join(os.path.dirname(__file__), "data", "reference", "renders")
+    mine = tmp_path / "report.xml"
+    mine.write_text("<?xml version='1.0'?>\n<mine/>\n")
+    assert main(["regress", reference_set, "--junit", str(mine)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "never overwritten" in err
+    assert mine.read_text() == "<?xml version='1.0'?>\n<mine/>\n"
+    ours = tmp_path / "ci.xml"
+    assert main(["regress", reference_set, "--junit", str(ours)]) == 0
+    capsys.readouterr()
+    assert JUNIT_ROOT in ours.read_bytes()[:200]
+    ours.write_bytes(ours.read_bytes().replace(b'failures="0"', b'failures="7"', 1))
+    assert main(["regress", reference_set, "--junit", str(ours), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["passed"] is True
+    assert b'failures="7"' not in ours.read_bytes()  # replaced by this run's report
+    assert sorted(os.listdir(tmp_path)) == ["ci.xml", "report.xml"]

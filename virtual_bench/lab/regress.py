@@ -326,12 +326,12 @@ def regress(ref: Reference, *, threshold: str | None = None,
 
 def run_regress(set_dir: str, *, threshold: str | None = None, spots_from: str | None = None,
                 render_checks=None, junit: str | None = None) -> Regression:
-    """`bcam-lab regress`: the junit path checked first (a file in an existing folder),
-    the set loaded, the spots file read, `regress`, then the JUnit report written (the
-    only file). ReferenceError or RegressInputError (ValueErrors) for bad input."""
-    if junit and (os.path.isdir(junit) or not os.path.isdir(
-            os.path.dirname(os.path.abspath(junit)))):
-        raise RegressInputError(f"--junit {junit}: expected a file in an existing folder")
+    """`bcam-lab regress`: the junit path checked first (a file in an existing folder,
+    new or a report regress wrote: `check_junit`), the set loaded, the spots file read,
+    `regress`, then the JUnit report written (the only file). ReferenceError or
+    RegressInputError (ValueErrors) for bad input."""
+    if junit:
+        check_junit(junit)
     ref = load_reference(set_dir)
     spots = read_field_lines(spots_from) if spots_from else None
     reg = regress(ref, threshold=threshold, spots=spots, spots_path=spots_from,
@@ -339,6 +339,31 @@ def run_regress(set_dir: str, *, threshold: str | None = None, spots_from: str |
     if junit:
         write_bytes_atomic(junit, junit_xml(reg))
     return reg
+
+
+#: How a JUnit report of regress begins (after its XML declaration): the only file that
+#: --junit replaces.
+JUNIT_ROOT = b'<testsuites name="bcam-lab regress"'
+
+
+def check_junit(path: str) -> None:
+    """RegressInputError unless path may take the JUnit report: a new file in an existing
+    folder, or a report regress wrote before (replaced); any other file is never
+    overwritten."""
+    if os.path.isdir(path) or not os.path.isdir(os.path.dirname(os.path.abspath(path))):
+        raise RegressInputError(f"--junit {path}: expected a file in an existing folder")
+    if not os.path.lexists(path):
+        return
+    head = b""
+    if not os.path.islink(path) and os.path.isfile(path):
+        try:
+            with open(path, "rb") as f:
+                head = f.read(200)
+        except OSError as e:
+            raise RegressInputError(f"--junit {path}: unreadable: {e.strerror}") from None
+    if JUNIT_ROOT not in head:
+        raise RegressInputError(f"--junit {path}: exists and is not a report of bcam-lab "
+                                "regress; it is never overwritten: choose another file")
 
 
 def text_report(reg: Regression) -> str:
