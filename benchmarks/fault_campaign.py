@@ -4,13 +4,14 @@ sessions, kill -9 and resume, a full disk and the network's faults; prints its c
 Run: .venv/bin/python benchmarks/fault_campaign.py [--seed 11] [--per-kind 130] [--kills 5]
      [--quick]   (--quick: 20 per kind, 2 kills; about a minute)
 Prints figures; asserts nothing. Every outcome is classed as tests/hostile.py says: "ok",
-"error N" (one line on stderr, exit code N, nothing touched), or what went wrong
+"error N" (one line on stderr, exit code N, nothing touched), "result N" (a code the
+command documents as its result: regress's 1), or what went wrong
 ("traceback", "internal error", "several lines", "NaN printed", "file touched", "exit N").
 Parts:
 1. fuzzed inputs of every kind through bcam-lab's main, in-process (tests/hostile.py
    CASES: threshold strings, image files, camera strings, constants JSON, database files,
-   bench TOML, camera URLs, flags, record options, report), each in one workspace with a
-   user's files that no command may touch;
+   bench TOML, camera URLs, flags, record options, report, regress), each in one
+   workspace with a user's files that no command may touch;
 2. a sample of them again through the console script (a real process: stdout at the file
    descriptor, the exit code as the shell sees it);
 3. corrupted sessions: one real session (calibrate --quick, reference tracer) copied and
@@ -55,7 +56,7 @@ def fuzz(ws, rng, per_kind, counts, examples):
         for _ in range(per_kind):
             argv, allowed = case(rng, ws)
             o, before, after = ws.run(argv)
-            c = hostile.classify(o, before, after, allowed)
+            c = hostile.classify(o, before, after, allowed, hostile.results_of(argv))
             counts[name][c] += 1
             argvs.append((name, argv, allowed))
             if c not in hostile.CLASSES_OK and len(examples) < 10:
@@ -73,7 +74,8 @@ def through_the_console_script(ws, argvs, n, rng, counts):
                            capture_output=True, text=True, stdin=subprocess.DEVNULL,
                            timeout=300)
         o = hostile.Outcome(p.returncode, p.stdout, p.stderr)
-        counts["console script"][hostile.classify(o, before, ws.snapshot(), allowed)] += 1
+        counts["console script"][hostile.classify(o, before, ws.snapshot(), allowed,
+                                                  hostile.results_of(argv))] += 1
 
 
 def _session(folder):

@@ -12,6 +12,8 @@ through `virtual_bench.lab.cli.main` and returns its `Outcome`, classed by `clas
 - "error N": exit N (1, 2 or 3, the documented codes) with exactly one line on stderr,
   `bcam-lab: error: ...`, not an internal error, nothing touched, and for N = 2 no new
   file or folder at all (a refused command creates nothing);
+- "result N": exit N where the command documents N as a result (RESULT_CODES: regress's
+  1, a set that moved), said on stdout, with no error line and nothing touched;
 - otherwise the failure it is: "traceback" (an exception escaped main), "internal error"
   (main caught a bug), "several lines", "NaN printed", "file touched", "exit N".
 Every address is 127.0.0.1; a port nothing listens on answers at once (connection refused).
@@ -25,6 +27,7 @@ import json
 import os
 import random
 import re
+import shutil
 import signal
 import socket
 import struct
@@ -51,7 +54,17 @@ HOSTILE_NUMBERS = ["nan", "NaN", "inf", "-inf", "1e308", "-1e308", "1e999", "-1e
                    "0x10", "1_000", "", " ", "1,5", "١", "1e", ".", "-", "+", "1e+308", "3.4e38"]
 HOSTILE_WORDS = ["", " ", "a b", "{", "}", "a{b", "[exec ls]", "$x", ";", "\\", "\n", "a\nb",
                  "é", "\x00", "x" * 300, "..", "../..", "/etc/passwd", "-", "--help"]
-CLASSES_OK = ("ok", "error 1", "error 2", "error 3")
+CLASSES_OK = ("ok", "error 1", "error 2", "error 3", "result 1")
+#: Exit codes that are a command's result, not an error (README, Exit codes).
+RESULT_CODES = {"regress": (1,)}
+#: The shipped reference set of two renders (`bcam-lab regress` reads it).
+REFERENCE_SET = os.path.join(os.path.dirname(os.path.abspath(__file__)), "data", "reference",
+                             "renders")
+
+
+def results_of(argv) -> tuple:
+    """The exit codes that are argv's command's result (RESULT_CODES)."""
+    return RESULT_CODES.get(str(argv[0]), ()) if argv else ()
 
 
 def free_port() -> int:
@@ -310,9 +323,10 @@ class Workspace:
 NAN = re.compile(r"(?<![A-Za-z_])(nan|inf|infinity)(?![A-Za-z_])", re.IGNORECASE)
 
 
-def classify(o: Outcome, before: dict, after: dict, allowed=()) -> str:
+def classify(o: Outcome, before: dict, after: dict, allowed=(), results=()) -> str:
     """The class of one outcome (module docstring); allowed: files the command may change
-    (the --append-to database it was asked to append to)."""
+    (the --append-to database it was asked to append to); results: the exit codes that
+    are the command's result (`results_of(argv)`)."""
     if o.escaped is not None:
         return "traceback"
     if "Traceback (most recent call last)" in o.err:
@@ -330,6 +344,9 @@ def classify(o: Outcome, before: dict, after: dict, allowed=()) -> str:
         return f"exit {o.code}"
     lines = [ln for ln in o.err.splitlines() if ln.strip()]
     errors = [ln for ln in lines if ln.startswith("bcam-lab: error: ")]
+    if o.code in results and not errors and o.out.strip():
+        ok = all(ln.startswith("bcam-lab: ") for ln in lines)
+        return f"result {o.code}" if ok else "several lines"
     if len(errors) != 1 or any(not ln.startswith("bcam-lab: ") for ln in lines):
         return "several lines"
     if o.code == 2 and set(after) - set(before):
@@ -428,11 +445,71 @@ def case_report(rng, ws):
     return ["report", _outs(rng, ws)], ()
 
 
+def reference_json_text(rng: random.Random, good: dict) -> str:
+    """A set's reference.json: the good one with 1-3 hostile values or a key gone, or any
+    JSON, or no JSON."""
+    r = rng.random()
+    if r < 0.15:
+        return json.dumps(json_value(rng))
+    if r < 0.25:
+        return rng.choice(["", "{", "NaN", '{"format": NaN}', "[" * 5000, "\xff"])
+    d = json.loads(json.dumps(good))
+    places = []
+
+    def walk(node):
+        for k in (list(node) if isinstance(node, dict) else range(len(node))):
+            places.append((node, k))
+            if isinstance(node[k], (dict, list)):
+                walk(node[k])
+    walk(d)
+    for _ in range(rng.randint(1, 3)):
+        node, k = rng.choice(places)
+        node[k] = rng.choice([json_value(rng), float("nan"), float("inf"), 1e308, -1.0, 0,
+                              "12", None, [], {}, [1e308] * 3])
+    if rng.random() < 0.2:
+        node, k = rng.choice([(n, k) for n, k in places if isinstance(n, dict)])
+        node.pop(k, None)
+    return json.dumps(d)
+
+
+def set_spots_text(folder: str) -> str:
+    """The field's spot line of each image of a set (what --spots-from reads), by this lab."""
+    from virtual_bench.core.images import read_image
+    from virtual_bench.core.spots import field_line, find_spots
+    names = sorted(n[:-4] for n in os.listdir(os.path.join(folder, "images"))
+                   if n.endswith(".daq"))
+    return "".join(field_line(n, find_spots(read_image(os.path.join(folder, "images", n + ".daq")),
+                                            "10 #"), 1) + "\n" for n in names)
+
+
+def case_regress(rng, ws):
+    """regress on the shipped set (restored to its bytes first, one copy per workspace)
+    with a hostile reference.json, spots file, threshold or image, or --junit path."""
+    folder = os.path.join(ws.folder, "refset")
+    shutil.copytree(REFERENCE_SET, folder, dirs_exist_ok=True)
+    argv, r = ["regress", folder], rng.random()
+    if r < 0.35:
+        path = os.path.join(folder, "reference.json")
+        with open(path, encoding="utf-8") as f:
+            good = json.load(f)
+        ws._write(os.path.relpath(path, ws.folder), reference_json_text(rng, good))
+    elif r < 0.6:
+        argv += ["--spots-from", ws.new_file(".txt", database_text(rng, set_spots_text(folder)))]
+    elif r < 0.8:
+        argv += ["--threshold", threshold_text(rng)]
+    else:
+        images = sorted(n for n in os.listdir(os.path.join(folder, "images")) if n.endswith(".daq"))
+        ws._write(os.path.join("refset", "images", rng.choice(images)), image_bytes(rng)[1])
+    argv += rng.choice([[], ["--json"], ["--junit", rng.choice(
+        [ws.new_out() + ".xml", ws.afile, ws.user, os.path.join(ws.afile, "x.xml"), ""])]])
+    return argv, ()
+
+
 CASES = {"threshold strings": case_threshold, "image files": case_image_file,
          "camera strings": case_camera_string, "constants JSON": case_constants_json,
          "database files": case_database, "bench TOML": case_bench,
          "camera URLs": case_camera_url, "flags": case_flags, "record options": case_record,
-         "report": case_report}
+         "report": case_report, "regress": case_regress}
 
 
 # --- kill -9 and resume (tests/test_kill_resume.py, benchmarks/fault_campaign.py) ---------

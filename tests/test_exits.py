@@ -127,3 +127,60 @@ def test_the_console_script_json_is_json_and_errors_are_one_line(tmp_path):
                        capture_output=True, text=True)
     assert r.returncode == 2 and r.stdout == "" and r.stderr.count("\n") == 1
     assert os.path.exists(p)
+
+
+IMAGE = "default_o090_far_s7"
+
+
+def _edit(d, change):
+    e = d["images"][IMAGE]
+    if change == "spread":
+        e["spread_um"] = 0.5
+    elif change == "tolerance":
+        e["tolerance_um"] = [1e308, 0.01]
+    elif change == "nan":
+        e["truth_um"] = [float("nan"), 1.0]
+    elif change == "outside":
+        e["file"] = "images/../../outside.daq"  # read from beside the set
+    elif change == "digest":
+        e["sha256"] = {"../x": "0" * 64}
+    return d
+
+
+@pytest.mark.parametrize("change, needle", [
+    ("spread", f"images.{IMAGE}.spread_um is 0.5, expected 2 numbers"),
+    ("tolerance", f"images.{IMAGE}.tolerance_um is [1e+308, 0.01], expected 2 numbers"),
+    ("nan", f"images.{IMAGE}.truth_um is [nan, 1.0], expected 2 numbers"),
+    ("outside", "expected a path inside the set's folder"),
+    ("digest", "expected file names of images/ and their SHA-256"),
+    ("deep", "unreadable"),
+])
+def test_a_reference_set_that_is_nonsense_is_refused_in_one_line(tmp_path, capsys, change,
+                                                                  needle):
+    """A set's reference.json is checked field by field before regress reads an image
+    (the fuzz suite found a number for a list, JSON nested past the recursion limit and
+    a tolerance whose rounding overflowed printing 'inf'); nothing is written."""
+    import shutil
+    folder = tmp_path / "set"
+    shutil.copytree(hostile.REFERENCE_SET, folder)
+    ref = folder / "reference.json"
+    text = "[" * 5000 if change == "deep" else json.dumps(_edit(json.loads(ref.read_text()),
+                                                                 change))
+    ref.write_text(text)
+    code, out, err = run(capsys, "regress", folder, "--json")
+    assert (code, out) == (2, "") and err.count("\n") == 1 and needle in err, err
+    assert "internal error" not in err and ref.read_text() == text
+
+
+@pytest.mark.parametrize("value", ["inf", "nan", "1e300"])
+def test_another_programs_spots_must_be_finite(tmp_path, capsys, value):
+    """Another program's field lines (regress --spots-from): a number that is not finite
+    (or that no pixel count can be) is refused naming the file, line and field."""
+    spots = tmp_path / "spots.txt"
+    lines = hostile.set_spots_text(hostile.REFERENCE_SET).splitlines()
+    words = lines[0].split()
+    words[3] = value  # the first spot's pixel count
+    spots.write_text("\n".join([" ".join(words), *lines[1:]]) + "\n")
+    code, out, err = run(capsys, "regress", hostile.REFERENCE_SET, "--spots-from", spots)
+    assert (code, out) == (2, "") and err.count("\n") == 1, err
+    assert f"field pixels of spot 1 is '{value}', expected a finite number" in err

@@ -32,13 +32,13 @@ def ws(tmp_path_factory):
 def _check_case(ws, name, rng):
     argv, allowed = hostile.CASES[name](rng, ws)
     o, before, after = ws.run(argv)
-    c = hostile.classify(o, before, after, allowed)
+    c = hostile.classify(o, before, after, allowed, hostile.results_of(argv))
     assert c in hostile.CLASSES_OK, (c, argv, o.escaped or o.err, o.out[:300])
     return c
 
 
 @pytest.mark.parametrize("name", [n for n in hostile.CASES if n not in
-                                  ("camera URLs", "record options")])
+                                  ("camera URLs", "record options", "regress")])
 @FAST
 @given(rng=st.randoms(use_true_random=False))
 def test_every_command_given_hostile_input_ends_in_one_line(ws, name, rng):
@@ -52,6 +52,15 @@ def test_hostile_camera_urls_and_record_options_end_in_one_line(ws, rng):
     """The slower kinds (a camera refused at once on 127.0.0.1, a model calibration)."""
     _check_case(ws, "camera URLs", rng)
     _check_case(ws, "record options", rng)
+
+
+@settings(max_examples=25, deadline=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+@given(rng=st.randoms(use_true_random=False))
+def test_hostile_reference_sets_spots_and_junit_paths_end_in_one_line(ws, rng):
+    """regress (a set's reference.json, another program's spots, a threshold, an image,
+    --junit): a result (0 or 1, the set moved) or one line; the set never written."""
+    assert _check_case(ws, "regress", rng) in ("ok", "result 1", "error 2")
 
 
 @FAST
@@ -172,6 +181,10 @@ def test_the_classifier_can_fail(ws):
     assert hostile.classify(hostile.Outcome(1, "", "bcam-lab: error: internal error (a bug"),
                             {}, {}) == "internal error"
     assert hostile.classify(hostile.Outcome(4, "", "x"), {}, {}) == "exit 4"
+    moved = hostile.Outcome(1, "FAIL: 1 of 9 checks moved\n", "")
+    assert hostile.classify(moved, {}, {}, results=(1,)) == "result 1"
+    assert hostile.classify(moved, {}, {}) == "several lines"  # not a result of this command
+    assert hostile.classify(hostile.Outcome(1, "", ""), {}, {}, results=(1,)) == "several lines"
     rng = random.Random(0)
     assert len({hostile.threshold_text(rng) for _ in range(20)}) > 10
     assert os.path.isfile(ws.image)

@@ -406,17 +406,91 @@ def _read_json(path: str, what: str) -> dict:
     except FileNotFoundError:
         raise ReferenceError(f"{path}: missing: is {os.path.dirname(path) or '.'} a reference "
                              f"set ({what})?") from None
-    except (OSError, ValueError) as e:
-        raise ReferenceError(f"{path}: unreadable: {e}") from None
+    except (OSError, ValueError, RecursionError) as e:  # RecursionError: [[[[... 5000 deep
+        raise ReferenceError(f"{path}: unreadable: {str(e)[:200]}") from None
     if not isinstance(d, dict):
         raise ReferenceError(f"{path}: expected a JSON object, got {type(d).__name__}")
     return d
 
 
-def _numbers(path: str, where: str, value, n: int) -> None:
+#: The largest magnitude of a number in reference.json (um, mm, mrad: a metre of a spot's
+#: move is nonsense, and its printed rounding must not overflow).
+NUMBER_LIMIT = 1e6
+
+
+def _finite(x, low: float = -NUMBER_LIMIT) -> bool:
+    """x is a JSON number (not a bool), finite, at least low and at most NUMBER_LIMIT."""
+    if not isinstance(x, (int, float)) or isinstance(x, bool):
+        return False
+    try:
+        return bool(np.isfinite(float(x)) and low <= float(x) <= NUMBER_LIMIT)
+    except OverflowError:  # an integer beyond any float
+        return False
+
+
+def _numbers(path: str, where: str, value, n: int, *, low: float = -NUMBER_LIMIT,
+             nulls: bool = False) -> None:
+    """ReferenceError unless value is a list of n finite numbers from low to NUMBER_LIMIT
+    (or nulls)."""
     if not (isinstance(value, list) and len(value) == n and all(
-            isinstance(x, (int, float)) and not isinstance(x, bool) for x in value)):
-        raise ReferenceError(f"{path}: field {where} is {value!r}, expected {n} numbers")
+            (x is None and nulls) or _finite(x, low) for x in value)):
+        what = f"{n} numbers (finite, " + (f"from 0 to {NUMBER_LIMIT:g}" if low == 0 else
+                                           f"within +-{NUMBER_LIMIT:g}") + \
+            (", or null)" if nulls else ")")
+        raise ReferenceError(f"{path}: field {where} is {repr(value)[:80]}, expected {what}")
+
+
+def _image_entry_check(path: str, where: str, e) -> None:
+    """One entry of images: its file inside the set, its files' SHA-256, its spot (x_um and
+    y_um numbers, or nulls for none), tolerance (>= 0), truth and spread."""
+    if not isinstance(e, dict) or not isinstance(e.get("file"), str) or \
+            not isinstance(e.get("sha256"), dict) or not isinstance(e.get("spot"), dict):
+        raise ReferenceError(f"{path}: field {where}: expected file, sha256 and spot")
+    f = e["file"]
+    if not f or "\0" in f or os.path.isabs(f) or ".." in os.path.normpath(f).split(os.sep):
+        raise ReferenceError(f"{path}: field {where}.file is {f[:80]!r}, expected a path "
+                             "inside the set's folder")
+    for name, digest in e["sha256"].items():
+        if not name or name in (".", "..") or "/" in name or "\0" in name or \
+                not (isinstance(digest, str) and len(digest) == 64
+                     and all(c in "0123456789abcdef" for c in digest)):
+            raise ReferenceError(f"{path}: field {where}.sha256: expected file names of "
+                                 "images/ and their SHA-256 (64 hex digits)")
+    _numbers(path, f"{where}.spot", [e["spot"].get("x_um"), e["spot"].get("y_um")], 2,
+             nulls=True)
+    if e["spot"].get("touches_bounds") not in (None, True, False):
+        raise ReferenceError(f"{path}: field {where}.spot.touches_bounds: expected true, "
+                             "false or null")
+    _numbers(path, f"{where}.tolerance_um", e.get("tolerance_um"), 2, low=0.0)
+    _numbers(path, f"{where}.truth_um", e.get("truth_um"), 2)
+    if "spread_um" in e:
+        _numbers(path, f"{where}.spread_um", e["spread_um"], 2, low=0.0, nulls=True)
+
+
+def _constants_check(path: str, d: dict) -> None:
+    """A calibration set's expected constants and its fit's settings."""
+    if not isinstance(d.get("constants"), dict) or not isinstance(d.get("fit"), dict):
+        raise ReferenceError(f"{path}: fields constants and fit: expected objects")
+    for m, cs in d["constants"].items():
+        for c in nine.NAMES:
+            e = cs.get(c) if isinstance(cs, dict) else None
+            e = e if isinstance(e, dict) else {}
+            _numbers(path, f"constants.{m}.{c}", [e.get("expected"), e.get("truth")], 2)
+            _numbers(path, f"constants.{m}.{c}", [e.get("tolerance"), e.get("spread", 0.0),
+                                                  e.get("stated_sigma", 0.0)], 3, low=0.0,
+                     nulls=True)
+            if e.get("tolerance") is None:
+                raise ReferenceError(f"{path}: field constants.{m}.{c}.tolerance: missing")
+    fit = d["fit"]
+    code = fit.get("sensor_code")
+    if not isinstance(code, int) or isinstance(code, bool) or abs(code) > 1000:
+        raise ReferenceError(f"{path}: field fit.sensor_code is {code!r}, expected a sensor "
+                             "code")
+    if not isinstance(fit.get("refused", {}), dict) or not isinstance(
+            fit.get("rejected", {}), dict) or not all(
+            isinstance(v, list) for v in fit.get("rejected", {}).values()):
+        raise ReferenceError(f"{path}: fields fit.refused and fit.rejected: expected objects "
+                             "(rejected: a list per method)")
 
 
 def _check(path: str, d: dict) -> None:
@@ -431,21 +505,12 @@ def _check(path: str, d: dict) -> None:
             raise ReferenceError(f"{path}: field {key} is missing or not an object")
     if not isinstance(d["settings"].get("threshold"), str):
         raise ReferenceError(f"{path}: field settings.threshold: expected a threshold string")
+    if not isinstance(d.get("name"), str):
+        raise ReferenceError(f"{path}: field name: expected the set's name")
     for name, e in d["images"].items():
-        where = f"images.{name}"
-        if not isinstance(e, dict) or not isinstance(e.get("file"), str) or \
-                not isinstance(e.get("sha256"), dict) or not isinstance(e.get("spot"), dict):
-            raise ReferenceError(f"{path}: field {where}: expected file, sha256 and spot")
-        for key in ("tolerance_um", "truth_um"):
-            _numbers(path, f"{where}.{key}", e.get(key), 2)
+        _image_entry_check(path, f"images.{name}", e)
     if d["kind"] == "calibration":
-        if not isinstance(d.get("constants"), dict) or not isinstance(d.get("fit"), dict):
-            raise ReferenceError(f"{path}: fields constants and fit: expected objects")
-        for m, cs in d["constants"].items():
-            for c in nine.NAMES:
-                e = cs.get(c) if isinstance(cs, dict) else None
-                _numbers(path, f"constants.{m}.{c}", None if not isinstance(e, dict) else
-                         [e.get("expected"), e.get("tolerance"), e.get("truth")], 3)
+        _constants_check(path, d)
 
 
 def load_reference(folder: str) -> Reference:

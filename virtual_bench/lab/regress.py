@@ -123,7 +123,10 @@ def read_field_lines(path: str) -> dict[str, tuple]:
                 nums.append(float(w))
             except ValueError:
                 raise RegressInputError(f"{path} line {n}: field {fields[i]} of spot 1 is "
-                                        f"{w!r}, expected a number") from None
+                                        f"{w[:40]!r}, expected a number") from None
+            if not np.isfinite(nums[-1]) or abs(nums[-1]) > 1e9:  # int() of them fails
+                raise RegressInputError(f"{path} line {n}: field {fields[i]} of spot 1 is "
+                                        f"{w[:40]!r}, expected a finite number")
         stem = os.path.splitext(os.path.basename(words[0]))[0]
         if stem in out:
             raise RegressInputError(f"{path} line {n}: a second line for image {stem}")
@@ -223,18 +226,24 @@ def _refit(ref: Reference, spots: dict[str, dict], threshold: str) -> Calibratio
     apparatus as the set's CMM measured it, the analysis options of its error model
     (`lab.calibration.analysis_options`), its seed and sensor code; a spot that touches
     the analysis bounds is left out, as the procedure does."""
-    bench = bench_from_dict(ref.session["bench"], source=os.path.join(ref.folder, "session.json"))
-    truth = ref.constants["truth"]
-    plan = Calibration.from_json(ref.calibration).plan
-    measured = {s.name: (np.nan, np.nan) if spots[s.name]["x_um"] is None
-                else (spots[s.name]["x_um"], spots[s.name]["y_um"]) for s in plan}
-    excluded = {s.name: TOUCHES for s in plan if spots[s.name].get("touches_bounds")}
-    options = analysis_options(ErrorModel.from_json(ref.session["errors"]), truth)
-    return analyse(for_fits(measured, excluded), excluded, plan,
-                   apparatus_of(truth["apparatus_cmm_numbers"], bench),
-                   sensor_code=int(ref.data["fit"]["sensor_code"]),
-                   nominal_xy_mm=bench["source_block"]["sources_xy_global_mm"],
-                   seed=int(ref.session["seed"]), measured=measured, threshold=threshold,
+    try:  # the set's own files, read: what is malformed there is bad input, not a finding
+        bench = bench_from_dict(ref.session["bench"],
+                                source=os.path.join(ref.folder, "session.json"))
+        truth = ref.constants["truth"]
+        plan = Calibration.from_json(ref.calibration).plan
+        measured = {s.name: (np.nan, np.nan) if spots[s.name]["x_um"] is None
+                    else (spots[s.name]["x_um"], spots[s.name]["y_um"]) for s in plan}
+        excluded = {s.name: TOUCHES for s in plan if spots[s.name].get("touches_bounds")}
+        options = analysis_options(ErrorModel.from_json(ref.session["errors"]), truth)
+        apparatus = apparatus_of(truth["apparatus_cmm_numbers"], bench)
+        nominal = bench["source_block"]["sources_xy_global_mm"]
+        code, seed = int(ref.data["fit"]["sensor_code"]), int(ref.session["seed"])
+    except (KeyError, TypeError, ValueError, IndexError, AttributeError, OverflowError) as e:
+        raise RegressInputError(f"{ref.folder}: a session file of the set (session.json, "
+                                f"calibration.json, constants.json) is malformed: "
+                                f"{type(e).__name__}: {str(e)[:200]}") from None
+    return analyse(for_fits(measured, excluded), excluded, plan, apparatus, sensor_code=code,
+                   nominal_xy_mm=nominal, seed=seed, measured=measured, threshold=threshold,
                    **options)
 
 
@@ -268,6 +277,8 @@ def _fit_checks(ref: Reference, spots: dict[str, dict], threshold: str) -> list[
     """Step 3 of the module docstring: the refit's methods and constants."""
     try:
         cal = _refit(ref, spots, threshold)
+    except RegressInputError:  # the set's files, not the refit
+        raise
     except ValueError as e:
         return [Check("method", "refit", True, f"the refit failed: {e}")]
     expected, out = ref.data["constants"], []
