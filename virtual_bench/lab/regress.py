@@ -45,8 +45,11 @@ from .reference_sets import Reference, apparatus_of, load_reference
 from .results import Calibration
 
 #: Half the last digit of the field's text line (%.2f um): spots read from one are compared
-#: with their tolerance widened by it.
+#: with their tolerance widened by it, and constants refitted from them with theirs
+#: widened by ROUNDING_SIGMAS times what rounding every data spot to it moves them by
+#: (uniform errors of +-FIELD_LINE_QUANTUM_UM, through each fit's Jacobian).
 FIELD_LINE_QUANTUM_UM = 0.005
+ROUNDING_SIGMAS = 4.0
 KINDS = ("file", "spot", "constant", "method", "render")
 
 
@@ -252,8 +255,11 @@ def _amount(x: float, c: nine.Constant) -> str:
     return f"{x * c.print_scale:+.5g} {c.unit or 'e-3'}"
 
 
-def _constant_check(method: str, c: nine.Constant, value: float, e: dict) -> Check:
-    """One constant of one method against its expectation and its truth."""
+def _constant_check(method: str, c: nine.Constant, value: float, e: dict,
+                    widen: float = 0.0) -> Check:
+    """One constant of one method against its expectation (its tolerance widened by widen)
+    and its truth."""
+    e = dict(e, tolerance=e["tolerance"] + widen)
     d = value - e["expected"]
     spread, stated = e.get("spread") or 0.0, e.get("stated_sigma") or 0.0
     ds = d / spread if spread > 0 else (0.0 if d == 0 else float("inf"))
@@ -273,8 +279,20 @@ def _constant_check(method: str, c: nine.Constant, value: float, e: dict) -> Che
                  f"{after:+.2f} of its stated sigma", values)
 
 
-def _fit_checks(ref: Reference, spots: dict[str, dict], threshold: str) -> list[Check]:
-    """Step 3 of the module docstring: the refit's methods and constants."""
+def _rounding_widths(fit, quantum_um: float) -> np.ndarray:
+    """(9,) ROUNDING_SIGMAS x the standard deviation that rounding each of the 64 data
+    numbers to +-quantum_um (uniform) gives fit's constants (its `jacobian_spots`)."""
+    if not quantum_um or getattr(fit, "jacobian_spots", None) is None:
+        return np.zeros(9)
+    J = np.nan_to_num(np.asarray(fit.jacobian_spots, float)[:9])
+    return ROUNDING_SIGMAS * quantum_um / np.sqrt(3.0) * np.sqrt((J ** 2).sum(axis=1))
+
+
+def _fit_checks(ref: Reference, spots: dict[str, dict], threshold: str,
+                quantum_um: float = 0.0) -> list[Check]:
+    """Step 3 of the module docstring: the refit's methods and constants; quantum_um: the
+    spots' rounding (another program's field lines), which widens the constants'
+    tolerances (`_rounding_widths`)."""
     try:
         cal = _refit(ref, spots, threshold)
     except RegressInputError:  # the set's files, not the refit
@@ -294,7 +312,8 @@ def _fit_checks(ref: Reference, spots: dict[str, dict], threshold: str) -> list[
             continue
         first = np.array([expected[m][n]["expected"] for n in nine.NAMES])
         v = first + nine.difference(cal.fits[m].constants(), first)  # D's sign as the set's
-        out += [_constant_check(m, c, float(v[i]), expected[m][c.name])
+        widen = _rounding_widths(cal.fits[m], quantum_um)
+        out += [_constant_check(m, c, float(v[i]), expected[m][c.name], float(widen[i]))
                 for i, c in enumerate(nine.CONSTANTS)]
         then = sorted(ref.data["fit"].get("rejected", {}).get(m, []))
         now = sorted(cal.fits[m].rejected_spots)
@@ -326,7 +345,7 @@ def regress(ref: Reference, *, threshold: str | None = None,
     reg.checks += [_spot_check(n, e, found[n], widen) for n, e in ref.images.items()]
     if ref.kind == "calibration":
         reg.checks += _fit_checks(ref, found, ref.data["settings"]["threshold"]
-                                  if spots is not None else thr)
+                                  if spots is not None else thr, quantum_um=widen)
     if render_checks is not None:
         checks, notes = render_checks(ref)
         reg.checks += checks
