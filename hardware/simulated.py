@@ -31,11 +31,13 @@ class SimulatedCamera(CameraAdapter):
 
     def __init__(self, bench: Bench, *, seed: int, spp: int = 64, n_rays: int | None = None,
                  tracer: str = "mitsuba", source: str = "model", variant: str | None = None,
-                 apparatus=None, placements=None, stage_scale: float = 1.0):
+                 apparatus=None, placements=None, stage_scale: float = 1.0,
+                 diffraction: bool = True):
         self.bench, self.seed, self.spp, self.n_rays = bench, int(seed), int(spp), n_rays
         self.stage_scale = float(stage_scale)  # true stage travel per nominal mm
         self.renderer = BenchRenderer(bench, tracer=tracer, variant=variant, source=source,
-                                      apparatus=apparatus, placements=placements)
+                                      apparatus=apparatus, placements=placements,
+                                      diffraction=diffraction)
         self._taken: Counter = Counter()
 
     def describe(self) -> dict:

@@ -149,8 +149,8 @@ def run_calibration(bench: Bench, *, out_dir: str, seed: int, errors: ErrorModel
                     spp: int = 16, resume: bool = False, freiburg: bool = True,
                     repeat_of: Calibration | None = None, tracer: str = "mitsuba",
                     source: str = "model", progress=None, sensor_code: int | None = None,
-                    stage_centres_mm: dict | None = None, device_id: str | None = None
-                    ) -> CalibrationRun:
+                    stage_centres_mm: dict | None = None, device_id: str | None = None,
+                    diffraction: bool = True) -> CalibrationRun:
     """The whole virtual calibration (module docstring), saved in out_dir. errors: the
     error model (default: the bench's). repeat_of: the note's repeat of that calibration
     (its CMM numbers, block positions and rotation bias kept; no stage scan, block images
@@ -158,7 +158,8 @@ def run_calibration(bench: Bench, *, out_dir: str, seed: int, errors: ErrorModel
     uniform runs without Mitsuba). sensor_code: of the fits (default: the bench's
     sensor, front-facing; a different sensor is an error); stage_centres_mm: the stage
     scan's (default: `lab.stage_scan` from the bench's nominal geometry); device_id:
-    default the bench camera's id."""
+    default the bench camera's id. diffraction=False leaves the exit pupil's diffraction
+    out of every image (ten times cheaper; a study's choice, recorded in the session)."""
     model = bench.error_model() if errors is None else errors
     timings = {}
     t0 = time.perf_counter()
@@ -167,11 +168,12 @@ def run_calibration(bench: Bench, *, out_dir: str, seed: int, errors: ErrorModel
     camera = SimulatedCamera(bench, seed=seed, spp=spp, apparatus=setup.apparatus,
                              placements=setup.placements,
                              stage_scale=1 + setup.stage_scale_error, tracer=tracer,
-                             source=source)
+                             source=source, diffraction=diffraction)
     truth = _truth(bench, camera.renderer, setup)
     timings["setup_s"] = time.perf_counter() - t0
     header = {"bench": bench.to_dict(), "seed": seed, "camera_kind": "simulated",
               "errors": model.to_json(), "spp": spp, "tracer": tracer, "source": source,
+              **({} if diffraction else {"diffraction": False}),
               "repeat_of": None if repeat_of is None else "the first calibration"}
     session = Session.open(out_dir, header, resume=resume)
     if stage_centres_mm is None:

@@ -1,0 +1,53 @@
+"""`bcam-lab sweep`: from the command's arguments to a finished sweep (the CLI's wrapper
+stays thin).
+
+Order of calls: `spec_from_args(args)` (the base bench, every `--set`, `--grid`/`--zip`,
+`--seeds`, `--errors`, `--analyses`, the render settings; `SweepError` for bad input,
+before anything is written) -> `run_from_args(args)`: `studies.sweep.prepare`, then the
+tasks on Dask (`lab.parallel.dask_client`: a LocalCluster of `--jobs` workers, default
+the cores, never more than the tasks; or `--scheduler ADDRESS`), then `finish` ->
+the lines to print.
+"""
+from __future__ import annotations
+
+from virtual_bench.core.bench import BenchError, default_bench, load_bench
+
+from ..parallel import dask_client, default_workers
+from .spec import SweepError, SweepSpec, parse_analyses, parse_seeds, parse_set
+from .sweep import execute, finish, prepare
+
+
+def spec_from_args(a) -> SweepSpec:
+    """The checked spec of the command's arguments."""
+    try:
+        bench = load_bench(a.bench) if a.bench else default_bench()
+    except BenchError as e:
+        raise SweepError(f"--bench: {e}") from None
+    if a.jobs is not None and a.jobs < 1:
+        raise SweepError(f"--jobs {a.jobs}: expected a number of workers >= 1")
+    spec = SweepSpec(bench.to_dict(), [parse_set(t) for t in (a.set or [])],
+                     "zip" if a.zip else "grid", parse_seeds(a.seeds), a.errors or "",
+                     parse_analyses(a.analyses), a.spp, a.tracer, a.source,
+                     not a.no_diffraction, not a.no_freiburg, a.bench or "default_bench.toml")
+    return spec.check()
+
+
+def run_from_args(a, *, progress: bool = True) -> list[str]:
+    """The sweep of the arguments, run; the lines that say what was done and written."""
+    plan = prepare(spec_from_args(a), a.out)
+    lines = [f"sweep: {len(plan.tasks)} tasks ({len(plan.spec.points())} points x "
+             f"{len(plan.spec.seeds)} seeds), {len(plan.todo)} to do"]
+    if plan.todo:
+        workers = min(a.jobs or default_workers(), len(plan.todo))
+        with dask_client(workers=None if a.scheduler else workers,
+                         address=a.scheduler) as client:
+            timings = execute(plan, client=client, progress=progress)
+        render = sum(t["render_s"] for t in timings.values())
+        other = sum(t["calibrate_s"] - t["render_s"] + t["reanalysis_s"]
+                    for t in timings.values())
+        lines.append(f"sweep: ran {len(timings)} tasks: {render:.1f} s rendering, "
+                     f"{other:.1f} s analysis (task seconds, summed over workers)")
+    done = finish(plan)
+    lines.append(f"written to {plan.out}: " + ", ".join(
+        p[len(plan.out) + 1:] for p in done["paths"]))
+    return lines
