@@ -1,7 +1,8 @@
 """`bcam-lab`: thin command-line wrappers over the library.
 
 Commands: fit, compare, image, bearing, spots, render, calibrate, report, acquire,
-calibrate-model, sweep. Bad input exits with code 2 and one line on stderr, and writes nothing.
+calibrate-model, sweep. Bad input exits with code 2 and one line on stderr, and writes
+nothing.
 Start-up time is the reason for every import inside a command here: the lab (solvers,
 scenes, hardware, matplotlib) is imported by the commands that need it, so that `image`
 and `bearing` answer fast.
@@ -16,6 +17,8 @@ import sys
 import numpy as np
 
 from solvers import METHODS
+
+from .studies.arguments import add_sweep_parser
 
 
 class UsageError(Exception):
@@ -520,7 +523,7 @@ def build_parser() -> argparse.ArgumentParser:
     _record_options(k)
     k.add_argument("--json", action="store_true")
     k.set_defaults(run=cmd_calibrate_model)
-    _sweep_parser(sub)
+    add_sweep_parser(sub, cmd_sweep)
     return p
 
 
@@ -537,40 +540,6 @@ def cmd_sweep(a) -> int:
         raise UsageError(f"rendering: {e}") from None
     print("\n".join(lines))
     return 0
-
-
-def _sweep_parser(sub) -> None:
-    """bcam-lab sweep (virtual_bench/lab/studies)."""
-    w = sub.add_parser("sweep", help="calibrations over bench fields x seeds, analysed "
-                       "several ways: one table, its summary and figures")
-    w.add_argument("--bench", help="base bench description (TOML); default: the note's bench")
-    w.add_argument("--set", action="append", metavar="FIELD=V1,V2,...",
-                   help="a swept bench field by its dotted path and its values (TOML "
-                        "syntax), e.g. camera.mirror1.sag_cylindrical_waves=0,1,2; repeatable")
-    mode = w.add_mutually_exclusive_group()
-    mode.add_argument("--grid", action="store_true",
-                      help="every combination of the --set values (default)")
-    mode.add_argument("--zip", action="store_true",
-                      help="the i-th value of every --set together")
-    w.add_argument("--seeds", default="1", help="seeds, e.g. 1-8 or 1,3,5 (default 1)")
-    w.add_argument("--errors", help="switch the bench's error terms, as calibrate --errors")
-    w.add_argument("--analyses", default="field,light,model",
-                   help="field (threshold centroids), light (light centroids), model "
-                        "(noise-free nine-constant spots, true apparatus); default all")
-    w.add_argument("--out", required=True, help="the sweep's folder (new, empty, or this "
-                   "same sweep's to resume it)")
-    where = w.add_mutually_exclusive_group()
-    where.add_argument("--jobs", type=int, help="local Dask workers (default: the cores)")
-    where.add_argument("--scheduler", metavar="ADDRESS",
-                       help="a Dask scheduler, e.g. tcp://host:8786")
-    w.add_argument("--spp", type=int, default=16, help="rays per pixel of each spot region")
-    w.add_argument("--tracer", choices=("mitsuba", "mitsuba-ccd", "reference"),
-                   default="mitsuba")
-    w.add_argument("--source", choices=("model", "uniform"), default="model")
-    w.add_argument("--no-diffraction", action="store_true",
-                   help="leave the exit pupil's diffraction out of the images (cheaper)")
-    w.add_argument("--no-freiburg", action="store_true", help="skip Freiburg's tests")
-    w.set_defaults(run=cmd_sweep)
 
 
 def main(argv: list[str] | None = None) -> int:
