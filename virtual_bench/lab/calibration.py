@@ -163,7 +163,8 @@ def run_calibration(bench: Bench, *, out_dir: str, seed: int, errors: ErrorModel
                     repeat_of: Calibration | None = None, tracer: str = "mitsuba",
                     source: str = "model", progress=None, sensor_code: int | None = None,
                     stage_centres_mm: dict | None = None, device_id: str | None = None,
-                    image_seed: int | None = None) -> CalibrationRun:
+                    image_seed: int | None = None, diffraction: bool = True
+                    ) -> CalibrationRun:
     """The whole virtual calibration (module docstring), saved in out_dir. errors: the
     error model (default: the bench's). repeat_of: the note's repeat of that calibration
     (its CMM numbers, block positions and rotation bias kept; no stage scan, block images
@@ -173,7 +174,9 @@ def run_calibration(bench: Bench, *, out_dir: str, seed: int, errors: ErrorModel
     scan's (default: `lab.stage_scan` from the bench's nominal geometry); device_id:
     default the bench camera's id. image_seed: the simulated camera's seed (its rays and
     noise; default seed): another one takes new images of the same set-up (seed draws the
-    set-up's errors), as a reference set measures its seed-to-seed spread."""
+    set-up's errors), as a reference set measures its seed-to-seed spread. diffraction=False
+    leaves the exit pupil's diffraction out of every image (ten times cheaper; a study's
+    choice, recorded in the session)."""
     model = bench.error_model() if errors is None else errors
     timings = {}
     t0 = time.perf_counter()
@@ -183,11 +186,12 @@ def run_calibration(bench: Bench, *, out_dir: str, seed: int, errors: ErrorModel
                              apparatus=setup.apparatus,
                              placements=setup.placements,
                              stage_scale=1 + setup.stage_scale_error, tracer=tracer,
-                             source=source)
+                             source=source, diffraction=diffraction)
     truth = _truth(bench, camera.renderer, setup)
     timings["setup_s"] = time.perf_counter() - t0
     header = {"bench": bench.to_dict(), "seed": seed, "camera_kind": "simulated",
               "errors": model.to_json(), "spp": spp, "tracer": tracer, "source": source,
+              **({} if diffraction else {"diffraction": False}),
               "repeat_of": None if repeat_of is None else "the first calibration"}
     if image_seed is not None:
         header["image_seed"] = image_seed

@@ -1,8 +1,8 @@
 """`bcam-lab`: thin command-line wrappers over the library.
 
 Commands: fit, compare, image, bearing, spots, render, calibrate, report, acquire,
-calibrate-model, reference-sets, regress. Bad input exits with code 2 and one line on
-stderr, and writes nothing; `regress` exits 1 when something moved.
+calibrate-model, reference-sets, regress, sweep. Bad input exits with code 2 and one line
+on stderr, and writes nothing; `regress` exits 1 when something moved.
 Start-up time is the reason for every import inside a command here: the lab (solvers,
 scenes, hardware, matplotlib) is imported by the commands that need it, so that `image`
 and `bearing` answer fast.
@@ -17,6 +17,8 @@ import sys
 import numpy as np
 
 from solvers import METHODS
+
+from .studies.arguments import add_sweep_parser
 
 
 class UsageError(Exception):
@@ -553,6 +555,7 @@ def build_parser() -> argparse.ArgumentParser:
     k.add_argument("--json", action="store_true")
     k.set_defaults(run=cmd_calibrate_model)
     _regress_parsers(sub)
+    add_sweep_parser(sub, cmd_sweep)
     return p
 
 
@@ -573,6 +576,11 @@ def _regress_parsers(sub) -> None:
     g.add_argument("--junit", help="write a JUnit XML report to this file")
     g.add_argument("--json", action="store_true")
     g.set_defaults(run=cmd_regress)
+
+
+def cmd_sweep(a) -> int:
+    from .studies.command import cmd_sweep as run  # deferred: pandas, dask
+    return run(a)
 
 
 def main(argv: list[str] | None = None) -> int:
