@@ -120,8 +120,10 @@ def test_calibrate_command_json(tmp_path, capsys, mitsuba_variant):
     assert main(["report", str(out)]) == 0
     capsys.readouterr()
     assert (out / "report.md").read_bytes() == first
-    assert {f.name for f in (out / "figures").iterdir()} >= {"residuals.png", "constants.png",
-                                                             "spot_image.png"}
+    assert {f.name for f in (out / "figures").iterdir()} >= {
+        "residuals.png", "constants.png", "spot_image.png", "bearing_errors.png",
+        "bearing_uncertainty.png"}
+    assert "data:image/png;base64," in (out / "report.html").read_text()
     # the session's database file is the field's format: bcam-lab fit reads it
     assert main(["fit", str(out / "calibration.txt"), "--json"]) == 0
     fit = json.loads(capsys.readouterr().out)

@@ -10,6 +10,8 @@ It analyses nothing beyond the one spot it records with each image.
 """
 from __future__ import annotations
 
+import os
+
 from .measure import THRESHOLD, spot_of
 from .plan import Shot
 from .session import Session
@@ -23,6 +25,9 @@ def acquire(camera, session: Session, plan: list[Shot], *, positioner=None,
     left for a resumed session."""
     taken = 0
     pose, skip = None, False
+    if progress is not None and hasattr(progress, "start"):  # lab.progress.ImageProgress
+        progress.start(len(plan), sum(session.done(s.name) for s in plan),
+                       os.path.basename(os.path.normpath(session.root)) or "images")
     for index, shot in enumerate(plan):
         here = (shot.orientation_deg, shot.range_name, shot.stage_mm)
         if positioner is not None and not session.done(shot.name) and here != pose:

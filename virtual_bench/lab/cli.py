@@ -187,11 +187,11 @@ def cmd_calibrate(a) -> int:
         raise UsageError(f"--jobs {a.jobs}: expected a number of workers >= 1")
     if a.budget_draws < 2:
         raise UsageError(f"--budget-draws {a.budget_draws}: expected at least 2 draws")
-    from tqdm import tqdm
-    bar = tqdm(desc="images", unit="img", disable=a.json or not sys.stderr.isatty())
+    from .progress import ImageProgress
+    bar = ImageProgress(enabled=not a.json)
     try:
         job = run_job(bench, out_dir=a.out, seed=a.seed, resume=a.resume, budget=not a.quick,
-                      repeat=not a.quick, spp=a.spp, progress=lambda shot: bar.update(1),
+                      repeat=not a.quick, spp=a.spp, progress=bar,
                       tracer=a.tracer, source=a.source, record=record, errors=errors,
                       budget_draws=a.budget_draws, workers=a.jobs)
     except SessionError as e:
@@ -209,11 +209,8 @@ def _finish_calibrate(a, job, job_json) -> int:
     if a.json:
         print(json.dumps(job_json(job)))
     else:
-        print(f"verdict: {verdict.summary()}")
-        for c in verdict.checks:
-            if c.status != "PASS":
-                print(f"  {c.status} {c.name}: {c.detail}")
-        print(f"written to {a.out} (report.md, constants.json, calibration.txt, images/)")
+        from .summary import summary_lines
+        print("\n".join(summary_lines(job, a.out)))
     return 3 if a.strict and not verdict.passed else 0
 
 

@@ -16,6 +16,7 @@ from virtual_bench.core.atomic import write_text_atomic
 
 from .accuracy import bearing_uncertainty
 from .figures import draw_figures, truth_vector
+from .report_html import write_html
 from .fit import compare_table, result_table
 from .report_budget import budget_lines, closure_lines
 from .results import PASS, CalibrationRun, Job
@@ -229,32 +230,40 @@ def _repeat_lines(job: Job) -> list:
                      "8 cameras (analytic method).")
 
 
-def spot_image(session_dir: str, run: CalibrationRun) -> np.ndarray | None:
-    """The analysis area of the spot figure's image, read from the session (None when the
-    session has no such image)."""
+def spot_figure(session_dir: str, run: CalibrationRun) -> dict | None:
+    """What the spot figure draws (`figures._spot`): the image of the first data shot at
+    near range, 0 degrees, read from the session, with its measured spot (None when the
+    session has no such image or it has no spot)."""
     shot = next((s for s in run.calibration.plan if s.name.startswith(SPOT_SHOT)), None)
     if shot is None:
         return None
     try:
-        img, _ = Session(session_dir).load(shot.name)
+        img, meta = Session(session_dir).load(shot.name)
     except SessionError:
         return None
-    return img.roi
+    spot = (meta.get("spot") or {}) if isinstance(meta, dict) else {}
+    xy = run.calibration.spots.get(shot.name, (np.nan, np.nan))
+    if not np.all(np.isfinite(xy)):
+        return None
+    return {"pixels": img.pixels, "pitch_um": img.pitch_um, "x_um": float(xy[0]),
+            "y_um": float(xy[1]), "name": shot.name, "peak": spot.get("peak"),
+            "num_pixels": spot.get("num_pixels")}
 
 
 def write_report(session_dir: str, job: Job) -> str:
     """report.md (and figures/) in session_dir; returns the report's path."""
     run, cal = job.main, job.main.calibration
     figs = draw_figures(os.path.join(session_dir, "figures"), job,
-                        spot_image=spot_image(session_dir, run))
+                        spot=spot_figure(session_dir, run), method=recommendation(run)[0])
     title = ("Virtual calibration" if job.kind == "simulated"
              else f"Calibration ({job.kind} camera)")
     lines = [f"# {title} of {job.camera_id} (seed {job.seed})", "",
              f"Bench: {job.bench_name}. Images: {cal.taken} taken in this run "
              f"(the rest resumed). Rotation bias from the granite bar: "
-             f"{cal.rotation_bias_mrad:.3f} mrad. Magnifications: "
-             f"{cal.magnifications.m_x_um_per_mm:.4f} and "
-             f"{cal.magnifications.m_y_um_per_mm:.4f} um/mm.", ""]
+             f"{cal.rotation_bias_mrad:.3f} mrad. " + (
+                 "Block positions given (no block calibration)." if cal.magnifications is None
+                 else f"Magnifications: {cal.magnifications.m_x_um_per_mm:.4f} and "
+                 f"{cal.magnifications.m_y_um_per_mm:.4f} um/mm."), ""]
     lines += _verdict_lines(run)
     lines += ["## Recommended method", "", recommendation(run)[1] + ".", "",
               "## Constants (the note's Table 5), truth beside them", "",
@@ -271,5 +280,7 @@ def write_report(session_dir: str, job: Job) -> str:
     lines += [f"| {k} | {v:.1f} |" for k, v in job.timings_s.items()]
     lines += ["", "## Figures", ""] + [f"![{f}](figures/{f})" for f in figs]
     path = os.path.join(session_dir, "report.md")
-    write_text_atomic(path, "\n".join(lines) + "\n")
+    text = "\n".join(lines) + "\n"
+    write_text_atomic(path, text)
+    write_html(session_dir, text, title=lines[0].lstrip("# "))
     return path
