@@ -1,8 +1,8 @@
 """`bcam-lab`: thin command-line wrappers over the library.
 
 Commands: fit, compare, image, bearing, spots, render, calibrate, report, acquire,
-calibrate-model, reference-sets, regress. `main` is the one place where a command ends
-(`lab.exits`): every error becomes one line on stderr and an exit code (2 bad input,
+calibrate-model, reference-sets, regress, sweep. `main` is the one place where a command
+ends (`lab.exits`): every error becomes one line on stderr and an exit code (2 bad input,
 refused before anything is written; 1 a runtime or hardware fault, or a `regress` whose
 set moved; 3 a FAIL verdict under `calibrate --strict`), no traceback; numpy's warnings
 are silenced and others are one named line; stdout holds only the result. Every number of
@@ -28,6 +28,7 @@ from . import inputs
 from .exits import Fault, UsageError, guarded, one_line, outcome
 from .inputs import integer, real
 from .outdir import check_out
+from .studies.arguments import add_sweep_parser
 
 
 class _Parser(argparse.ArgumentParser):
@@ -173,11 +174,11 @@ def cmd_calibrate(a) -> int:
     if a.jobs is not None:
         inputs.bounded(a.jobs, "--jobs", 1, 256)
     inputs.bounded(a.budget_draws, "--budget-draws", 2, 100000)
-    from tqdm import tqdm
-    bar = tqdm(desc="images", unit="img", disable=a.json or not sys.stderr.isatty())
+    from .progress import ImageProgress
+    bar = ImageProgress(enabled=not a.json)
     try:
         job = run_job(bench, out_dir=a.out, seed=a.seed, resume=a.resume, budget=not a.quick,
-                      repeat=not a.quick, spp=a.spp, progress=lambda shot: bar.update(1),
+                      repeat=not a.quick, spp=a.spp, progress=bar,
                       tracer=a.tracer, source=a.source, record=record, errors=errors,
                       budget_draws=a.budget_draws, workers=a.jobs)
     except RenderBackendError as e:
@@ -193,11 +194,8 @@ def _finish_calibrate(a, job, job_json) -> int:
     if a.json:
         _print_json(job_json(job))
     else:
-        print(f"verdict: {verdict.summary()}")
-        for c in verdict.checks:
-            if c.status != "PASS":
-                print(f"  {c.status} {c.name}: {c.detail}")
-        print(f"written to {a.out} (report.md, constants.json, calibration.txt, images/)")
+        from .summary import summary_lines
+        print("\n".join(summary_lines(job, a.out)))
     return 3 if a.strict and not verdict.passed else 0
 
 
@@ -545,6 +543,7 @@ def build_parser() -> argparse.ArgumentParser:
     k.add_argument("--json", action="store_true")
     k.set_defaults(run=cmd_calibrate_model)
     _regress_parsers(sub)
+    add_sweep_parser(sub, cmd_sweep)
     return p
 
 
@@ -566,6 +565,11 @@ def _regress_parsers(sub) -> None:
     g.add_argument("--junit", help="write a JUnit XML report to this file")
     g.add_argument("--json", action="store_true")
     g.set_defaults(run=cmd_regress)
+
+
+def cmd_sweep(a) -> int:
+    from .studies.command import cmd_sweep as run  # deferred: pandas, dask
+    return run(a)
 
 
 def main(argv: list[str] | None = None) -> int:
