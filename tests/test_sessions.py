@@ -296,3 +296,44 @@ def test_regress_junit_replaces_only_a_report_of_its_own(tmp_path, capsys):
     assert json.loads(capsys.readouterr().out)["passed"] is True
     assert b'failures="7"' not in ours.read_bytes()  # replaced by this run's report
     assert sorted(os.listdir(tmp_path)) == ["ci.xml", "report.xml"]
+
+
+CYLINDER = "camera.mirror1.sag_cylindrical_waves"
+
+
+def test_sweep_refuses_bad_numbers_and_huge_sweeps_before_anything(tmp_path, capsys):
+    """sweep's flags as every command's (lab.inputs), a seeds range or grid too big to
+    list refused at once (1-99999999999 tried to build a list of 1e11 seeds)."""
+    out = str(tmp_path / "sweep")
+    many = ",".join(str(i / 100) for i in range(101))
+    for argv, needle in [(["--jobs", "1e3"], "--jobs"), (["--jobs", "999"], "--jobs 999"),
+                         (["--spp", "0"], "--spp 0"), (["--spp", "nan"], "--spp"),
+                         (["--seeds", "0-99999999999"], "--seeds 0-99999999999"),
+                         (["--seeds", "4294967296"], "at most 10000 seeds from 0 to"),
+                         (["--set", f"{CYLINDER}={many}", "--seeds", "1-100"],
+                          "101 points x 100 seeds"),
+                         (["--out", "a\0b"], "NUL")]:
+        t0 = time.monotonic()
+        assert main(["sweep", "--out", out, *argv]) == 2, argv
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and needle in err, (argv, err)
+        assert time.monotonic() - t0 < 5, argv
+    assert os.listdir(tmp_path) == []
+
+
+def test_a_sweeps_folder_is_locked_against_a_second_sweep(tmp_path, capsys):
+    folder = str(tmp_path / "sweep")
+    os.makedirs(folder)
+    holder = subprocess.Popen(
+        [sys.executable, "-c", "import sys, time; from virtual_bench.lab.outdir import Lock; "
+         "Lock.take(sys.argv[1]); print('held', flush=True); time.sleep(60)", folder],
+        stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        assert main(["sweep", "--out", folder, "--set", f"{CYLINDER}=0,1"]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and f"in use by another bcam-lab (pid {holder.pid})" in err
+        assert os.listdir(folder) == [LOCK_FILE]  # no sweep.json: nothing written
+    finally:
+        holder.kill()
+        holder.wait()

@@ -17,11 +17,13 @@ The rules (OutDirError, a ValueError, names the folder and what was expected):
 - "render" and "model" (`render`, `calibrate-model`): a new or empty folder;
 - "acquire": a new or empty folder, or one where only `acquire` wrote (`acquired_*`
   files), and never over an image already there;
-- "report": a session's folder (the report redraws report.md and figures/, which the
-  session's own command wrote, and nothing else);
+- "report": a session's folder (the report redraws report.md, report.html and figures/,
+  which the session's own command wrote, and nothing else);
 - "sets" (`reference-sets`): any folder; each set goes into a new folder of its name
   there, and one that exists already is refused before anything is rendered
-  (`lab.reference_sets.make_sets`), so nothing there is overwritten.
+  (`lab.reference_sets.make_sets`), so nothing there is overwritten;
+- "sweep" (`sweep`): the name and place only; `lab.studies.sweep.check_out` takes a new or
+  empty folder or the same sweep's (to resume it), and the sweep is locked like a session.
 Empty means nothing but this lab's lock file and crash leftovers. The lock is `fcntl.flock`
 on LOCK_FILE: the kernel drops it when its process dies, however it dies, so a lock left by
 a killed process is never in the way (the pid in the file only names the holder).
@@ -35,7 +37,7 @@ import re
 
 LOCK_FILE = ".bcam-lab.lock"
 LEFTOVER = re.compile(r"^\.tmp-")
-KINDS = ("session", "render", "model", "acquire", "report", "sets")
+KINDS = ("session", "render", "model", "acquire", "report", "sets", "sweep")
 SESSION_HEADER = "session.json"
 ACQUIRED = re.compile(r"^acquired_.*\.(daq|png|json)$")
 
@@ -55,6 +57,11 @@ def _ours(name: str) -> bool:
 
 def _content(path: str) -> list[str]:
     return sorted(n for n in os.listdir(path) if not _ours(n))
+
+
+def contents(path: str) -> list[str]:
+    """The names in folder path, but this lab's lock file and crash leftovers."""
+    return _content(path)
 
 
 def _writable_place(path: str, option: str) -> None:
@@ -86,7 +93,7 @@ def check_out(path, kind: str, *, resume: bool = False, option: str = "--out") -
         if kind in ("report",):
             raise OutDirError(f"{option} {path}: no such folder, expected a session")
         return
-    if kind == "sets":  # its sets' own folders are checked by lab.reference_sets
+    if kind in ("sets", "sweep"):  # what they hold: lab.reference_sets, lab.studies.sweep
         return
     content = _content(path)
     if kind == "report":
@@ -177,7 +184,7 @@ def clean_leftovers(folder: str) -> list[str]:
     return gone
 
 
-LOCKED_KINDS = ("session", "report")
+LOCKED_KINDS = ("session", "report", "sweep")
 
 
 def claim(path: str, kind: str, *, resume: bool = False, option: str = "--out") -> Lock | None:

@@ -5,6 +5,8 @@ Order of calls: `lab.cli.build_parser` calls `add_sweep_parser(subparsers, cmd_s
 """
 from __future__ import annotations
 
+from ..inputs import integer
+
 
 def add_sweep_parser(sub, run) -> None:
     """The `sweep` subcommand's arguments on the CLI's subparsers; run: its command."""
@@ -27,10 +29,12 @@ def add_sweep_parser(sub, run) -> None:
     w.add_argument("--out", required=True, help="the sweep's folder (new, empty, or this "
                    "same sweep's to resume it)")
     where = w.add_mutually_exclusive_group()
-    where.add_argument("--jobs", type=int, help="local Dask workers (default: the cores)")
+    where.add_argument("--jobs", type=integer,
+                       help="local Dask workers, 1 to 256 (default: the cores)")
     where.add_argument("--scheduler", metavar="ADDRESS",
                        help="a Dask scheduler, e.g. tcp://host:8786")
-    w.add_argument("--spp", type=int, default=16, help="rays per pixel of each spot region")
+    w.add_argument("--spp", type=integer, default=16,
+                   help="rays per pixel of each spot region (1 to 4096)")
     w.add_argument("--tracer", choices=("mitsuba", "mitsuba-ccd", "reference"),
                    default="mitsuba")
     w.add_argument("--source", choices=("model", "uniform"), default="model")

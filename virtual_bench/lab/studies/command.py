@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from virtual_bench.core.bench import BenchError, default_bench, load_bench
 
+from .. import inputs
 from ..parallel import dask_client, default_workers
 from .spec import SweepError, SweepSpec, parse_analyses, parse_seeds, parse_set
 from .sweep import execute, finish, prepare
@@ -23,8 +24,9 @@ def spec_from_args(a) -> SweepSpec:
         bench = load_bench(a.bench) if a.bench else default_bench()
     except BenchError as e:
         raise SweepError(f"--bench: {e}") from None
-    if a.jobs is not None and a.jobs < 1:
-        raise SweepError(f"--jobs {a.jobs}: expected a number of workers >= 1")
+    if a.jobs is not None:
+        inputs.bounded(a.jobs, "--jobs", 1, 256)
+    inputs.spp(a.spp)
     spec = SweepSpec(bench.to_dict(), [parse_set(t) for t in (a.set or [])],
                      "zip" if a.zip else "grid", parse_seeds(a.seeds), a.errors or "",
                      parse_analyses(a.analyses), a.spp, a.tracer, a.source,
@@ -35,6 +37,14 @@ def spec_from_args(a) -> SweepSpec:
 def run_from_args(a, *, progress: bool = True) -> list[str]:
     """The sweep of the arguments, run; the lines that say what was done and written."""
     plan = prepare(spec_from_args(a), a.out)
+    try:
+        return _run(plan, a, progress)
+    finally:
+        plan.release()
+
+
+def _run(plan, a, progress: bool) -> list[str]:
+    """The prepared sweep executed (on Dask when there is work) and finished."""
     lines = [f"sweep: {len(plan.tasks)} tasks ({len(plan.spec.points())} points x "
              f"{len(plan.spec.seeds)} seeds), {len(plan.todo)} to do"]
     if plan.todo:

@@ -14,6 +14,7 @@ This module renders and fits nothing.
 from __future__ import annotations
 
 import itertools
+import math
 import re
 import tomllib
 from dataclasses import dataclass, field
@@ -26,6 +27,11 @@ from virtual_bench.core.error_model import ErrorModelError
 #: centroids, the renderer's light centroids, the nine-constant truth's noise-free spots.
 ANALYSES = ("field", "light", "model")
 MODES = ("grid", "zip")
+#: The most seeds, and the most tasks (points x seeds), of one sweep: each task is a whole
+#: calibration, so more is a typo, refused before a list that size is built.
+MAX_SEEDS = 10000
+MAX_TASKS = 10000
+SEED_MAX = 2**32 - 1  # as every seed of the lab (`lab.inputs`)
 TRACERS = ("mitsuba", "mitsuba-ccd", "reference")
 SOURCES = ("model", "uniform")
 
@@ -100,6 +106,9 @@ def parse_seeds(text: str) -> list[int]:
             raise SweepError(f"--seeds {text}: expected seeds >= 0 like 1-8, 1,3,5 or "
                              "1-4,9 (a range runs upwards)")
         lo, hi = int(m.group(1)), int(m.group(2) or m.group(1))
+        if hi > SEED_MAX or len(out) + hi - lo + 1 > MAX_SEEDS:
+            raise SweepError(f"--seeds {text[:60]}: expected at most {MAX_SEEDS} seeds from "
+                             f"0 to {SEED_MAX}")
         out += list(range(lo, hi + 1))
     if len(set(out)) != len(out):
         raise SweepError(f"--seeds {text}: a seed is given twice")
@@ -173,6 +182,11 @@ class SweepSpec:
                              + ", ".join(f"{p}: {len(v)}" for p, v in self.sets) + ")")
         if not self.seeds:
             raise SweepError("--seeds: expected at least one seed")
+        points = len(self.sets[0][1]) if self.mode == "zip" and self.sets else \
+            math.prod(len(v) for _, v in self.sets) if self.sets else 1
+        if points * len(self.seeds) > MAX_TASKS:
+            raise SweepError(f"--set/--seeds: {points} points x {len(self.seeds)} seeds: "
+                             f"expected at most {MAX_TASKS} calibrations in one sweep")
         parse_analyses(",".join(self.analyses))
         if self.spp < 1:
             raise SweepError(f"--spp {self.spp}: expected >= 1")

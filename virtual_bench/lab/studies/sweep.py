@@ -28,6 +28,8 @@ import sys
 import time
 from dataclasses import dataclass, field
 
+from ..outdir import OutDirError, claim, contents
+from ..outdir import check_out as check_folder
 from .plot import plot_sweep
 from .runner import run_task
 from .spec import SweepError, SweepSpec, task_name
@@ -46,6 +48,14 @@ class SweepPlan:
     out: str
     tasks: list
     todo: dict = field(default_factory=dict)
+    lock: object = field(default=None, repr=False)  # lab.outdir's, on out
+
+    def release(self) -> None:
+        """Let another process work in the sweep's folder (the lock also ends with this
+        process)."""
+        if self.lock is not None:
+            self.lock.release()
+            self.lock = None
 
     @property
     def sessions_dir(self) -> str:
@@ -64,7 +74,11 @@ def check_out(spec: SweepSpec, out: str) -> bool:
     SweepError when it holds anything else."""
     if os.path.exists(out) and not os.path.isdir(out):
         raise SweepError(f"--out {out}: a file: expected a folder for the sweep")
-    if not os.path.isdir(out) or not os.listdir(out):
+    try:  # a folder name, in a writable place (lab.outdir)
+        check_folder(out, "sweep")
+    except OutDirError as e:
+        raise SweepError(str(e)) from None
+    if not os.path.isdir(out) or not contents(out):
         return False
     path = os.path.join(out, MANIFEST)
     if not os.path.isfile(path):
@@ -89,10 +103,18 @@ def prepare(spec: SweepSpec, out: str) -> SweepPlan:
     spec.check()
     out = os.path.abspath(out)
     check_out(spec, out)
-    os.makedirs(out, exist_ok=True)
+    try:  # created and locked: a second sweep (or calibrate) in it is refused
+        lock = claim(out, "sweep")
+    except OutDirError as e:
+        raise SweepError(str(e)) from None
+    try:
+        check_out(spec, out)  # as it is now that it is ours
+    except SweepError:
+        lock.release()
+        raise
     write_manifest(out, spec.to_json())
     tasks = [(i, s) for i in range(len(spec.points())) for s in spec.seeds]
-    plan = SweepPlan(spec, out, tasks)
+    plan = SweepPlan(spec, out, tasks, lock=lock)
     for i, s in tasks:
         missing = [a for a in spec.analyses
                    if not os.path.exists(rows_path(plan.rows_dir, task_name(i, s), a))]
@@ -126,8 +148,8 @@ class Progress:
             return
         elapsed = time.perf_counter() - self.start
         eta = elapsed / self.new * (self.total - self.done)
-        print(f"sweep: {self.done}/{self.total} {name} done in {seconds:.1f} s; elapsed "
-              f"{elapsed:.0f} s, ETA {eta:.0f} s", file=self.stream, flush=True)
+        print(f"bcam-lab: sweep: {self.done}/{self.total} {name} done in {seconds:.1f} s; "
+              f"elapsed {elapsed:.0f} s, ETA {eta:.0f} s", file=self.stream, flush=True)
 
     def close(self) -> None:
         if self.bar is not None:
@@ -192,5 +214,8 @@ def run_sweep(spec: SweepSpec, out: str, *, client=None, progress: bool = True,
               on_done=None) -> dict:
     """prepare, execute, finish (module docstring); finish's result with "timings_s"."""
     plan = prepare(spec, out)
-    timings = execute(plan, client=client, progress=progress, on_done=on_done)
-    return {**finish(plan), "timings_s": timings}
+    try:
+        timings = execute(plan, client=client, progress=progress, on_done=on_done)
+        return {**finish(plan), "timings_s": timings}
+    finally:
+        plan.release()
