@@ -9,12 +9,14 @@ computes (the covariance carried through the camera model); nothing is fitted.
 """
 from __future__ import annotations
 
+import io
 import os
 
 import numpy as np
 from matplotlib.figure import Figure  # the object API: no pyplot state, no display
 
 from virtual_bench.core import constants as nine
+from virtual_bench.core.atomic import write_bytes_atomic
 from virtual_bench.core.camera import Camera
 
 from .results import Job
@@ -41,8 +43,9 @@ def truth_vector(truth: dict) -> np.ndarray:
 def _save(fig, folder: str, name: str) -> str:
     path = os.path.join(folder, name)
     fig.tight_layout()
-    fig.savefig(path + ".tmp.png", dpi=100, metadata={"Software": None})
-    os.replace(path + ".tmp.png", path)
+    buf = io.BytesIO()  # written atomically: a crash leaves a .tmp-* leftover, never half a PNG
+    fig.savefig(buf, format="png", dpi=100, metadata={"Software": None})
+    write_bytes_atomic(path, buf.getvalue())
     return name
 
 

@@ -4,7 +4,8 @@ Order of calls: `with dask_client(workers=N) as client:` (or `address="tcp://...
 scheduler whose workers have the lab installed) -> `client.submit(...)`; the results do
 not depend on which worker ran what (every task is seeded by its own arguments). Local
 workers are processes with one thread each, and Dr.Jit's own thread pool set to one
-thread in them, so that N workers use N cores. This module runs no lab code itself.
+thread in them, so that N workers use N cores; a local cluster's scheduler, workers and
+dashboard (a free port) listen on 127.0.0.1 only. This module runs no lab code itself.
 """
 from __future__ import annotations
 
@@ -43,7 +44,7 @@ def dask_client(*, workers: int | None = None, address: str | None = None):
             yield client
         return
     with LocalCluster(n_workers=workers or default_workers(), threads_per_worker=1,
-                      processes=True, dashboard_address=":0",
+                      processes=True, dashboard_address="127.0.0.1:0",
                       silence_logs=logging.ERROR) as cluster, Client(cluster) as client:
         client.run(_one_thread)
         yield client

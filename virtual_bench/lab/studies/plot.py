@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import base64
 import html
+import io
 import os
 
 import matplotlib
@@ -24,7 +25,7 @@ import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
 from virtual_bench.core import constants as nine  # noqa: E402
-from virtual_bench.core.atomic import write_text_atomic  # noqa: E402
+from virtual_bench.core.atomic import write_bytes_atomic, write_text_atomic  # noqa: E402
 
 COLOURS = {"field": "tab:red", "light": "tab:blue", "model": "tab:green"}
 
@@ -92,8 +93,10 @@ def _method_figure(frame: pd.DataFrame, swept: list[str], method: str, path: str
             ax.legend(fontsize=7)
     fig.suptitle(f"{method}: bias (fit minus truth) against {xlabel}; dots: seeds, bars: "
                  "standard error, bands: +-1 stated sigma", fontsize=10)
-    fig.savefig(path, dpi=90)
+    buf = io.BytesIO()  # written atomically, as every file of the lab
+    fig.savefig(buf, format="png", dpi=90)
     plt.close(fig)
+    write_bytes_atomic(path, buf.getvalue())
 
 
 def plot_sweep(frame: pd.DataFrame, summary: pd.DataFrame, swept: list[str], out: str
