@@ -521,6 +521,7 @@ KILL_ARGS = ["calibrate", "--quick", "--spp", "1", "--tracer", "reference", "--s
 #: Files that must differ between a resumed and an uninterrupted session, and why.
 NOT_COMPARED = {"job.json": "the seconds each stage took and how many images this process "
                             "took", "report.md": "the same, in its tables",
+                "report.html": "report.md as one page",
                 ".bcam-lab.lock": "the pid of its last holder"}
 
 

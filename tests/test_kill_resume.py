@@ -5,9 +5,9 @@ points, resumed each time, ends byte for byte as an uninterrupted run of the sam
 
 Compared: every file of both folders (images, sidecars, calibration.json, constants.json,
 calibration.txt, cameras.txt, bench.json, session.json, figures). Not compared, and why
-(hostile.NOT_COMPARED): job.json and report.md hold the seconds each stage took and how
-many images the last process took (lab.results keeps them out of the other files);
-.bcam-lab.lock holds the pid of its last holder. Both runs start with the same
+(hostile.NOT_COMPARED): job.json and report.md (and report.html, the same as one page)
+hold the seconds each stage took and how many images the last process took (lab.results
+keeps them out of the other files); .bcam-lab.lock holds the pid of its last holder. Both runs start with the same
 SOURCE_DATE_EPOCH (the session's start time, which its database entries carry). The kill
 points are drawn from a seeded Random; the seed is in the test's id."""
 import pytest
@@ -25,4 +25,4 @@ def test_killed_at_random_points_and_resumed_is_byte_identical(tmp_path, seed):
     assert sum(c == "killed" for _, c in r["kills"]) >= KILLS - 1, r["kills"]
     assert r["missing"] == [] and r["differ"] == [], r
     assert r["images"] == 93 and set(r["not_compared"]) == {"job.json", "report.md",
-                                                             ".bcam-lab.lock"}
+                                                             "report.html", ".bcam-lab.lock"}
