@@ -121,6 +121,42 @@ def mean_electrons(electrons: np.ndarray, exposure: dict, *, scale: float | None
     return mean, float(scale)
 
 
+SMALL_MEAN = 3.0  # below it the counts are found by the CDF itself, from 0 up
+
+
+def _step_to(k: np.ndarray, u: np.ndarray, m: np.ndarray) -> np.ndarray:
+    """k moved to the smallest k' >= 0 with pdtr(k', m) >= u: up while pdtr(k) < u, then
+    down while pdtr(k - 1) >= u, each pass over the pixels not yet settled."""
+    k = k.copy()
+    idx = np.arange(k.size)
+    while idx.size:
+        up = special.pdtr(k[idx], m[idx]) < u[idx]
+        idx = idx[up]
+        k[idx] += 1
+    idx = np.flatnonzero(k > 0)
+    while idx.size:
+        down = special.pdtr(k[idx] - 1, m[idx]) >= u[idx]
+        idx = idx[down]
+        k[idx] -= 1
+        idx = idx[k[idx] > 0]
+    return k
+
+
+def _poisson_inverse(u: np.ndarray, m: np.ndarray) -> np.ndarray:
+    """(n,) the smallest k with P(K <= k; m) >= u, as scipy's poisson.ppf gives it (which
+    picks, near its own estimate, the smallest k whose pdtr(k, m) >= u), ~10x faster:
+    from 0 for the faint pixels of a spot's diffracted tails (m < SMALL_MEAN), from the
+    Normal limit's guess for the others, stepped by pdtr (tests/test_sensor_model.py
+    checks it against scipy's ppf)."""
+    with np.errstate(invalid="ignore"):
+        guess = np.floor(m + np.sqrt(m) * special.ndtri(u))
+    k = np.where(m < SMALL_MEAN, 0.0, np.clip(np.nan_to_num(guess, nan=0.0), 0, None))
+    out = np.full(m.shape, np.inf)  # u = 1: scipy's inf (shot_noise takes it as 0)
+    ok = u < 1
+    out[ok] = _step_to(k[ok], u[ok], m[ok])
+    return out
+
+
 def shot_noise(mean: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """Photo-electrons (same shape, float, integer values) drawn about mean (electrons)
     by inversion of one uniform number per pixel: the Poisson law's inverse CDF (scipy)
@@ -131,7 +167,7 @@ def shot_noise(mean: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     u = rng.random(m.shape)
     out = np.zeros(m.shape)
     low = (m > 0) & (m < NORMAL_LIMIT_ELECTRONS)
-    out[low] = stats.poisson.ppf(u[low], m[low])
+    out[low] = _poisson_inverse(u[low], m[low])
     high = m >= NORMAL_LIMIT_ELECTRONS
     out[high] = np.rint(m[high] + np.sqrt(m[high]) * special.ndtri(u[high]))
     return np.clip(np.nan_to_num(out, nan=0.0, posinf=0.0), 0, None)  # u = 0 gives -1

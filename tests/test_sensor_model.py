@@ -116,3 +116,24 @@ def test_a_small_change_of_the_light_changes_those_pixels_only():
         a, _ = expose(e, exp, rng=np.random.default_rng(seed), scale=150000.0)
         b, _ = expose(e * (1 + 1e-5), exp, rng=np.random.default_rng(seed), scale=150000.0)
         assert np.count_nonzero(a != b) <= max(3, 0.01 * bright), seed
+
+
+def test_the_fast_poisson_inverse_is_scipys():
+    """The shot noise's inverse CDF against scipy's poisson.ppf (the independent truth):
+    the same integer for every pixel, over means from 1e-9 to the Normal limit, and at
+    u exactly on a CDF step (where a rounding would show)."""
+    from scipy import special, stats
+
+    from scenes.sensor_model import NORMAL_LIMIT_ELECTRONS, _poisson_inverse
+    rng = np.random.default_rng(3)
+    for scale in (1e-6, 0.3, 3.0, 30.0, 300.0):
+        m = rng.exponential(scale, 20000)
+        m = m[(m > 0) & (m < NORMAL_LIMIT_ELECTRONS)]
+        u = rng.random(m.size)
+        assert np.array_equal(_poisson_inverse(u, m), stats.poisson.ppf(u, m)), scale
+    for mu in (1e-9, 0.5, 2.999, 3.0, 37.3, 999.0):
+        m = np.full(400, mu)
+        u = special.pdtr(np.arange(400) % 60, m)
+        u = u[u < 1]  # (random() never gives 1; u = 0, where scipy says -1, is clipped to 0)
+        assert np.array_equal(np.clip(_poisson_inverse(u, m[:u.size]), 0, None),
+                              np.clip(stats.poisson.ppf(u, m[:u.size]), 0, None)), mu
