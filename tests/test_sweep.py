@@ -191,6 +191,26 @@ def test_the_table_and_summary_have_their_columns_and_statistics(tmp_path, monke
         assert (tmp_path / "t" / name).stat().st_size > 1000, name
 
 
+def test_plot_draws_a_finished_sweep_again_and_refuses_other_folders(tmp_path, monkeypatch,
+                                                                      capsys):
+    monkeypatch.setattr(sweep_mod, "run_task", fake_task([]))
+    out = tmp_path / "t"
+    sweep_mod.run_sweep(spec([(CYL, [0, 2])], seeds=[1, 2]), str(out), progress=False)
+    before = (out / "summary.csv").read_bytes()
+    for name in ("summary.csv", "sweep.html", "bias_joint.png"):
+        (out / name).unlink()
+    assert main(["plot", str(out)]) == 0
+    assert (out / "summary.csv").read_bytes() == before and (out / "sweep.html").is_file()
+    capsys.readouterr()
+    assert main(["plot", str(tmp_path)]) == 2  # no manifest
+    assert "not a sweep's manifest" in capsys.readouterr().err
+    (out / "rows" / os.listdir(out / "rows")[0]).unlink()
+    assert main(["plot", str(out)]) == 2
+    assert "not finished" in capsys.readouterr().err
+    assert main(["reanalyse", str(tmp_path / "none")]) == 2
+    assert "not a finished calibration session" in capsys.readouterr().err
+
+
 # ---- real sweeps of cheap renders (numpy tracer, uniform source, 1 ray per pixel, no
 # diffraction, no Freiburg): the spot noise and the figure on, every other error off ----
 
@@ -292,3 +312,14 @@ def test_the_cli_on_a_local_dask_cluster_gives_the_same_table(real, tmp_path, ca
     assert "sweep: 2/2" in said.err  # plain progress lines off a terminal
     for name in ("results.parquet", "results.csv", "summary.csv"):
         assert (other / name).read_bytes() == (out / name).read_bytes(), name
+
+
+@pytest.mark.slow
+def test_reanalyse_command_gives_the_tables_bias(real, capsys):
+    out, result, _ = real
+    f = result["frame"]
+    assert main(["reanalyse", str(out / "sessions" / "p001_s1"), "--analyses", "light",
+                 "--json"]) == 0
+    js = json.loads(capsys.readouterr().out)
+    row = f[(f.point == 1) & (f.analysis == "light") & (f.method == "joint")].iloc[0]
+    assert np.isclose(js["light"]["joint"]["bias"]["ccd_to_pivot_mm"], row.bias_F, atol=1e-12)

@@ -18,7 +18,7 @@ import numpy as np
 
 from solvers import METHODS
 
-from .studies.arguments import add_sweep_parser
+from .studies.arguments import add_study_parsers, add_sweep_parser
 
 
 class UsageError(Exception):
@@ -553,6 +553,7 @@ def build_parser() -> argparse.ArgumentParser:
     k.set_defaults(run=cmd_calibrate_model)
     _regress_parsers(sub)
     add_sweep_parser(sub, cmd_sweep)
+    add_study_parsers(sub)
     return p
 
 

@@ -38,3 +38,28 @@ def add_sweep_parser(sub, run) -> None:
                    help="leave the exit pupil's diffraction out of the images (cheaper)")
     w.add_argument("--no-freiburg", action="store_true", help="skip Freiburg's tests")
     w.set_defaults(run=run)
+
+
+def _deferred(name: str):
+    """The command `studies.command.<name>`, imported when it runs (pandas, dask)."""
+    def run(a) -> int:
+        from . import command
+        return getattr(command, name)(a)
+    return run
+
+
+def add_study_parsers(sub) -> None:
+    """`plot SWEEP` and `reanalyse SESSION` on the CLI's subparsers."""
+    plot, reanalyse = _deferred("cmd_plot"), _deferred("cmd_reanalyse")
+    p = sub.add_parser("plot", help="a sweep's table, summary and figures drawn again from "
+                       "its folder (nothing rendered or fitted)")
+    p.add_argument("sweep", help="a sweep's folder (bcam-lab sweep --out)")
+    p.set_defaults(run=plot)
+    r = sub.add_parser("reanalyse", help="one session's images analysed again another way "
+                       "(no rendering): each method's constants, bias and z")
+    r.add_argument("session", help="a calibration session's folder (bcam-lab calibrate --out, "
+                   "or a sweep's sessions/NAME)")
+    r.add_argument("--analyses", default="field,light,model",
+                   help="field, light and/or model (as sweep --analyses); default all")
+    r.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    r.set_defaults(run=reanalyse)

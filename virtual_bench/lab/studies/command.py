@@ -62,3 +62,69 @@ def cmd_sweep(a) -> int:
         raise SweepError(f"rendering: {e}") from None
     print("\n".join(lines))
     return 0
+
+
+def cmd_plot(a) -> int:
+    """`bcam-lab plot SWEEP`: the table's summary and figures drawn again from the stored
+    rows (`studies.sweep.finish`); a folder that holds no sweep is a SweepError."""
+    import json
+    import os
+
+    from .sweep import MANIFEST, SweepPlan
+    path = os.path.join(a.sweep, MANIFEST)
+    try:
+        with open(path) as f:
+            spec = SweepSpec.from_json(json.load(f))
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise SweepError(f"{path}: not a sweep's manifest ({e})") from None
+    plan = SweepPlan(spec, os.path.abspath(a.sweep),
+                     [(i, s) for i in range(len(spec.points())) for s in spec.seeds])
+    try:
+        done = finish(plan)
+    except FileNotFoundError as e:
+        raise SweepError(f"{a.sweep}: the sweep is not finished ({e.filename} missing): "
+                         "run the same bcam-lab sweep again to resume it") from None
+    print("\n".join(f"wrote {p}" for p in done["paths"]))
+    return 0
+
+
+def cmd_reanalyse(a) -> int:
+    """`bcam-lab reanalyse SESSION`: each analysis's constants, bias against the truth and
+    z, one line per method (or --json)."""
+    import json
+
+    import numpy as np
+
+    from virtual_bench.core import constants as nine
+
+    from ..results import ResultsError, load_run
+    from .reanalysis import reanalyse
+    analyses = parse_analyses(a.analyses)
+    try:
+        run = load_run(a.session)
+    except (ResultsError, OSError, ValueError) as e:
+        raise SweepError(f"{a.session}: not a finished calibration session ({e})") from None
+    truth = run.truth.get("camera") if run.truth else None
+    if not truth:
+        raise SweepError(f"{a.session}: a real camera's session (no truth): reanalyse is for "
+                         "the virtual bench's sessions")
+    out = {}
+    for analysis in analyses:
+        cal = reanalyse(a.session, analysis, run=run)
+        out[analysis] = {}
+        for m, f in cal.fits.items():
+            bias = nine.difference(f.constants(), nine.from_json(truth))
+            with np.errstate(invalid="ignore", divide="ignore"):
+                z = np.where(f.sigma > 0, bias / f.sigma, np.nan)
+            out[analysis][m] = {"constants": nine.to_json(f.constants()),
+                                "sigma": nine.to_json(f.sigma), "bias": nine.to_json(bias),
+                                "z": [None if not np.isfinite(x) else float(x) for x in z]}
+    if a.json:
+        print(json.dumps(out))
+        return 0
+    print("  " + nine.table_header(label_width=22))
+    for analysis, methods in out.items():
+        for m, e in methods.items():
+            print("  " + nine.table_row(f"{analysis} {m} bias", nine.from_json(e["bias"]),
+                                        label_width=22))
+    return 0
