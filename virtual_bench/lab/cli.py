@@ -1,13 +1,13 @@
 """`bcam-lab`: thin command-line wrappers over the library.
 
 Commands: fit, compare, image, bearing, spots, render, calibrate, report, acquire,
-calibrate-model, reference-sets, regress, sweep. `main` is the one place where a command
-ends (`lab.exits`): every error becomes one line on stderr and an exit code (2 bad input,
-refused before anything is written; 1 a runtime or hardware fault, or a `regress` whose
-set moved; 3 a FAIL verdict under `calibrate --strict`), no traceback; numpy's warnings
-are silenced and others are one named line; stdout holds only the result. Every number of
-a flag is checked for finiteness and range (`lab.inputs`), and every `--out` against the
-folder rules of `lab.outdir` before anything is computed.
+calibrate-model, reference-sets, regress, sweep, plot, reanalyse. `main` is the one place
+where a command ends (`lab.exits`): every error becomes one line on stderr and an exit
+code (2 bad input, refused before anything is written; 1 a runtime or hardware fault, or
+a `regress` whose set moved; 3 a FAIL verdict under `calibrate --strict`), no traceback;
+numpy's warnings are silenced and others are one named line; stdout holds only the
+result. Every number of a flag is checked for finiteness and range (`lab.inputs`), and
+every `--out` against the folder rules of `lab.outdir` before anything is computed.
 Start-up time is the reason for every import inside a command here: the lab (solvers,
 scenes, hardware, matplotlib) is imported by the commands that need it, so that `image`
 and `bearing` answer fast.
@@ -28,7 +28,7 @@ from . import inputs
 from .exits import Fault, UsageError, guarded, one_line, outcome
 from .inputs import integer, real
 from .outdir import check_out
-from .studies.arguments import add_sweep_parser
+from .studies.arguments import add_study_parsers, add_sweep_parser
 
 
 class _Parser(argparse.ArgumentParser):
@@ -544,6 +544,7 @@ def build_parser() -> argparse.ArgumentParser:
     k.set_defaults(run=cmd_calibrate_model)
     _regress_parsers(sub)
     add_sweep_parser(sub, cmd_sweep)
+    add_study_parsers(sub)
     return p
 
 
