@@ -337,3 +337,35 @@ def test_a_sweeps_folder_is_locked_against_a_second_sweep(tmp_path, capsys):
     finally:
         holder.kill()
         holder.wait()
+
+
+def test_plot_redraws_a_sweep_only_when_no_sweep_works_in_it(tmp_path, monkeypatch, capsys):
+    """bcam-lab plot SWEEP writes the sweep's table and figures: under the sweep's lock
+    (refused while another process holds it, nothing written), and a manifest that is
+    nonsense (nested past the recursion limit) is one line."""
+    import test_sweep
+    from virtual_bench.lab.studies import sweep as sweep_mod
+    monkeypatch.setattr(sweep_mod, "run_task", test_sweep.fake_task([]))
+    out = tmp_path / "t"
+    sweep_mod.run_sweep(test_sweep.spec([(CYLINDER, [0, 2])], seeds=[1]), str(out),
+                        progress=False)
+    (out / "summary.csv").unlink()
+    holder = subprocess.Popen(
+        [sys.executable, "-c", "import sys, time; from virtual_bench.lab.outdir import Lock; "
+         "Lock.take(sys.argv[1]); print('held', flush=True); time.sleep(60)", str(out)],
+        stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        assert main(["plot", str(out)]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and "in use by another bcam-lab" in err
+        assert not (out / "summary.csv").exists()
+    finally:
+        holder.kill()
+        holder.wait()
+    assert main(["plot", str(out)]) == 0 and (out / "summary.csv").is_file()
+    capsys.readouterr()
+    (out / "sweep.json").write_text("[" * 5000)
+    assert main(["plot", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "not a sweep's manifest" in err and "internal" not in err

@@ -76,24 +76,32 @@ def cmd_sweep(a) -> int:
 
 def cmd_plot(a) -> int:
     """`bcam-lab plot SWEEP`: the table's summary and figures drawn again from the stored
-    rows (`studies.sweep.finish`); a folder that holds no sweep is a SweepError."""
+    rows (`studies.sweep.finish`) under the sweep's lock (not while a sweep works there); a
+    folder that holds no sweep, or a manifest that is no checked spec, is a SweepError."""
     import json
     import os
 
+    from ..outdir import OutDirError, claim
     from .sweep import MANIFEST, SweepPlan
     path = os.path.join(a.sweep, MANIFEST)
     try:
-        with open(path) as f:
-            spec = SweepSpec.from_json(json.load(f))
-    except (OSError, ValueError, KeyError, TypeError) as e:
-        raise SweepError(f"{path}: not a sweep's manifest ({e})") from None
+        with open(path, encoding="utf-8") as f:
+            spec = SweepSpec.from_json(json.load(f)).check()
+    except (OSError, ValueError, KeyError, TypeError, AttributeError, RecursionError) as e:
+        raise SweepError(f"{path}: not a sweep's manifest ({str(e)[:200]})") from None
+    try:
+        lock = claim(a.sweep, "sweep", option="SWEEP")
+    except OutDirError as e:
+        raise SweepError(str(e)) from None
     plan = SweepPlan(spec, os.path.abspath(a.sweep),
-                     [(i, s) for i in range(len(spec.points())) for s in spec.seeds])
+                     [(i, s) for i in range(len(spec.points())) for s in spec.seeds], lock=lock)
     try:
         done = finish(plan)
     except FileNotFoundError as e:
         raise SweepError(f"{a.sweep}: the sweep is not finished ({e.filename} missing): "
                          "run the same bcam-lab sweep again to resume it") from None
+    finally:
+        plan.release()
     print("\n".join(f"wrote {p}" for p in done["paths"]))
     return 0
 
@@ -129,8 +137,9 @@ def cmd_reanalyse(a) -> int:
             out[analysis][m] = {"constants": nine.to_json(f.constants()),
                                 "sigma": nine.to_json(f.sigma), "bias": nine.to_json(bias),
                                 "z": [None if not np.isfinite(x) else float(x) for x in z]}
-    if a.json:
-        print(json.dumps(out))
+    if a.json:  # one line, a non-finite number as null (never NaN)
+        from virtual_bench.core.atomic import jsonable
+        print(json.dumps(jsonable(out), allow_nan=False))
         return 0
     print("  " + nine.table_header(label_width=22))
     for analysis, methods in out.items():
