@@ -1,13 +1,13 @@
-"""`bcam-lab calibrate` for now: a virtual calibration of a note camera on the default bench.
+"""`bcam-lab calibrate-model`: a model-only calibration of a note camera, for solver studies.
 
 Order of calls: `run_model_calibration(out_dir, seed=..., camera_id=...)` draws the 64
 numbers from the nine-constant model (virtual_bench.core.synthetic), writes them and the
 apparatus as a database file in the field's format, fits them with all three solvers and
 writes each result (JSON, camera string) beside the truth, every file atomically.
 
-What it does not do yet: render images (the Mitsuba bench), analyse spots, the source
-block calibration and the Freiburg tests. Those replace the model camera here when they
-land; the session layout stays.
+What it does not do: render images, analyse spots, calibrate the block or run the
+Freiburg tests (that is `bcam-lab calibrate`, `lab.job`): its spots are the model's with
+Gaussian noise, so it measures the solvers alone.
 """
 from __future__ import annotations
 
