@@ -1,9 +1,10 @@
 """Which spot is which source: assign the spots of one image to the block's sources.
 
-Order of calls: `expected_pattern(orientation_deg)` predicts where the four sources fall
-on the CCD (nominal camera on the default bench); `identify_sources(spots_xy_um,
-expected_xy_um)` finds the assignment of spots to sources that best matches that pattern
-up to a shift and a scale, and raises `SourceIdentificationError` when it cannot say.
+Order of calls: `expected_pattern(orientation_deg, apparatus=...)` predicts where the four
+sources fall on the CCD (a nominal camera in the apparatus, default the note's bench);
+`identify_sources(spots_xy_um, expected_xy_um)` finds the assignment of spots to sources
+that best matches that pattern up to a shift and a scale, and raises
+`SourceIdentificationError` when it cannot say.
 """
 from __future__ import annotations
 
@@ -11,7 +12,7 @@ from itertools import permutations
 
 import numpy as np
 
-from .apparatus import ORIENTATIONS_DEG
+from .apparatus import ORIENTATIONS_DEG, Apparatus
 from .camera import Camera
 from .note_bench import NOTE_PIVOT_MM, note_apparatus
 
@@ -20,14 +21,16 @@ class SourceIdentificationError(ValueError):
     """The spots cannot be assigned to sources unambiguously; the message says why."""
 
 
-def expected_pattern(orientation_deg: int, *, sensor_code: int = 1, range_index: int = 0
-                     ) -> np.ndarray:
-    """(4, 2) um: images of the block's sources for a nominal camera on the default bench."""
+def expected_pattern(orientation_deg: int, *, sensor_code: int = 1, range_index: int = 0,
+                     apparatus: Apparatus | None = None) -> np.ndarray:
+    """(4, 2) um: images of the block's sources for a nominal camera in apparatus
+    (default: the note's, the default bench's)."""
     if orientation_deg not in ORIENTATIONS_DEG:
         raise ValueError(f"orientation {orientation_deg!r}: expected one of {ORIENTATIONS_DEG}")
     cam = Camera(NOTE_PIVOT_MM, [0, 0], 154.0, 0.0, sensor_code=sensor_code)
     k = ORIENTATIONS_DEG.index(orientation_deg)
-    return cam.image_of(note_apparatus().sources_mount()[range_index, k])
+    app = note_apparatus() if apparatus is None else apparatus
+    return cam.image_of(app.sources_mount()[range_index, k])
 
 
 def identify_sources(spots_xy_um: np.ndarray, expected_xy_um: np.ndarray, *,

@@ -9,7 +9,7 @@ Order of calls: `analyse(spots, excluded, plan, apparatus_cmm, sensor_code=...)`
    apparatus; a method that needs every spot (the analytic one) and lacks one is refused,
    by name;
 4. with `uncertainty=True`: each method's covariance from the spot noise measured on the
-   tracks, the apparatus's stated errors and the set-up's stated placement errors
+   tracks (or given, or else the joint fit's residuals), the apparatus's stated errors and the set-up's stated placement errors
    (`lab.uncertainty`). Without it (a budget's many draws) the fits carry only their own
    Jacobian's sigma and no verdict is judged.
 Returns a `results.Calibration` (its verdict is `lab.procedure`'s to judge). It takes and
@@ -29,7 +29,7 @@ from .fit import ALL_METHODS, run_method
 from .measure import THRESHOLD, data_spots
 from .results import Calibration
 from .rotation import rotation_bias, rotation_jacobians, with_sources
-from .uncertainty import (apparatus_covariance, assign, measured_spot_noise,
+from .uncertainty import (SpotNoise, apparatus_covariance, assign, measured_spot_noise,
                           placement_covariance, residual_spot_noise)
 
 
@@ -38,8 +38,8 @@ def analyse(spots: dict, excluded: dict, plan, apparatus_cmm: Apparatus, *,
             rotation_bias_mrad: float | None = None, rotation_bias_sigma_mrad: float = 0.0,
             spec: ApparatusSpec | None = None, placement_sigmas=None, seed: int = 0,
             uncertainty: bool = True, methods=ALL_METHODS, method_options: dict | None = None,
-            measured: dict | None = None, taken: int = 0, threshold: str = THRESHOLD
-            ) -> Calibration:
+            measured: dict | None = None, taken: int = 0, threshold: str = THRESHOLD,
+            spot_noise: SpotNoise | None = None) -> Calibration:
     """The analysis (module docstring). spots: {shot name: (x_um, y_um)} with NaN where
     left out (excluded names why). block_xy_mm: (4, 2) global mm given instead of the
     block calibration; rotation_bias_mrad (with its sigma): given instead of the granite
@@ -47,7 +47,9 @@ def analyse(spots: dict, excluded: dict, plan, apparatus_cmm: Apparatus, *,
     placement_sigmas: (core.placements.N_VECTOR,) the set-up's stated placement errors
     (None: none). seed: of the apparatus Monte Carlo. method_options: {method: extra
     solver options}, e.g. {"analytic": {"d_method": "successive"}}. measured, taken: what
-    the Calibration records as measured (default: spots) and how many images were taken."""
+    the Calibration records as measured (default: spots) and how many images were taken.
+    spot_noise: the spot noise measured another way (e.g. repeated exposures), used where
+    the plan has no tracks to measure it on."""
     for m in methods:
         if m not in ALL_METHODS:
             raise ValueError(f"method {m!r}: expected one of {', '.join(ALL_METHODS)}")
@@ -71,7 +73,7 @@ def analyse(spots: dict, excluded: dict, plan, apparatus_cmm: Apparatus, *,
         plain = run_method("joint", apparatus, meas, sensor_code=sensor_code)
     except (ValueError, np.linalg.LinAlgError) as e:
         raise ValueError(f"the joint fit failed: {e}") from None
-    noise = measured_spot_noise(spots, plan) or residual_spot_noise(plain)
+    noise = measured_spot_noise(spots, plan) or spot_noise or residual_spot_noise(plain)
     options = {m: dict(o) for m, o in (method_options or {}).items()}
     if uncertainty:
         options.setdefault("joint", {}).update(apparatus_prior=spec,

@@ -8,6 +8,10 @@ a centre per orientation that keeps every spot inside the driver's analysis boun
 bar (4.1.2: a source slid along a horizontal line at the far range), and the data (4.2:
 near range 0/90/180/270, then far, four sources each, one lit source per image). The next
 arrows are `lab.acquire` (take the plan with a camera) and `lab.measure` (its spots).
+`camera_plan(source_ids, one_at_a_time=..., exposures=...)` is the camera's data alone, for
+a calibration that takes the block from an apparatus file (`lab.camera_flow`): the 8 poses
+with the four sources flashed together (8 images, as the field calibrates), or one source
+at a time (32), each image repeated `exposures` times (`_e1`, `_e2`, ... in its name).
 A new step of the procedure is a new kind of Shot here. Nothing is taken or measured here.
 """
 from __future__ import annotations
@@ -32,12 +36,23 @@ class Shot:
     range_name: str
     source_id: int
     stage_mm: tuple[float, float] = (0.0, 0.0)
+    #: the sources flashed together in this image (empty: source_id alone)
+    sources: tuple[int, ...] = ()
+
+    @property
+    def lit(self) -> tuple[int, ...]:
+        """The sources lit for this image."""
+        return self.sources or (self.source_id,)
 
     def to_json(self) -> dict:
-        """The shot as recorded in each image's sidecar and in the session's plan."""
-        return {"name": self.name, "step": self.step, "stage_mm": list(self.stage_mm),
-                "orientation_deg": self.orientation_deg, "range": self.range_name,
-                "source_id": self.source_id}
+        """The shot as recorded in each image's sidecar and in the session's plan (a
+        flashed shot also lists its sources)."""
+        out = {"name": self.name, "step": self.step, "stage_mm": list(self.stage_mm),
+               "orientation_deg": self.orientation_deg, "range": self.range_name,
+               "source_id": self.source_id}
+        if self.sources:
+            out["sources"] = list(self.sources)
+        return out
 
 
 def stage_positions_mm(centre_mm: float) -> list[float]:
@@ -66,4 +81,34 @@ def acquisition_plan(source_ids=(5, 6, 7, 8), *,
     for r in RANGE_NAMES:
         for o in ORIENTATIONS_DEG:
             plan += [Shot(f"data_{r}_o{o:03d}_s{s}", "data", o, r, s) for s in ids]
+    return plan
+
+
+#: The most exposures of one image that `camera_plan` takes (they are averaged).
+MAX_EXPOSURES = 100
+
+
+def data_shot_name(range_name: str, orientation_deg: int, source_id: int) -> str:
+    """The name of one source's data spot (and of its image when taken alone)."""
+    return f"data_{range_name}_o{int(orientation_deg):03d}_s{int(source_id)}"
+
+
+def camera_plan(source_ids=(5, 6, 7, 8), *, one_at_a_time: bool = False,
+                exposures: int = 1) -> list[Shot]:
+    """The camera's data only (module docstring): near 0/90/180/270, then far; per pose
+    one image with every source flashed (`data_near_o000_all`), or one per source
+    (`data_near_o000_s5`, the main plan's names), each taken `exposures` times."""
+    ids = tuple(int(i) for i in source_ids)
+    if not 1 <= int(exposures) <= MAX_EXPOSURES:
+        raise ValueError(f"exposures {exposures}: expected 1 to {MAX_EXPOSURES}")
+    tags = [""] if exposures == 1 else [f"_e{e + 1}" for e in range(int(exposures))]
+    plan = []
+    for r in RANGE_NAMES:
+        for o in ORIENTATIONS_DEG:
+            if one_at_a_time:
+                plan += [Shot(data_shot_name(r, o, s) + t, "data", o, r, s)
+                         for s in ids for t in tags]
+            else:
+                plan += [Shot(f"data_{r}_o{o:03d}_all{t}", "data", o, r, ids[0], sources=ids)
+                         for t in tags]
     return plan
