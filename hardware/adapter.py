@@ -75,3 +75,9 @@ class Positioner(abc.ABC):
         """Called before each image with its shot's name. A person or a stage has nothing
         to do with it (this default does nothing); the stand-in's positioners pass it to
         the stand-in server, whose simulated camera renders that shot."""
+
+    def review(self, lines: list[str]) -> str:
+        """Called after an image whose spots have warnings (lines: what the operator was
+        shown): "keep" it or "retake" it (the same shot again; the image kept is the last
+        one), or raises OperatorAbort. Nobody reviews by default: "keep"."""
+        return "keep"

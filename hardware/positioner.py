@@ -3,7 +3,9 @@
 The interface is `hardware.adapter.Positioner`. Order of calls: the procedure calls
 `positioner.move_to(orientation_deg=..., range_name=..., stage_mm=...)` before the first
 image of each new pose; the answer is "confirm" (the pose is set: take the images), "skip"
-(leave this pose's images for a later, resumed session) or raises `OperatorAbort`.
+(leave this pose's images for a later, resumed session) or raises `OperatorAbort`. After an
+image whose spots have warnings, the camera calibration (`lab.camera_acquire`) asks
+`positioner.review(lines)`: "keep" or "retake".
 `ManualPositioner` asks a person, step by step; a motorised stage would implement the same
 method (a serial-port stage can come later).
 """
@@ -44,3 +46,20 @@ class ManualPositioner(Positioner):
                 return choice
             if choice is None:
                 print("please answer c, s, r or a", file=self.out)
+
+    def review(self, lines: list[str]) -> str:
+        """After an image with warnings: keep it, retake it, or abort."""
+        prompt = ("The image has warnings (above). [Enter/k] keep it, [t] take it again, "
+                  "[a] abort: ")
+        while True:
+            try:
+                answer = str(self.ask(prompt)).strip().lower()
+            except (EOFError, OSError):
+                return "keep"  # nobody to ask: the image is kept with its warnings recorded
+            if answer in ("", "k"):
+                return "keep"
+            if answer == "t":
+                return "retake"
+            if answer == "a":
+                raise OperatorAbort("the operator aborted the session; resume it with --resume")
+            print("please answer k, t or a", file=self.out)
