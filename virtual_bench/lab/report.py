@@ -253,9 +253,10 @@ def write_report(session_dir: str, job: Job) -> str:
              f"Bench: {job.bench_name}. Images: {len(cal.plan)} in the session, "
              f"{'?' if job.images_taken is None else job.images_taken} taken by the run that "
              f"wrote this report (the rest resumed). Rotation bias from the granite bar: "
-             f"{cal.rotation_bias_mrad:.3f} mrad. Magnifications: "
-             f"{cal.magnifications.m_x_um_per_mm:.4f} and "
-             f"{cal.magnifications.m_y_um_per_mm:.4f} um/mm.", ""]
+             f"{cal.rotation_bias_mrad:.3f} mrad. " + (
+                 "Block positions given (no block calibration)." if cal.magnifications is None
+                 else f"Magnifications: {cal.magnifications.m_x_um_per_mm:.4f} and "
+                 f"{cal.magnifications.m_y_um_per_mm:.4f} um/mm."), ""]
     lines += _verdict_lines(run)
     lines += ["## Recommended method", "", recommendation(run)[1] + ".", "",
               "## Constants (the note's Table 5), truth beside them", "",
