@@ -1,7 +1,7 @@
 """`bcam-lab`: thin command-line wrappers over the library.
 
-Commands: fit, compare, image, bearing, spots, render, calibrate, report, acquire,
-calibrate-model, reference-sets, regress. `main` is the one place where a command ends
+Commands: fit, compare, image, bearing, spots, render, calibrate, calibrate-block, report,
+acquire, calibrate-model, reference-sets, regress. `main` is the one place where a command ends
 (`lab.exits`): every error becomes one line on stderr and an exit code (2 bad input,
 refused before anything is written; 1 a runtime or hardware fault, or a `regress` whose
 set moved; 3 a FAIL verdict under `calibrate --strict`), no traceback; numpy's warnings
@@ -26,6 +26,7 @@ from virtual_bench.core.atomic import jsonable
 
 from . import inputs
 from .exits import Fault, UsageError, guarded, one_line, outcome
+from .flow_arguments import add_block_parser, add_flow_options
 from .inputs import integer, real
 from .outdir import check_out
 
@@ -163,6 +164,9 @@ def cmd_calibrate(a) -> int:
     inputs.seed(a.seed)
     record = _record(a)
     _out(a.out, "session", resume=a.resume)
+    if a.apparatus is not None or a.one_source_at_a_time or a.exposures != 1:
+        from .flow_command import calibrate_with_apparatus  # the camera's data alone
+        return _finish_calibrate(a, calibrate_with_apparatus(a, bench, record, _errors), job_json)
     if a.camera != "simulated":
         return _calibrate_camera(a, bench, record)
     try:  # the bench's sensor against the record's type and code, before any render
@@ -201,6 +205,11 @@ def _finish_calibrate(a, job, job_json) -> int:
     return 3 if a.strict and not verdict.passed else 0
 
 
+def cmd_calibrate_block(a) -> int:
+    from .flow_command import calibrate_block
+    return calibrate_block(a, _bench(a), _record(a), _errors)
+
+
 def cmd_report(a) -> int:
     from .outdir import claim
     from .report import write_report
@@ -223,28 +232,18 @@ def _open(a, bench):
         raise UsageError(str(e)) from None
 
 
-def _apparatus(path: str | None, bench):
-    """The apparatus of --apparatus (its latest apparatus_measurement), or the bench's
-    nominal one with a warning."""
-    from virtual_bench.core.database import apparatus_from_entry, read_database
-    if path is None:
-        _warn(["no --apparatus: using the bench's nominal apparatus, not a CMM measurement"])
-        return bench.apparatus()
-    apps = [e for e in read_database(path) if e.title == "apparatus_measurement"]
-    if not apps:
-        raise UsageError(f"{path}: no apparatus_measurement entry")
-    return apparatus_from_entry(apps[-1])
-
-
 def _calibrate_camera(a, bench, record) -> int:
-    """calibrate with a real (LWDAQ) or replayed camera: a fault of the camera or the
-    operator's abort is exit 1, bad data exit 2, both saying that the images are kept."""
+    """calibrate with a real (LWDAQ) or replayed camera by the whole procedure, with the
+    bench's nominal apparatus (with --apparatus: `lab.flow_command`): a fault of the camera
+    or the operator's abort is exit 1, bad data exit 2, both saying the images are kept."""
     from hardware.adapter import OperatorAbort
     from hardware.lwdaq import LWDAQError
 
     from .job import job_json, run_camera_job
     camera, kind, positioner = _open(a, bench)
-    apparatus = _apparatus(a.apparatus, bench)
+    _warn(["no --apparatus: the whole procedure with the bench's nominal apparatus, not a "
+           "CMM measurement (calibrate-block --apparatus CMM_FILE takes one)"])
+    apparatus = bench.apparatus()
     kept = f" (the images taken so far are kept in {a.out}; go on with --resume)"
     try:
         job = run_camera_job(camera, kind, bench, out_dir=a.out, seed=a.seed,
@@ -511,8 +510,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="simulated (default), lwdaq://HOST:PORT?driver=IP&... or replay:DIR")
     v.add_argument("--positioner", choices=("manual", "none", "standin"),
                    help="who moves camera and block (default: manual for lwdaq)")
-    v.add_argument("--apparatus", help="database file with the CMM's apparatus measurement "
-                   "(cameras other than simulated)")
+    v.add_argument("--apparatus", help="the apparatus measured before (calibrate-block's "
+                   "apparatus.txt): only the camera's data is taken, 8 images")
     v.add_argument("--tracer", choices=("mitsuba", "mitsuba-ccd", "reference"), default="mitsuba")
     v.add_argument("--source", choices=("model", "uniform"), default="model")
     _record_options(v)
@@ -522,7 +521,9 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--json", action="store_true")
     v.add_argument("--strict", action="store_true",
                    help="exit with code 3 when the verdict FAILs (default: report it, exit 0)")
+    add_flow_options(v)
     v.set_defaults(run=cmd_calibrate)
+    add_block_parser(sub, cmd_calibrate_block, _record_options, _sensor_code)
     rp = sub.add_parser("report", help="redraw report.md and its figures from a session")
     rp.add_argument("session", help="a session folder written by bcam-lab calibrate")
     rp.set_defaults(run=cmd_report)
