@@ -78,6 +78,7 @@ def test_a_result_that_is_no_camera_is_refused(tmp_path):
 
 
 def test_an_apparatus_only_file_is_what_apparatus_takes(tmp_path):
+    from virtual_bench.lab.apparatus_file import read_apparatus_file
     text = calibration_text(note_apparatus(), synthetic_measurements(
         note_cameras()[0], note_apparatus(), seed=1)[0], device_id="D",
         calibration_type="black_polar_fc", time_s=1, operator_name="cmm")
@@ -85,8 +86,9 @@ def test_an_apparatus_only_file_is_what_apparatus_takes(tmp_path):
     p.write_text(text.split("\n\n")[0] + "\n")  # the apparatus entry alone, as a CMM gives it
     (entry,) = read_database(p)
     assert entry.title == "apparatus_measurement"
-    app = cli._apparatus(str(p), None)
-    assert np.allclose(app.to_numbers(), apparatus_from_entry(entry).to_numbers())
+    got = read_apparatus_file(str(p))
+    assert np.allclose(got.apparatus.to_numbers(), apparatus_from_entry(entry).to_numbers())
+    assert got.rotation_sigma_mrad is None and "states no 1-sigma" in got.warnings[-1]
 
 
 def test_exit_codes_of_faults_bugs_and_interrupts(capsys, monkeypatch, tmp_path):

@@ -124,8 +124,9 @@ def test_verdict_passes_a_good_calibration_and_fails_a_mixed_or_a_wrong_one(tmp_
 
 @pytest.mark.slow
 def test_calibrate_strict_exits_3_on_a_failing_verdict(tmp_path, capsys):
-    """A real-camera calibration replayed from a session, once with the right apparatus
-    file and once with a wrong one: --json carries the verdict, --strict exits 3 on FAIL."""
+    """A real-camera calibration replayed from a session's data images, once with the
+    right apparatus file (the session's block and rotation) and once with a wrong one:
+    --json carries the verdict, --strict exits 3 on FAIL."""
     import json
 
     from virtual_bench.core.apparatus import Apparatus
@@ -148,7 +149,7 @@ def test_calibrate_strict_exits_3_on_a_failing_verdict(tmp_path, capsys):
             a, meas, device_id="X", calibration_type="black_polar_fc", time_s=0,
             operator_name="t"))
     args = ["calibrate", "--camera", f"replay:{session}", "--positioner", "none", "--json",
-            "--strict"]
+            "--strict", "--one-source-at-a-time"]  # the session's 32 data images again
     assert main(args + ["--apparatus", str(tmp_path / "right.txt"),
                         "--out", str(tmp_path / "r1")]) == 0
     assert json.loads(capsys.readouterr().out)["verdict"]["pass"] is True

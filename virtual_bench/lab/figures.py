@@ -50,15 +50,16 @@ def _residuals(folder, xy, res) -> str:
     """Residual arrows (2, 4, 4, 2) um at the spots xy (2, 4, 4, 2) um, per orientation."""
     fig, axes = _figure((12, 3.4), 4)
     res = np.nan_to_num(res)
-    span = float(np.ptp(xy[..., 0]) + np.ptp(xy[..., 1])) / 2
+    span = float(np.nanmax(xy[..., 0]) - np.nanmin(xy[..., 0])
+                 + np.nanmax(xy[..., 1]) - np.nanmin(xy[..., 1])) / 2  # a spot left out: NaN
     gain = 0.15 * span / max(float(np.abs(res).max()), 1e-9)  # arrows ~15 % of the field
     for k, ax in enumerate(axes):
         for r, c, lab in ((0, "C0", "near"), (1, "C3", "far")):
             ax.quiver(xy[r, k, :, 0], xy[r, k, :, 1], res[r, k, :, 0] * gain,
                       res[r, k, :, 1] * gain, color=c, angles="xy", scale_units="xy",
                       scale=1, label=lab)
-        ax.set_xlim(xy[:, k, :, 0].min() - 0.3 * span, xy[:, k, :, 0].max() + 0.3 * span)
-        ax.set_ylim(xy[:, k, :, 1].max() + 0.3 * span, xy[:, k, :, 1].min() - 0.3 * span)
+        ax.set_xlim(np.nanmin(xy[:, k, :, 0]) - 0.3 * span, np.nanmax(xy[:, k, :, 0]) + 0.3 * span)
+        ax.set_ylim(np.nanmax(xy[:, k, :, 1]) + 0.3 * span, np.nanmin(xy[:, k, :, 1]) - 0.3 * span)
         ax.set_title(f"{90 * k} deg (residuals x {gain:.0f})", fontsize=9)
         ax.set_xlabel("x um")
     axes[0].set_ylabel("y um")
