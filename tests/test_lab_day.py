@@ -270,3 +270,18 @@ def test_a_lab_day_through_the_standin(tmp_path, capsys):
     for dev in cameras:
         a, d = select_calibration(entries, device_id=dev)
         assert a.title == "apparatus_measurement" and d.data.size == 64
+
+
+def test_an_interrupted_camera_session_takes_only_the_images_it_lacks(tmp_path):
+    from virtual_bench.lab.camera_acquire import take_images
+    cam, app = note_cameras()[0], note_apparatus()
+    plan, said = camera_plan(), []
+    s = Session.open(str(tmp_path / "s"), {"seed": 1}, resume=False)
+    kw = dict(apparatus=app, code_of=lambda n: 1, say=said.append)
+    assert take_images(ModelCamera(cam, app), s, plan[:3], **kw) == 3
+    first = (tmp_path / "s" / "images" / f"{plan[0].name}.json").read_bytes()
+    again = Session.open(str(tmp_path / "s"), {"seed": 1}, resume=True)
+    assert take_images(ModelCamera(cam, app), again, plan, **kw) == 5
+    assert said[3] == ["resuming: 3 of 8 images were taken before"]
+    assert said[4][0].startswith("image 4 of 8")
+    assert (tmp_path / "s" / "images" / f"{plan[0].name}.json").read_bytes() == first

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from virtual_bench.core.apparatus import ORIENTATIONS_DEG, RANGE_NAMES, Apparatus
+from virtual_bench.core.apparatus import RANGE_NAMES, Apparatus
 from virtual_bench.core.source_id import (SourceIdentificationError, expected_pattern,
                                           identify_sources)
 from virtual_bench.core.spots import Spot, find_spots
@@ -133,7 +133,3 @@ def image_spots(image, shot: Shot, *, threshold: str, expected: np.ndarray | Non
             out.warnings += _flags(sid, s)
     return out
 
-
-def pose_index(shot: Shot) -> tuple[int, int]:
-    """(range index, orientation index) of a shot: where its spots go in the 64 numbers."""
-    return RANGE_NAMES.index(shot.range_name), ORIENTATIONS_DEG.index(shot.orientation_deg)
