@@ -1,13 +1,13 @@
 """`bcam-lab`: thin command-line wrappers over the library.
 
 Commands: fit, compare, image, bearing, spots, render, calibrate, calibrate-block, report,
-acquire, calibrate-model, reference-sets, regress. `main` is the one place where a command ends
-(`lab.exits`): every error becomes one line on stderr and an exit code (2 bad input,
-refused before anything is written; 1 a runtime or hardware fault, or a `regress` whose
-set moved; 3 a FAIL verdict under `calibrate --strict`), no traceback; numpy's warnings
-are silenced and others are one named line; stdout holds only the result. Every number of
-a flag is checked for finiteness and range (`lab.inputs`), and every `--out` against the
-folder rules of `lab.outdir` before anything is computed.
+acquire, calibrate-model, reference-sets, regress, sweep, plot, reanalyse. `main` is the one
+place where a command ends (`lab.exits`): every error becomes one line on stderr and an exit
+code (2 bad input, refused before anything is written; 1 a runtime or hardware fault, or a
+`regress` whose set moved; 3 a FAIL verdict under `calibrate --strict`), no traceback;
+numpy's warnings are silenced and others are one named line; stdout holds only the result.
+Every number of a flag is checked for finiteness and range (`lab.inputs`), and every `--out`
+against the folder rules of `lab.outdir` before anything is computed.
 Start-up time is the reason for every import inside a command here: the lab (solvers,
 scenes, hardware, matplotlib) is imported by the commands that need it, so that `image`
 and `bearing` answer fast.
@@ -29,6 +29,7 @@ from .exits import Fault, UsageError, guarded, one_line, outcome
 from .flow_arguments import add_block_parser, add_flow_options
 from .inputs import integer, real
 from .outdir import check_out
+from .studies.arguments import add_study_parsers, add_sweep_parser
 
 
 class _Parser(argparse.ArgumentParser):
@@ -177,11 +178,11 @@ def cmd_calibrate(a) -> int:
     if a.jobs is not None:
         inputs.bounded(a.jobs, "--jobs", 1, 256)
     inputs.bounded(a.budget_draws, "--budget-draws", 2, 100000)
-    from tqdm import tqdm
-    bar = tqdm(desc="images", unit="img", disable=a.json or not sys.stderr.isatty())
+    from .progress import ImageProgress
+    bar = ImageProgress(enabled=not a.json)
     try:
         job = run_job(bench, out_dir=a.out, seed=a.seed, resume=a.resume, budget=not a.quick,
-                      repeat=not a.quick, spp=a.spp, progress=lambda shot: bar.update(1),
+                      repeat=not a.quick, spp=a.spp, progress=bar,
                       tracer=a.tracer, source=a.source, record=record, errors=errors,
                       budget_draws=a.budget_draws, workers=a.jobs)
     except RenderBackendError as e:
@@ -197,11 +198,8 @@ def _finish_calibrate(a, job, job_json) -> int:
     if a.json:
         _print_json(job_json(job))
     else:
-        print(f"verdict: {verdict.summary()}")
-        for c in verdict.checks:
-            if c.status != "PASS":
-                print(f"  {c.status} {c.name}: {c.detail}")
-        print(f"written to {a.out} (report.md, constants.json, calibration.txt, images/)")
+        from .summary import summary_lines
+        print("\n".join(summary_lines(job, a.out)))
     return 3 if a.strict and not verdict.passed else 0
 
 
@@ -546,6 +544,8 @@ def build_parser() -> argparse.ArgumentParser:
     k.add_argument("--json", action="store_true")
     k.set_defaults(run=cmd_calibrate_model)
     _regress_parsers(sub)
+    add_sweep_parser(sub, cmd_sweep)
+    add_study_parsers(sub)
     return p
 
 
@@ -567,6 +567,11 @@ def _regress_parsers(sub) -> None:
     g.add_argument("--junit", help="write a JUnit XML report to this file")
     g.add_argument("--json", action="store_true")
     g.set_defaults(run=cmd_regress)
+
+
+def cmd_sweep(a) -> int:
+    from .studies.command import cmd_sweep as run  # deferred: pandas, dask
+    return run(a)
 
 
 def main(argv: list[str] | None = None) -> int:
