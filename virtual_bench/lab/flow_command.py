@@ -30,6 +30,7 @@ from .cameras import open_camera, open_positioner
 from .exits import Fault, UsageError
 from .outdir import check_out
 from .plan import MAX_EXPOSURES
+from .progress import ImageProgress
 from .records import DeviceRecord
 from .results import Job
 
@@ -126,11 +127,16 @@ def calibrate_block(a, bench: Bench, record: DeviceRecord, errors_of) -> int:
         _usage(record.type_and_code, bench["camera"]["sensor"])
     apparatus = _cmm(a, bench)
     camera, kind, positioner = _camera(a, bench)
+    bar = ImageProgress(enabled=not a.json)
     with _faults(a.out):
-        job, block = run_block_job(camera, kind, bench, out_dir=a.out, seed=a.seed,
-                                   apparatus_cmm=apparatus, resume=a.resume,
-                                   positioner=positioner, record=record, spp=a.spp,
-                                   tracer=a.tracer, source=a.source, errors=errors)
+        try:
+            job, block = run_block_job(camera, kind, bench, out_dir=a.out, seed=a.seed,
+                                       apparatus_cmm=apparatus, resume=a.resume,
+                                       positioner=positioner, record=record, spp=a.spp,
+                                       tracer=a.tracer, source=a.source, errors=errors,
+                                       progress=bar)
+        finally:
+            bar.close()
     s = block.summary
     if a.json:
         print(json.dumps(jsonable(s), allow_nan=False))
