@@ -19,7 +19,6 @@ from virtual_bench.core.note_bench import note_apparatus, note_cameras
 from virtual_bench.core.synthetic import synthetic_measurements
 from virtual_bench.lab.apparatus_file import (block_entry_text, camera_database_text,
                                               read_apparatus_file)
-from virtual_bench.lab.camera_flow import calibrate_camera_data
 from virtual_bench.lab.cli import main
 from virtual_bench.lab.flash_spots import expected_xy_um, image_spots
 from virtual_bench.lab.plan import acquisition_plan, camera_plan
@@ -151,45 +150,38 @@ def test_bad_apparatus_files_exit_2_naming_file_and_field(tmp_path, capsys):
     assert not out.exists()  # nothing written
 
 
-def test_the_camera_data_alone_calibrates_a_camera(tmp_path):
-    """The model camera (no renderer), two exposures of each of the 8 flashed images:
-    averaged, their scatter the spot noise, the constants within a few sigma of the truth."""
-    cam, app = note_cameras()[0], turned(note_apparatus(), 3.6)
-    said = []
-    s = Session.open(str(tmp_path / "s"), {"seed": 1}, resume=False)
-    cal = calibrate_camera_data(ModelCamera(cam, app), s, app, rotation_sigma_mrad=0.01,
-                                exposures=2, say=said.append)
-    assert cal.taken == 16 and len(cal.plan) == 32 and "exposures" in cal.spot_noise.source
-    assert cal.verdict.passed, cal.verdict.to_json()
-    j = cal.fits["joint"]
-    z = nine.difference(j.constants(), cam.constants()) / np.sqrt(np.diag(j.covariance))
-    assert np.all(np.abs(z) < 4), z
-    assert said[0][0].startswith("image 1 of 16: data_near_o000_all_e1")
-    assert any(line.lstrip().startswith("source 5: x") for line in said[0])
-
-
 def test_calibrate_with_apparatus_through_the_standin(tmp_path, capsys):
     """`calibrate --apparatus` with a network camera (the stand-in serving the model
-    camera): 8 images, a verdict, the entries appended to a database beside the block's."""
+    camera, no renderer), two exposures of each of the 8 flashed images: averaged, their
+    scatter the spot noise, a verdict, the constants within a few sigma of the truth, the
+    entries appended to a database beside the block's."""
     from hardware.standin_server import StandInServer
     cam, app = note_cameras()[0], turned(note_apparatus(), 3.6)
     path = apparatus_file(tmp_path, app)
     db = tmp_path / "lab.db"
     append_entries(db, path.read_text())
     srv = StandInServer(ModelCamera(cam, app)).start()
+    out = tmp_path / "M7"
     try:
         assert main(["calibrate", "--apparatus", str(path), "--append-to", str(db),
                      "--camera", URL.format(port=srv.port, id="M7"), "--positioner",
-                     "standin", "--out", str(tmp_path / "M7")]) == 0
+                     "standin", "--exposures", "2", "--out", str(out)]) == 0
     finally:
         srv.stop()
-    out = capsys.readouterr()
-    assert out.out.startswith("verdict: PASS") and "image 8 of 8" in out.err
+    said = capsys.readouterr()
+    assert said.out.startswith("verdict: PASS") and "image 16 of 16" in said.err
+    assert "image 1 of 16: data_near_o000_all_e1" in said.err and "source 5: x" in said.err
     assert [e.title for e in read_database(db)] == ["apparatus_measurement",
                                                     "device_calibration"]
-    assert len([c for c in srv.commands if "LWDAQ_acquire BCAM" in c]) == 8
-    flow = json.load(open(tmp_path / "M7" / "flow.json"))
-    assert len(flow["images"]) == 8 and flow["rotation_sigma_mrad"] == pytest.approx(0.01)
+    assert len([c for c in srv.commands if "LWDAQ_acquire BCAM" in c]) == 16
+    flow = json.load(open(out / "flow.json"))
+    assert len(flow["images"]) == 16 and flow["rotation_sigma_mrad"] == pytest.approx(0.01)
+    noise = json.load(open(out / "calibration.json"))["spot_noise"]
+    assert "exposures" in noise["source"]
+    j = json.load(open(out / "constants.json"))["methods"]["joint"]
+    z = nine.difference(nine.from_json(j, where="joint"), cam.constants()) \
+        / nine.from_json(j["sigma"], where="sigma")
+    assert np.all(np.abs(z) < 4), z
 
 
 def test_a_warned_image_is_taken_again_when_the_operator_asks(tmp_path):
