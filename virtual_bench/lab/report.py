@@ -250,6 +250,13 @@ def spot_figure(session_dir: str, run: CalibrationRun) -> dict | None:
             "num_pixels": spot.get("num_pixels")}
 
 
+def _images_in(session_dir: str) -> int:
+    """How many images the session holds (their sidecars)."""
+    folder = os.path.join(session_dir, "images")
+    return sum(n.endswith(".json") and not n.startswith(".") for n in os.listdir(folder)) \
+        if os.path.isdir(folder) else 0
+
+
 def write_report(session_dir: str, job: Job) -> str:
     """report.md (and figures/) in session_dir; returns the report's path."""
     run, cal = job.main, job.main.calibration
@@ -258,7 +265,7 @@ def write_report(session_dir: str, job: Job) -> str:
     title = ("Virtual calibration" if job.kind == "simulated"
              else f"Calibration ({job.kind} camera)")
     lines = [f"# {title} of {job.camera_id} (seed {job.seed})", "",
-             f"Bench: {job.bench_name}. Images: {len(cal.plan)} in the session, "
+             f"Bench: {job.bench_name}. Images: {_images_in(session_dir)} in the session, "
              f"{'?' if job.images_taken is None else job.images_taken} taken by the run that "
              f"wrote this report (the rest resumed). Rotation bias from the granite bar: "
              f"{cal.rotation_bias_mrad:.3f} mrad. " + (
