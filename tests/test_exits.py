@@ -186,3 +186,27 @@ def test_another_programs_spots_must_be_finite(tmp_path, capsys, value):
     code, out, err = run(capsys, "regress", hostile.REFERENCE_SET, "--spots-from", spots)
     assert (code, out) == (2, "") and err.count("\n") == 1, err
     assert f"field pixels of spot 1 is '{value}', expected a finite number" in err
+
+
+def test_a_missing_render_extra_is_one_line_naming_the_install(tmp_path):
+    """calibrate without Mitsuba, Dr.Jit and trimesh (a base install): exit 1, one line
+    that names the extra, nothing written."""
+    code = ("import sys\nfor m in ('trimesh', 'mitsuba', 'drjit'): sys.modules[m] = None\n"
+            "from virtual_bench.lab.cli import main\n"
+            f"sys.exit(main(['calibrate', '--out', {str(tmp_path / 'run')!r}, '--quick']))")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 1 and r.stdout == ""
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "bcam-lab[render]" in lines[0] and "Traceback" not in r.stderr
+    assert not (tmp_path / "run").exists()
+
+
+def test_version_and_the_resume_command_of_an_interrupt(capsys):
+    from virtual_bench.lab.exits import resume_hint
+    with pytest.raises(SystemExit) as e:
+        cli.build_parser().parse_args(["--version"])
+    assert e.value.code == 0 and capsys.readouterr().out.startswith("bcam-lab ")
+    assert resume_hint("x", ["calibrate", "--out", "runs/a b", "--seed", "3"]).endswith(
+        "bcam-lab calibrate --out 'runs/a b' --seed 3 --resume")
+    assert resume_hint("x", ["fit", "f.txt"]) == "x"

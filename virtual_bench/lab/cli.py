@@ -25,7 +25,8 @@ from solvers import METHODS
 from virtual_bench.core.atomic import jsonable
 
 from . import inputs
-from .exits import Fault, UsageError, guarded, one_line, outcome
+from .exits import EXIT, Fault, UsageError, guarded, one_line, outcome, resume_hint
+from .version import package_version as _version
 from .flow_arguments import add_block_parser, add_flow_options
 from .inputs import integer, real
 from .outdir import check_out
@@ -437,6 +438,7 @@ def _record_options(p) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="bcam-lab", description="The virtual BCAM calibration lab.")
+    p.add_argument("--version", action="version", version=f"bcam-lab {_version()}")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
     f = sub.add_parser("fit", help="fit the constants of a calibration database file")
     f.add_argument("file")
@@ -583,6 +585,7 @@ def main(argv: list[str] | None = None) -> int:
             return args.run(args)
         except BaseException as e:  # the one place where a command ends (module docstring)
             code, line = outcome(e)
+            line = resume_hint(line, argv) if code == EXIT["interrupted"] else line
             if os.environ.get("BCAM_LAB_DEBUG") and line and line.startswith("internal error"):
                 raise
             if line:

@@ -9,13 +9,15 @@ stderr, so that stdout holds nothing but the result), and turns any exception in
 The exit codes (EXIT), documented in the README:
 - 0: done;
 - 1 (FAULT): a runtime or hardware fault: the camera's server, a full disk, a folder that
-  became unwritable, an operator's abort, no memory, and a bug (an "internal error",
+  became unwritable, an operator's abort, no memory, the render extra not installed (a
+  rendering command names the missing module and the install command), and a bug (an "internal error",
   named as one; BCAM_LAB_DEBUG=1 shows its traceback instead); and `regress` whose set
   moved (its result, on stdout, says what: no error line);
 - 2 (USAGE): bad input: a flag, a file, a URL, an --out the command may not write into;
   refused with the file, the field and what was expected;
 - 3 (FAIL): `calibrate --strict` whose verdict FAILs;
-- 130: interrupted (Ctrl-C); what was written is kept (`--resume`).
+- 130: interrupted (Ctrl-C); what was written is kept, and the line gives the command
+  that goes on (the same one with `--resume`) where the command has one.
 It decides nothing about the commands themselves (see `lab.cli`).
 """
 from __future__ import annotations
@@ -29,6 +31,7 @@ import warnings
 import numpy as np
 
 EXIT = {"ok": 0, "fault": 1, "usage": 2, "fail": 3, "interrupted": 130}
+RENDER_MODULES = {"mitsuba", "drjit", "trimesh"}  # the render extra's (pyproject.toml)
 PREFIX = "bcam-lab"
 
 
@@ -78,6 +81,10 @@ def outcome(e: BaseException) -> tuple[int, str | None]:
     session_error = getattr(sys.modules.get("virtual_bench.lab.session"), "SessionError", ())
     if isinstance(e, (ValueError, LookupError)) or (session_error and isinstance(e, session_error)):
         return EXIT["usage"], one_line(e)
+    if isinstance(e, ModuleNotFoundError) and (e.name or "").split(".")[0] in RENDER_MODULES:
+        return EXIT["fault"], (f"this command renders, and the render extra is missing (no "
+                               f"Python module {e.name!r}): pip install 'bcam-lab[render]', "
+                               "or run scripts/setup.sh")
     if isinstance(e, MemoryError):
         return EXIT["fault"], "out of memory (the input asks for more than this machine has)"
     if isinstance(e, OSError):
@@ -133,3 +140,15 @@ def _restore_stdout(swapped) -> None:
         os.dup2(keep, 1)
         os.close(keep)
         sys.stdout = out
+
+
+def resume_hint(line: str | None, argv: list[str] | None) -> str | None:
+    """The interrupted line, with the command that goes on when argv (sys.argv[1:] when
+    None) is a calibrate or calibrate-block with --out: the same one with --resume."""
+    import shlex
+    args = list(sys.argv[1:] if argv is None else argv)
+    if not args or args[0] not in ("calibrate", "calibrate-block") or "--out" not in args:
+        return line
+    again = args if "--resume" in args else [*args, "--resume"]
+    return f"interrupted; what was written is kept: go on with bcam-lab " \
+           f"{' '.join(shlex.quote(a) for a in again)}"
