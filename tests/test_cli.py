@@ -285,3 +285,25 @@ def test_spots_command(capsys, tmp_path):
     code, _, err = run(capsys, "spots", tmp_path / "a.daq", "--threshold", "5 ?",
                        "--sensor", "TC255P")
     assert code == 2 and "--threshold" in err
+
+
+def test_fit_and_compare_take_every_device_of_several_files(capsys, tmp_path, rng):
+    """Two devices in one file and a third in another: one result each, each its own
+    camera (each fit against the constants it was made from), and --device-id picks one."""
+    cams = [table5_like_camera(rng) for _ in range(3)]
+    a = tmp_path / "a.txt"
+    a.write_text(write_cal(tmp_path / "x.txt", cams[0], "black_polar_fc", "B1").read_text()
+                 + write_cal(tmp_path / "y.txt", cams[1], "black_polar_fc", "B2").read_text())
+    b = write_cal(tmp_path / "b.txt", cams[2], "black_polar_fc", "B3")
+    code, out, _ = run(capsys, "fit", a, b, "--json")
+    js = json.loads(out)
+    assert code == 0 and [r["device_id"] for r in js] == ["B1", "B2", "B3"]
+    assert [r["file"] for r in js] == [str(a), str(a), str(b)]
+    for r, cam in zip(js, cams):
+        assert np.isclose(r["ccd_to_pivot_mm"], cam.constants()[5], atol=1e-4)
+    code, out, _ = run(capsys, "fit", a, "--device-id", "B2", "--json")
+    assert code == 0 and json.loads(out)["device_id"] == "B2"
+    code, out, _ = run(capsys, "compare", a, "--json")
+    assert code == 0 and [r["device_id"] for r in json.loads(out)] == ["B1", "B2"]
+    code, _, err = run(capsys, "fit", a, "--device-id", "B9")
+    assert code == 2 and "B9" in err and len(err.strip().splitlines()) == 1

@@ -304,6 +304,15 @@ def select_calibration(entries: list[Entry], *, device_id: str | None = None,
     return _latest(before or apps), dev
 
 
+def device_ids(path: str | os.PathLike, *, calibration_type: str | None = None,
+               time: str | None = None) -> list[str]:
+    """The device ids (sorted) of the file's device calibrations matching calibration_type
+    and time, each when given (CalibrationFileError when there is none)."""
+    p = os.fspath(path)
+    return sorted({e.fields["device_id"]
+                   for e in _devices(read_database(p), None, calibration_type, time, p)})
+
+
 def load_calibration(path: str | os.PathLike, *, device_id: str | None = None,
                      calibration_type: str | None = None, time: str | None = None
                      ) -> tuple[Apparatus, Measurements, Entry, Entry]:

@@ -25,6 +25,7 @@ from solvers import METHODS
 from virtual_bench.core.atomic import jsonable
 
 from . import inputs
+from .fit_command import cmd_compare, cmd_fit
 from .exits import EXIT, Fault, UsageError, guarded, one_line, outcome, resume_hint
 from .version import package_version as _version
 from .flow_arguments import add_block_parser, add_flow_options
@@ -79,60 +80,6 @@ def _warn(lines) -> None:
 def _print_json(obj) -> None:
     """obj as one line of JSON on stdout; a non-finite number is null, never NaN."""
     print(json.dumps(jsonable(obj), allow_nan=False))
-
-
-def _load(a):
-    """The apparatus, measurements, device id and signed sensor code of the chosen entry
-    (the sensor code from its calibration type; --sensor-code must agree); warnings go to
-    stderr."""
-    from virtual_bench.core.calibration_types import resolve_sensor_code
-    from virtual_bench.core.database import CalibrationFileError, load_calibration
-    from virtual_bench.core.sensors import sensor_for_code
-    try:
-        app, meas, app_e, dev = load_calibration(a.file, device_id=a.device_id,
-                                                 calibration_type=a.calibration_type,
-                                                 time=a.time)
-        code, warns = resolve_sensor_code(dev.fields["calibration_type"], a.sensor_code,
-                                          where=f"{dev.where()}: calibration_type")
-    except (CalibrationFileError, ValueError) as e:
-        raise UsageError(str(e)) from None
-    sensor = sensor_for_code(code)
-    outside = ~sensor.contains_um(meas.spots_um)
-    if outside.any():
-        warns.append(f"{dev.where()}: {int(outside.sum())} spots lie outside a {sensor.name} "
-                     f"({sensor.size_um[0]:g} x {sensor.size_um[1]:g} um): is the sensor "
-                     f"code {code:+d} right?")
-    _warn(app_e.warnings + dev.warnings + warns)
-    return app, meas, dev.fields["device_id"], code
-
-
-def cmd_fit(a) -> int:
-    from .fit import FIELD, result_json, result_table, run_method
-    app, meas, dev_id, code = _load(a)
-    opts = {"appendix2": True} if a.method == "analytic" and not a.json else {}
-    res = run_method(a.method, app, meas, sensor_code=code, device_id=dev_id, **opts)
-    field = res if a.method == FIELD else run_method(FIELD, app, meas, sensor_code=code,
-                                                     device_id=dev_id)
-    js = result_json(res, dev_id)
-    js["camera_string"] = result_json(field, dev_id)["camera_string"]
-    if a.json:
-        _print_json(js)
-    else:
-        print(f"device {dev_id} from {a.file} (sensor code {code:+d})")
-        print(result_table(res))
-        print("camera string for the field's software (seven constants, D = 0, fitted to "
-              f"the same data; rms {field.rms_residual_um:.4f} um): {js['camera_string']}")
-    return 0
-
-
-def cmd_compare(a) -> int:
-    from .fit import compare_table, run_method
-    app, meas, dev_id, code = _load(a)
-    an = run_method("analytic", app, meas, sensor_code=code, device_id=dev_id)
-    gl = run_method("global", app, meas, sensor_code=code, device_id=dev_id)
-    print(f"device {dev_id}: analytic minus global (the note's Table 6)")
-    print(compare_table(an, gl))
-    return 0
 
 
 def _record(a):
@@ -416,7 +363,7 @@ def _sensor_code(text: str) -> int:
 
 def _entry_options(p) -> None:
     """How fit and compare choose an entry of a database file, and its sensor."""
-    p.add_argument("--device-id")
+    p.add_argument("--device-id", help="one device (default: every device of each file)")
     p.add_argument("--calibration-type", help="the entry's calibration_type")
     p.add_argument("--time", help="the entry's calibration_time, as written (default: the "
                    "latest calibration of the device)")
@@ -440,16 +387,18 @@ def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="bcam-lab", description="The virtual BCAM calibration lab.")
     p.add_argument("--version", action="version", version=f"bcam-lab {_version()}")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
-    f = sub.add_parser("fit", help="fit the constants of a calibration database file")
-    f.add_argument("file")
+    f = sub.add_parser("fit", help="fit the constants of database files: every device (or "
+                       "--device-id's), one result each")
+    f.add_argument("file", nargs="+")
     _entry_options(f)
     f.add_argument("--method", choices=(*METHODS, "field"), default="joint",
                    help="field: the seven-constant fit (D = 0), the field's model")
     f.add_argument("--json", action="store_true")
     f.set_defaults(run=cmd_fit)
-    c = sub.add_parser("compare", help="analytic minus global (the note's Table 6)")
-    c.add_argument("file")
+    c = sub.add_parser("compare", help="analytic minus global (the note's Table 6), per device")
+    c.add_argument("file", nargs="+")
     _entry_options(c)
+    c.add_argument("--json", action="store_true")
     c.set_defaults(run=cmd_compare)
     i = sub.add_parser("image", help="image point (um) of a source at mount X Y Z (mm)")
     i.add_argument("camera")
