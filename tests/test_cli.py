@@ -307,3 +307,29 @@ def test_fit_and_compare_take_every_device_of_several_files(capsys, tmp_path, rn
     assert code == 0 and [r["device_id"] for r in json.loads(out)] == ["B1", "B2"]
     code, _, err = run(capsys, "fit", a, "--device-id", "B9")
     assert code == 2 and "B9" in err and len(err.strip().splitlines()) == 1
+
+
+def test_camera_takes_the_json_files_the_lab_writes(capsys, tmp_path, rng):
+    """CAMERA as fit --json's object, its list (FILE#DEVICE) and a session's constants.json
+    (FILE#METHOD, default joint): each gives the image of the camera it holds."""
+    cams = [table5_like_camera(rng) for _ in range(2)]
+    a = tmp_path / "a.txt"
+    a.write_text(write_cal(tmp_path / "x.txt", cams[0], "black_polar_fc", "B1").read_text()
+                 + write_cal(tmp_path / "y.txt", cams[1], "black_polar_fc", "B2").read_text())
+    _, out, _ = run(capsys, "fit", a, "--json")
+    (tmp_path / "list.json").write_text(out)
+    fits = json.loads(out)
+    (tmp_path / "constants.json").write_text(json.dumps(
+        {"seed": 1, "methods": {"analytic": fits[0], "joint": fits[1]}}))
+    p = np.array([1.0, 2.0, 3000.0])
+
+    def image(camera):
+        code, out, err = run(capsys, "image", camera, *p, "--json")
+        assert code == 0, err
+        return np.array([json.loads(out)["x_um"], json.loads(out)["y_um"]])
+    want = [c.image_of(p) for c in cams]
+    assert np.allclose(image(f"{tmp_path / 'list.json'}#B2"), want[1], atol=0.05)
+    assert np.allclose(image(str(tmp_path / "constants.json")), want[1], atol=0.05)
+    assert np.allclose(image(f"{tmp_path / 'constants.json'}#analytic"), want[0], atol=0.05)
+    code, _, err = run(capsys, "image", str(tmp_path / "list.json"), *p)
+    assert code == 2 and "B1, B2" in err

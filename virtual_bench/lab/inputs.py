@@ -104,7 +104,30 @@ def numbers(values, names) -> np.ndarray:
     return np.array(out)
 
 
-def _constants_file(path: str) -> Camera:
+def _chosen(js, path: str, pick: str | None):
+    """The constants object of a lab JSON file: itself, a session's methods[pick or
+    joint], or the list entry whose device_id is pick (UsageError naming the choices)."""
+    if isinstance(js, dict) and isinstance(js.get("methods"), dict) and "pivot_mm" not in js:
+        methods = js["methods"]
+        name = pick or ("joint" if "joint" in methods else next(iter(methods), None))
+        if name not in methods:
+            raise UsageError(f"{path}#{pick}: no method {pick!r}; the session's: "
+                             f"{', '.join(methods) or 'none'}")
+        return methods[name]
+    if isinstance(js, list) and js and all(isinstance(e, dict) for e in js):
+        ids = [str(e.get("device_id")) for e in js]
+        if pick is None and len(js) == 1:
+            return js[0]
+        if pick not in ids:
+            raise UsageError(f"{path}: {len(js)} devices ({', '.join(ids)}): choose one with "
+                             f"{path}#DEVICE")
+        return js[ids.index(pick)]
+    if pick is not None:
+        raise UsageError(f"{path}#{pick}: the file holds one camera, nothing to choose")
+    return js
+
+
+def _constants_file(path: str, pick: str | None = None) -> Camera:
     """The camera of a constants JSON file (`fit --json`): an object with the nine
     constants' keys (`core.constants`; distortion may be left out: 0), and a sensor code
     or a camera string to take it from."""
@@ -116,6 +139,7 @@ def _constants_file(path: str) -> Camera:
             js = json.load(f, parse_constant=_no_constant)
     except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError) as e:
         raise UsageError(f"{path}: not a constants JSON file: {e}") from None
+    js = _chosen(js, path, pick)
     if not isinstance(js, dict):
         raise UsageError(f"{path}: {JSON_TYPES.get(type(js), 'a value')}, expected a JSON "
                          f"object with "
@@ -143,9 +167,13 @@ def _no_constant(name: str):
 
 
 def camera_arg(text: str) -> Camera:
-    """A camera from a camera string or from a constants JSON file (`fit --json`)."""
-    if os.path.isfile(text):
-        return _constants_file(text)
+    """A camera from a camera string or from a constants JSON file the lab writes: `fit
+    --json`'s object (or its list, FILE#DEVICE picking one), a session's constants.json
+    (FILE#METHOD picks a method; default joint, else the first)."""
+    path, _, pick = text.partition("#")
+    if os.path.isfile(text) or (pick and os.path.isfile(path)):
+        return _constants_file(text if os.path.isfile(text) else path,
+                               None if os.path.isfile(text) else pick)
     try:
         return Camera.from_string(text)
     except ValueError as e:
