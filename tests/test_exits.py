@@ -210,3 +210,13 @@ def test_version_and_the_resume_command_of_an_interrupt(capsys):
     assert resume_hint("x", ["calibrate", "--out", "runs/a b", "--seed", "3"]).endswith(
         "bcam-lab calibrate --out 'runs/a b' --seed 3 --resume")
     assert resume_hint("x", ["fit", "f.txt"]) == "x"
+
+
+def test_help_holds_examples_the_url_and_the_threshold_syntax(capsys):
+    for argv, needles in ((["calibrate", "--help"], ["examples:", "lwdaq://", "driver=",
+                                                      "exit codes"]),
+                          (["spots", "--help"], ["threshold", "'#' average + t%", "N <"])):
+        with pytest.raises(SystemExit) as e:
+            cli.build_parser().parse_args(argv)
+        out = capsys.readouterr().out
+        assert e.value.code == 0 and all(n in out for n in needles), argv

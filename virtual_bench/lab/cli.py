@@ -25,6 +25,7 @@ from solvers import METHODS
 from virtual_bench.core.atomic import jsonable
 
 from . import inputs
+from . import help_text
 from .fit_command import cmd_compare, cmd_fit
 from .exits import EXIT, Fault, UsageError, guarded, one_line, outcome, resume_hint
 from .version import package_version as _version
@@ -34,7 +35,14 @@ from .outdir import check_out
 from .studies.arguments import add_study_parsers, add_sweep_parser
 
 
+class _Help(argparse.RawDescriptionHelpFormatter):
+    """Epilogs (`lab.help_text`) as written."""
+
+
 class _Parser(argparse.ArgumentParser):
+    def __init__(self, *args, **kw):
+        super().__init__(*args, formatter_class=kw.pop("formatter_class", _Help), **kw)
+
     def error(self, message):  # one line, exit 2 (argparse prints usage too)
         raise UsageError(f"{self.prog}: {message}")
 
@@ -412,7 +420,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("y_um")
     b.add_argument("--json", action="store_true")
     b.set_defaults(run=cmd_bearing)
-    sp = sub.add_parser("spots", help="the spots of BCAM images, as the field measures them")
+    sp = sub.add_parser("spots", help="the spots of BCAM images, as the field measures them",
+                        epilog=help_text.SPOTS)
     sp.add_argument("images", nargs="+")
     sp.add_argument("--threshold", default="10 #",
                     help="the field's 't [symbol] [N >|<] [max eccentricity]' (default '10 #')")
@@ -441,7 +450,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--json", action="store_true")
     r.set_defaults(run=cmd_render)
     v = sub.add_parser("calibrate", help="the virtual calibration: the note's procedure on "
-                       "rendered images, Freiburg tests, report")
+                       "rendered images, Freiburg tests, report", epilog=help_text.CALIBRATE)
     v.add_argument("--bench", help="bench description (TOML); default: the note's bench")
     v.add_argument("--out", default="runs/default")
     v.add_argument("--seed", type=integer, default=1)
