@@ -1,6 +1,7 @@
 """Faults: a full disk, a read-only folder, and the network's faults against the stand-in
 server (127.0.0.1 only). Each ends in one line on stderr with its exit code (1: a fault of
 the machine or the camera, 2: refused input), leaves no partial file and loses no image."""
+import json
 import errno
 import os
 import resource
@@ -176,3 +177,13 @@ def test_network_faults_through_the_command_are_one_line(server, tmp_path, capsy
     assert main(["acquire", "--camera", URL.format(port=server.port), "--positioner",
                  "none", "--out", str(tmp_path / "d")]) == 1
     assert "timeout waiting for the driver" in capsys.readouterr().err
+
+
+def test_acquire_json_names_the_image_and_its_spot(server, tmp_path, capsys):
+    out = tmp_path / "one"
+    assert main(["acquire", "--camera", URL.format(port=server.port), "--positioner", "none",
+                 "--out", str(out), "--json"]) == 0
+    js = json.loads(capsys.readouterr().out)
+    assert (out / (js["image"] + ".json")).is_file() and js["folder"] == str(out)
+    side = json.loads((out / (js["image"] + ".json")).read_text())
+    assert js["spot"]["x_um"] == side["spot"]["x_um"] and js["spot"]["x_um"] > 0

@@ -238,7 +238,11 @@ def cmd_acquire(a) -> int:
     _warn(s["warnings"])
     claim(a.out, "acquire")
     write_image_files(img, a.out, stem, overwrite=False, spot=s)
-    print(f"{stem}: spot {s['x_um']} {s['y_um']}" if s["x_um"] is not None else f"{stem}: no spot")
+    if a.json:
+        _print_json({"image": stem, "folder": a.out, "spot": s})
+    else:
+        print(f"{stem}: spot {s['x_um']} {s['y_um']}" if s["x_um"] is not None
+              else f"{stem}: no spot")
     return 0
 
 
@@ -494,6 +498,7 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--seed", type=integer, default=1)
     q.add_argument("--spp", type=integer, default=16)
     q.add_argument("--out", required=True)
+    q.add_argument("--json", action="store_true", help="the image's name and spot as JSON")
     q.set_defaults(run=cmd_acquire)
     k = sub.add_parser("calibrate-model", help="a calibration from model spots (no rendering)")
     k.add_argument("--out", default="runs/model")
