@@ -1,8 +1,8 @@
 """Faults: a full disk, a read-only folder, and the network's faults against the stand-in
 server (127.0.0.1 only). Each ends in one line on stderr with its exit code (1: a fault of
 the machine or the camera, 2: refused input), leaves no partial file and loses no image."""
-import json
 import errno
+import json
 import os
 import resource
 import signal
