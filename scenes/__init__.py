@@ -9,7 +9,7 @@ model). `trace_reference` is the independent float64 truth for the same rays.
 `scenes.truth.truth_for_sources(optics, p_mount)` gives the camera's true nine constants
 (both routes, with the model error).
 
-Modules: optics (prescription), figure (surface figures), meshes (trimesh surfaces),
+Modules: optics (prescription), figure (surface figures), meshes (numpy triangle meshes, PLY),
 rays (bundles from a hole), aim (rays through chosen stop points), reference (numpy
 tracer), first_order and truth (the true constants), diffraction (the exit pupil's),
 mitsuba_optics (forward tracing), mitsuba_ccd (the CCD as a Mitsuba sensor, backward),

@@ -1,7 +1,8 @@
 """Triangle meshes of the camera's surfaces with exact vertex positions and normals.
 
-Order of calls: `optics_meshes(optics)` -> {name: trimesh.Trimesh} in the optics frame;
-`write_ply(mesh, path)` writes one for Mitsuba (binary PLY with float32 normals).
+Order of calls: `optics_meshes(optics)` -> {name: Mesh} in the optics frame;
+`write_ply(mesh, path)` writes one for Mitsuba (binary PLY, float32 positions and normals).
+A Mesh is three numpy arrays: no mesh library is needed to hold or write one.
 Mitsuba interpolates the vertex normals, so refraction and reflection follow the analytic
 surface; positions lie on the true surface at the vertices (flat facets in between: ~3 nm
 from a lens cap of 120 x 512, ~0.03 nm from a 1-wave mirror on a 201 x 201 grid). A
@@ -12,8 +13,9 @@ the side opposite the normal); a mirror's normals face the incoming light.
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
-import trimesh
 
 from .optics import FiguredPlane, Mirror, Optics
 
@@ -41,16 +43,26 @@ def _polar_grid(radius: float, rings: int = RINGS, sectors: int = SECTORS, inner
     return x, y, np.concatenate(faces)
 
 
-def oriented_mesh(v, f, n) -> trimesh.Trimesh:
+@dataclass(frozen=True)
+class Mesh:
+    """A triangle mesh: vertices (n, 3) mm, faces (m, 3) vertex indices, vertex_normals
+    (n, 3) unit; nothing is merged or reordered."""
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    vertex_normals: np.ndarray
+
+
+def oriented_mesh(v, f, n) -> Mesh:
     """A mesh whose face winding agrees with the given vertex normals."""
     fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
     flip = np.einsum("ij,ij->i", fn, n[f].mean(axis=1)) < 0
     f = np.where(flip[:, None], f[:, ::-1], f)
-    return trimesh.Trimesh(v, f, vertex_normals=n, process=False)
+    return Mesh(np.asarray(v, float), np.asarray(f, np.int64), np.asarray(n, float))
 
 
 def spherical_cap(vertex_z: float, radius: float, clear_radius: float, *, convex_to_plus_z:
-                  bool, outward_plus_z: bool) -> trimesh.Trimesh:
+                  bool, outward_plus_z: bool) -> Mesh:
     """The cap of a sphere through (0, 0, vertex_z) with its centre on the z axis, out to
     clear_radius. Normals point to +z when outward_plus_z."""
     x, y, f = _polar_grid(clear_radius)
@@ -65,7 +77,7 @@ def spherical_cap(vertex_z: float, radius: float, clear_radius: float, *, convex
 
 
 def plane_disk(centre: np.ndarray, normal: np.ndarray, radius: float, inner: float = 0.0
-               ) -> trimesh.Trimesh:
+               ) -> Mesh:
     """A flat disk (or annulus) through centre with the given unit normal."""
     x, y, f = _polar_grid(radius, rings=8, sectors=2048 if inner else 128, inner=inner)
     normal = np.asarray(normal, float)
@@ -79,7 +91,7 @@ def plane_disk(centre: np.ndarray, normal: np.ndarray, radius: float, inner: flo
 
 
 def figured_disk(plane: FiguredPlane, radius: float, *, outward_sign: float = 1.0
-                 ) -> trimesh.Trimesh:
+                 ) -> Mesh:
     """A figured plane (scenes.optics.FiguredPlane) out to radius on a fine polar grid,
     vertices on the surface and normals analytic; normals along outward_sign * n."""
     x, y, f = _polar_grid(radius)
@@ -87,7 +99,7 @@ def figured_disk(plane: FiguredPlane, radius: float, *, outward_sign: float = 1.
     return oriented_mesh(p, f, outward_sign * n)
 
 
-def mirror_mesh(m: Mirror) -> trimesh.Trimesh:
+def mirror_mesh(m: Mirror) -> Mesh:
     """The figured mirror on an m.grid x m.grid vertex grid with analytic normals, in the
     built mirror's own axes (tilt and decentre included)."""
     s = np.linspace(-m.half_mm, m.half_mm, m.grid)
@@ -100,7 +112,7 @@ def mirror_mesh(m: Mirror) -> trimesh.Trimesh:
     return oriented_mesh(p, f, n)
 
 
-def optics_meshes(optics: Optics) -> dict[str, trimesh.Trimesh]:
+def optics_meshes(optics: Optics) -> dict[str, Mesh]:
     """Every glass, stop and mirror surface of optics, by name (see module docstring).
     The thin lens and the CCD are not meshes (Mitsuba disk and rectangle shapes)."""
     out = {}
@@ -129,7 +141,21 @@ def optics_meshes(optics: Optics) -> dict[str, trimesh.Trimesh]:
     return out
 
 
-def write_ply(mesh: trimesh.Trimesh, path: str) -> None:
-    """Binary PLY with vertex normals, as Mitsuba's `ply` shape reads it."""
+def ply_bytes(mesh: Mesh) -> bytes:
+    """Binary little-endian PLY: float32 x y z nx ny nz per vertex, a uchar count and
+    int32 indices per face (the layout Mitsuba's `ply` shape reads)."""
+    n, m = len(mesh.vertices), len(mesh.faces)
+    header = ("ply\nformat binary_little_endian 1.0\ncomment bcam-lab scenes.meshes\n"
+              f"element vertex {n}\nproperty float x\nproperty float y\nproperty float z\n"
+              "property float nx\nproperty float ny\nproperty float nz\n"
+              f"element face {m}\nproperty list uchar int vertex_indices\nend_header\n")
+    vert = np.concatenate([mesh.vertices, mesh.vertex_normals], axis=1).astype("<f4")
+    face = np.zeros(m, dtype=[("count", "u1"), ("index", "<i4", (3,))])
+    face["count"], face["index"] = 3, mesh.faces
+    return header.encode("ascii") + vert.tobytes() + face.tobytes()
+
+
+def write_ply(mesh: Mesh, path: str) -> None:
+    """The mesh as `ply_bytes`, at path."""
     with open(path, "wb") as fh:
-        fh.write(trimesh.exchange.ply.export_ply(mesh, encoding="binary", vertex_normal=True))
+        fh.write(ply_bytes(mesh))

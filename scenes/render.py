@@ -374,7 +374,7 @@ class BenchRenderer:
 def software_versions() -> dict:
     """Versions of the software that made a render."""
     out = {"python": platform.python_version(), "numpy": np.__version__}
-    for mod in ("mitsuba", "drjit", "scipy", "trimesh"):
+    for mod in ("mitsuba", "drjit", "scipy"):
         try:
             out[mod] = __import__(mod).__version__
         except Exception:  # not installed: recorded as such

@@ -189,9 +189,9 @@ def test_another_programs_spots_must_be_finite(tmp_path, capsys, value):
 
 
 def test_a_missing_render_extra_is_one_line_naming_the_install(tmp_path):
-    """calibrate without Mitsuba, Dr.Jit and trimesh (a base install): exit 1, one line
+    """calibrate without Mitsuba and Dr.Jit (a base install): exit 1, one line
     that names the extra, nothing written."""
-    code = ("import sys\nfor m in ('trimesh', 'mitsuba', 'drjit'): sys.modules[m] = None\n"
+    code = ("import sys\nfor m in ('mitsuba', 'drjit'): sys.modules[m] = None\n"
             "from virtual_bench.lab.cli import main\n"
             f"sys.exit(main(['calibrate', '--out', {str(tmp_path / 'run')!r}, '--quick']))")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,

@@ -31,7 +31,7 @@ import warnings
 import numpy as np
 
 EXIT = {"ok": 0, "fault": 1, "usage": 2, "fail": 3, "interrupted": 130}
-RENDER_MODULES = {"mitsuba", "drjit", "trimesh"}  # the render extra's (pyproject.toml)
+RENDER_MODULES = {"mitsuba", "drjit"}  # the render extra's (pyproject.toml)
 PREFIX = "bcam-lab"
 
 
