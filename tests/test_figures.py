@@ -44,3 +44,18 @@ def test_the_html_report_embeds_its_figures(tmp_path):
     page = open(write_html(str(tmp_path), md, title="Title")).read()
     assert "<table>" in page and "<td>2</td>" in page
     assert 'src="figures/' not in page and "data:image/png;base64," in page
+
+
+def test_the_terminal_picture_puts_each_spot_where_it_is():
+    """A hand-made image with a bright and a fainter spot: the brightest character where
+    the bright one is, a middling one where the other is, blank elsewhere."""
+    from virtual_bench.core.images import Image
+    from virtual_bench.lab.picture import RAMP, picture_lines
+    pix = np.full((245, 345), 25, np.uint8)  # row 0 is the header row, outside the area
+    pix[61:66, 100:106] = 200
+    pix[181:185, 300:305] = 110
+    lines = picture_lines(Image(pix), width=69, height=61)  # 5 x 4 pixels a character
+    body = [line[1:-1] for line in lines[1:-1]]
+    assert len(body) == 61 and all(len(b) == 69 for b in body)
+    assert body[15][20] == RAMP[-1] and body[45][60] == RAMP[round(85 / 175 * 9)]
+    assert sum(c != " " for b in body for c in b) <= 6

@@ -24,6 +24,7 @@ from virtual_bench.core.sensors import sensor_for_size
 
 from .flash_spots import ImageSpots, expected_xy_um, image_spots
 from .measure import THRESHOLD
+from .picture import picture_lines
 from .plan import Shot
 from .session import Session
 
@@ -60,9 +61,12 @@ def analyse_image(img, shot: Shot, apparatus: Apparatus, code_of: Callable[[str]
 
 def take_images(camera, session: Session, plan: list[Shot], *, apparatus: Apparatus,
                 code_of: Callable[[str], int], positioner=None, threshold: str = THRESHOLD,
-                say: Callable[[list[str]], None] = stderr_lines) -> int:
+                say: Callable[[list[str]], None] = stderr_lines,
+                picture: bool | None = None) -> int:
     """Take every shot of plan the session lacks, with feedback (module docstring);
-    returns how many images were kept (retakes not counted)."""
+    returns how many images were kept (retakes not counted). picture: a small picture of
+    each image after its lines (`lab.picture`; default: when stderr is a terminal)."""
+    picture = sys.stderr.isatty() if picture is None else picture
     taken, n = 0, len(plan)
     before = sum(session.done(s.name) for s in plan)
     if before:
@@ -90,7 +94,7 @@ def take_images(camera, session: Session, plan: list[Shot], *, apparatus: Appara
             lines = found.feedback(index + 1, n)
             if attempt:
                 lines[0] += f" (taken again, {attempt})"
-            say(lines)
+            say(lines + (picture_lines(img) if picture else []))
             if not found.warnings or positioner is None or attempt == MAX_RETAKES \
                     or positioner.review(lines) != "retake":
                 break
