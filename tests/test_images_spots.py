@@ -274,8 +274,16 @@ def test_source_identification(rng):
         perm = rng.permutation(4)
         spots = e[perm] * 1.05 + [30.0, -20.0] + rng.normal(0, 2, (4, 2))
         assert np.array_equal(perm[identify_sources(spots, e)], np.arange(4))
-    with pytest.raises(SourceIdentificationError, match="all four"):
-        identify_sources(expected_pattern(0)[:3], expected_pattern(0))
+    # three of four found: those three identified, the fourth -1, whichever is missing
+    for deg in (0, 90, 180, 270):
+        e = expected_pattern(deg)
+        for gone in range(4):
+            keep = [j for j in range(4) if j != gone]
+            spots = e[keep] * 0.97 + [-40.0, 25.0] + rng.normal(0, 2, (3, 2))
+            want = np.array([keep.index(j) if j != gone else -1 for j in range(4)])
+            assert np.array_equal(identify_sources(spots, e), want), (deg, gone)
+    with pytest.raises(SourceIdentificationError, match="three or four"):
+        identify_sources(expected_pattern(0)[:2], expected_pattern(0))
     close = np.array([[0, 0], [1, 0], [100, 0], [0, 100]], float)  # sources 0 and 1 alike
     with pytest.raises(SourceIdentificationError, match="ambiguous"):
         identify_sources(close, close)

@@ -73,12 +73,20 @@ def test_four_flashed_spots_are_identified_in_every_pose():
         assert np.abs(xy - truth[r, k]).max() < 0.5, shot.name  # each spot its own source
         assert got.warnings == []
         assert got.feedback(3, 8)[0].startswith(f"image 3 of 8: {shot.name}")
-    # a spot missing: none is used, and the operator is told
+    # a spot missing: the other three identified and used, the operator told which
     img = model.take_image(shot="x", orientation_deg=0, range_name="near", source_ids=[5, 6, 7])
-    got = image_spots(img, camera_plan()[0], threshold="10 #",
+    got = image_spots(img, camera_plan()[0], threshold="10 #", source_ids=app.source_ids,
+                      expected=expected_xy_um(app, camera_plan()[0], 1))
+    assert got.spots[8] is None and any("source 8 not found" in w for w in got.warnings)
+    xy = np.array([got.position(s) for s in (5, 6, 7)])
+    k = list(app.source_ids)
+    assert np.abs(xy - truth[0, 0][[k.index(5), k.index(6), k.index(7)]]).max() < 0.5
+    # two: too few to tell which is which, none used
+    img = model.take_image(shot="y", orientation_deg=0, range_name="near", source_ids=[5, 6])
+    got = image_spots(img, camera_plan()[0], threshold="10 #", source_ids=app.source_ids,
                       expected=expected_xy_um(app, camera_plan()[0], 1))
     assert all(s is None for s in got.spots.values())
-    assert any("missing spot" in w for w in got.warnings)
+    assert any("too few to tell" in w for w in got.warnings)
 
 
 def test_saturated_and_bounds_touching_spots_are_warned():

@@ -36,32 +36,37 @@ def expected_pattern(orientation_deg: int, *, sensor_code: int = 1, range_index:
 def identify_sources(spots_xy_um: np.ndarray, expected_xy_um: np.ndarray, *,
                      max_misfit: float = 0.15, min_margin: float = 3.0,
                      min_gap: float = 0.05) -> np.ndarray:
-    """Indices (4,) of the spot of each source, in the order of expected_xy_um: (4, 2).
+    """Indices (4,) of the spot of each source, in the order of expected_xy_um: (4, 2);
+    with three spots (one source not found), -1 for the source that has none.
 
     Each assignment is scored by the RMS misfit, relative to the pattern's size, after the
-    best shift and scale. Raises when there are not four spots, when the best misfit
-    exceeds max_misfit, or when the second best is not min_margin times worse and
-    min_gap (a fraction of the pattern's size) worse.
+    best shift and scale. Raises when there are not three or four spots, when the best
+    misfit exceeds max_misfit, or when the second best is not min_margin times worse and
+    min_gap (a fraction of the pattern's size) worse. It does not guess which of four is
+    missing from fewer than three spots.
     """
     s = np.asarray(spots_xy_um, dtype=float)
     e = np.asarray(expected_xy_um, dtype=float)
-    if s.shape != (4, 2):
-        raise SourceIdentificationError(f"need the spots of all four sources, got {len(s)}")
-    ec = e - e.mean(0)
-    size = np.sqrt(np.mean(np.sum(ec**2, 1)))
+    if s.ndim != 2 or s.shape[1] != 2 or len(s) not in (3, 4) or e.shape != (4, 2):
+        raise SourceIdentificationError(f"need the spots of three or four sources, got "
+                                        f"{len(s)}")
+    size = np.sqrt(np.mean(np.sum((e - e.mean(0)) ** 2, 1)))
     scores = []
-    for perm in permutations(range(4)):
-        sc = s[list(perm)] - s[list(perm)].mean(0)
+    for sources in permutations(range(4), len(s)):  # the source of each spot
+        ec = e[list(sources)] - e[list(sources)].mean(0)
+        sc = s - s.mean(0)
         k = np.sum(sc * ec) / np.sum(ec * ec)
         if k <= 0:  # a turned-over pattern, not a shifted and scaled one
             continue
-        scores.append((np.sqrt(np.mean(np.sum((sc - k * ec) ** 2, 1))) / (k * size), perm, k))
+        scores.append((np.sqrt(np.mean(np.sum((sc - k * ec) ** 2, 1))) / (k * size), sources))
     scores.sort(key=lambda t: t[0])
-    (best, perm, k), second = scores[0], scores[1][0]
+    (best, sources), second = scores[0], scores[1][0]
     if best > max_misfit:
         raise SourceIdentificationError(
             f"the spots do not match the expected pattern (misfit {best:.2f} of its size)")
     if second < max(min_margin * best, best + min_gap):
         raise SourceIdentificationError(
             f"ambiguous: two assignments fit almost equally ({best:.3f}, {second:.3f})")
-    return np.array(perm)
+    which = np.full(4, -1)
+    which[list(sources)] = np.arange(len(s))
+    return which

@@ -8,7 +8,8 @@ field's analysis of the image (`core.spots`, as many spots as sources lit), the 
 assigned to the sources (`core.source_id.identify_sources`: the assignment that best
 matches the expected pattern up to a shift and a scale, refused when ambiguous), and the
 warnings an operator must see: a missing spot, a saturated one, one touching the analysis
-bounds, spots that cannot be told apart. `ImageSpots.feedback(k, n)` is the text of those
+bounds, spots that cannot be told apart (three of four found are identified, the fourth
+named missing). `ImageSpots.feedback(k, n)` is the text of those
 for the operator; `to_json()` what the image's sidecar records. It fits nothing.
 """
 from __future__ import annotations
@@ -112,7 +113,7 @@ def image_spots(image, shot: Shot, *, threshold: str, expected: np.ndarray | Non
     if len(lit) == 1:
         if a.spots:
             out.spots[lit[0]] = a.spots[0]
-    elif len(a.spots) == len(lit):
+    elif len(a.spots) == len(lit) or (len(lit) == 4 and len(a.spots) == 3):
         ids = list(source_ids if source_ids is not None else lit)
         try:
             if len(lit) != 4 or sorted(ids) != sorted(lit) or expected is None:
@@ -120,14 +121,17 @@ def image_spots(image, shot: Shot, *, threshold: str, expected: np.ndarray | Non
                                                 f"sources lit, not {len(lit)}")
             which = identify_sources(np.array([[s.x_um, s.y_um] for s in a.spots]),
                                      np.asarray(expected, float))
-            out.spots = {sid: a.spots[which[ids.index(sid)]] for sid in lit}
+            out.spots = {sid: None if which[ids.index(sid)] < 0
+                         else a.spots[which[ids.index(sid)]] for sid in lit}
+            out.warnings += [f"missing spot: source {sid} not found (the other three "
+                             "identified and used)" for sid in lit if out.spots[sid] is None]
         except SourceIdentificationError as e:
             out.warnings.append(f"the spots cannot be told apart: {e}: none is used; "
                                 "retake it, or take one source at a time")
     else:
-        out.warnings.append(f"missing spot: {len(a.spots)} of {len(lit)} found, and with one "
-                            "missing which is which cannot be told: none is used; retake it, "
-                            "or take one source at a time")
+        out.warnings.append(f"missing spot: {len(a.spots)} of {len(lit)} found, too few to "
+                            "tell which is which: none is used; retake it, or take one source "
+                            "at a time")
     for sid, s in out.spots.items():
         if s is not None:
             out.warnings += _flags(sid, s)
