@@ -220,3 +220,11 @@ def test_help_holds_examples_the_url_and_the_threshold_syntax(capsys):
             cli.build_parser().parse_args(argv)
         out = capsys.readouterr().out
         assert e.value.code == 0 and all(n in out for n in needles), argv
+
+
+def test_every_command_takes_json():
+    sub = next(a for a in cli.build_parser()._actions
+               if a.__class__.__name__ == "_SubParsersAction")
+    lacking = [name for name, p in sub.choices.items()
+               if "--json" not in {o for a in p._actions for o in a.option_strings}]
+    assert lacking == []

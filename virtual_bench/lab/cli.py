@@ -173,7 +173,11 @@ def cmd_report(a) -> int:
         path = write_report(a.session, load_job(a.session))
     finally:
         lock.release()
-    print(f"wrote {path} and its figures from the session {a.session}")
+    if a.json:
+        _print_json({"report": path, "html": os.path.join(a.session, "report.html"),
+                     "figures": sorted(os.listdir(os.path.join(a.session, "figures")))})
+    else:
+        print(f"wrote {path} and its figures from the session {a.session}")
     return 0
 
 
@@ -338,7 +342,11 @@ def cmd_reference_sets(a) -> int:
                             progress=lambda text: print(f"bcam-lab: {text}", file=sys.stderr))
     except RenderBackendError as e:
         raise UsageError(f"rendering: {e}") from None
-    print("\n".join(f"reference set {n}: {f} (bcam-lab regress {f})" for n, f in folders.items()))
+    if a.json:
+        _print_json({"sets": folders})
+    else:
+        print("\n".join(f"reference set {n}: {f} (bcam-lab regress {f})"
+                        for n, f in folders.items()))
     return 0
 
 
@@ -488,6 +496,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_block_parser(sub, cmd_calibrate_block, _record_options, _sensor_code)
     rp = sub.add_parser("report", help="redraw report.md and its figures from a session")
     rp.add_argument("session", help="a session folder written by bcam-lab calibrate")
+    rp.add_argument("--json", action="store_true", help="what it wrote, as JSON")
     rp.set_defaults(run=cmd_report)
     q = sub.add_parser("acquire", help="take one image with a camera")
     q.add_argument("--camera", default="simulated")
@@ -522,6 +531,7 @@ def _regress_parsers(sub) -> None:
     rs.add_argument("--seed", type=integer, default=1)
     rs.add_argument("--spread-seeds", type=integer, default=4,
                     help="image seeds for the spread (2 to 100)")
+    rs.add_argument("--json", action="store_true", help="{set name: folder} as JSON")
     rs.set_defaults(run=cmd_reference_sets)
     g = sub.add_parser("regress", help="a reference set analysed again and refitted; exit 1 "
                        "when a spot or a constant moved beyond its tolerance")

@@ -41,6 +41,7 @@ def add_sweep_parser(sub, run) -> None:
     w.add_argument("--no-diffraction", action="store_true",
                    help="leave the exit pupil's diffraction out of the images (cheaper)")
     w.add_argument("--no-freiburg", action="store_true", help="skip Freiburg's tests")
+    w.add_argument("--json", action="store_true", help="what it did and wrote, as JSON")
     w.set_defaults(run=run)
 
 
@@ -58,6 +59,7 @@ def add_study_parsers(sub) -> None:
     p = sub.add_parser("plot", help="a sweep's table, summary and figures drawn again from "
                        "its folder (nothing rendered or fitted)")
     p.add_argument("sweep", help="a sweep's folder (bcam-lab sweep --out)")
+    p.add_argument("--json", action="store_true", help="the files written, as JSON")
     p.set_defaults(run=plot)
     r = sub.add_parser("reanalyse", help="one session's images analysed again another way "
                        "(no rendering): each method's constants, bias and z")

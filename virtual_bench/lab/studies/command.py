@@ -70,7 +70,11 @@ def cmd_sweep(a) -> int:
         lines = run_from_args(a)
     except RenderBackendError as e:
         raise SweepError(f"rendering: {e}") from None
-    print("\n".join(lines))
+    if a.json:
+        import json
+        print(json.dumps({"out": a.out, "lines": lines}))
+    else:
+        print("\n".join(lines))
     return 0
 
 
@@ -102,7 +106,10 @@ def cmd_plot(a) -> int:
                          "run the same bcam-lab sweep again to resume it") from None
     finally:
         plan.release()
-    print("\n".join(f"wrote {p}" for p in done["paths"]))
+    if a.json:
+        print(json.dumps({"written": done["paths"]}))
+    else:
+        print("\n".join(f"wrote {p}" for p in done["paths"]))
     return 0
 
 
