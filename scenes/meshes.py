@@ -52,6 +52,10 @@ class Mesh:
     faces: np.ndarray
     vertex_normals: np.ndarray
 
+    def translated(self, offset) -> "Mesh":
+        """The same mesh moved by offset (3,) mm."""
+        return Mesh(self.vertices + np.asarray(offset, float), self.faces, self.vertex_normals)
+
 
 def oriented_mesh(v, f, n) -> Mesh:
     """A mesh whose face winding agrees with the given vertex normals."""

@@ -95,9 +95,7 @@ class SourceModel:
         others = {}  # the block's other seven holes, unlit, their walls rough aluminium too
         for k, (dx, dy) in enumerate(self._other_holes_mm()):
             path = os.path.join(folder, f"hole{k}.ply")
-            mesh = _cone_mesh(self.r_exit, r2, depth)
-            mesh.apply_translation([dx, dy, 0.0])
-            write_ply(mesh, path)
+            write_ply(_cone_mesh(self.r_exit, r2, depth).translated([dx, dy, 0.0]), path)
             others[f"hole{k}"] = path
         half = led["die_size_mm"] / 2
         tx, ty = (np.degrees(t * 1e-3) for t in led["tilt_mrad"])
