@@ -89,7 +89,8 @@ FIGURED = {
 
 #: What first-order theory leaves out of the thick lens: the third-order aberrations
 #: that move a defocused spot's centroid (coma, pupil aberration); measured 0.034 um RMS
-#: over the field on the default bench with flat mirrors (benchmarks/truth_routes.py).
+#: over the field on the default bench with flat mirrors (the reference row of
+#: benchmarks/figure_terms.py, "routes").
 LENS_THIRD_ORDER_UM = 0.04
 
 
