@@ -35,10 +35,10 @@ from solvers import linear
 
 from .analysis import analyse
 from .camera_acquire import analyse_image, image_sensor, stderr_lines, take_images
-from .measure import THRESHOLD, TOUCHES
+from .measure import THRESHOLD, TOUCHES, check_recorded
 from .plan import Shot, acquisition_plan, camera_plan, data_shot_name
 from .results import Calibration
-from .session import Session, SessionError
+from .session import Session
 from .uncertainty import SpotNoise
 from .verdict import judge
 
@@ -47,15 +47,6 @@ def data_plan(source_ids) -> list[Shot]:
     """The note's 32 data spots as shots (the main plan's data step): what the analysis
     and the verdict are given, whichever images they were measured on."""
     return [s for s in acquisition_plan(source_ids) if s.step == "data"]
-
-
-def _check_recorded(session: Session, shot: Shot, meta: dict) -> None:
-    recorded = meta.get("shot")
-    want = shot.to_json()
-    if not isinstance(recorded, dict) or any(recorded.get(k) != v for k, v in want.items()):
-        raise SessionError(f"{session.images}/{shot.name}.json: records the shot "
-                           f"{recorded!r}, the plan's is {want}: another plan, or an edited "
-                           "sidecar")
 
 
 def measure_images(session: Session, plan: list[Shot], apparatus: Apparatus, *,
@@ -69,7 +60,7 @@ def measure_images(session: Session, plan: list[Shot], apparatus: Apparatus, *,
     excluded, warnings = {}, {}
     for shot in plan:
         img, meta = session.load(shot.name)
-        _check_recorded(session, shot, meta)
+        check_recorded(shot, meta, session)
         spots = analyse_image(img, shot, apparatus, code_of, threshold)
         for sid in shot.lit:
             name = data_shot_name(shot.range_name, shot.orientation_deg, sid)

@@ -54,7 +54,7 @@ def measure(session: Session, plan: list[Shot], *, threshold: str = THRESHOLD,
     out, excluded = {}, {}
     for shot in plan:
         img, meta = session.load(shot.name)
-        _check_recorded(shot, meta, session)
+        check_recorded(shot, meta, session)
         if source == "render":
             out[shot.name] = tuple(meta["spots"][0]["centroid_um"])
             continue
@@ -66,7 +66,7 @@ def measure(session: Session, plan: list[Shot], *, threshold: str = THRESHOLD,
     return out, excluded
 
 
-def _check_recorded(shot: Shot, meta: dict, session: Session) -> None:
+def check_recorded(shot: Shot, meta: dict, session: Session) -> None:
     """SessionError where an image's sidecar records another shot than the plan's (another
     plan resumed in this session, or an edited sidecar)."""
     recorded = meta.get("shot")
