@@ -15,24 +15,23 @@ and `bearing` answer fast.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 
 import numpy as np
 
 from solvers import METHODS
-from virtual_bench.core.atomic import jsonable
 
-from . import inputs
-from . import help_text
+from . import help_text, inputs
+from .exits import EXIT, Fault, UsageError, guarded, outcome, resume_hint
+from .exits import print_json as _print_json
+from .exits import warn as _warn
 from .fit_command import cmd_compare, cmd_fit
-from .exits import EXIT, Fault, UsageError, guarded, one_line, outcome, resume_hint
-from .version import package_version as _version
 from .flow_arguments import add_block_parser, add_flow_options
 from .inputs import integer, real
 from .outdir import check_out
 from .studies.arguments import add_study_parsers, add_sweep_parser
+from .version import package_version as _version
 
 
 class _Help(argparse.RawDescriptionHelpFormatter):
@@ -78,16 +77,6 @@ def cmd_bearing(a) -> int:
     else:
         print(" ".join(f"{v:.6f}" for v in origin) + " " + " ".join(f"{v:.9f}" for v in d))
     return 0
-
-
-def _warn(lines) -> None:
-    for w in lines:
-        print(one_line(f"bcam-lab: warning: {w}"), file=sys.stderr)
-
-
-def _print_json(obj) -> None:
-    """obj as one line of JSON on stdout; a non-finite number is null, never NaN."""
-    print(json.dumps(jsonable(obj), allow_nan=False))
 
 
 def _record(a):

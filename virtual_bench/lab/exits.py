@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import contextlib
 import errno
+import json
 import os
 import sys
 import warnings
@@ -93,6 +94,18 @@ def outcome(e: BaseException) -> tuple[int, str | None]:
         return EXIT["fault"], "internal error: recursion too deep"
     return EXIT["fault"], one_line(f"internal error (a bug: please report it; BCAM_LAB_DEBUG=1 "
                                    f"shows its traceback): {type(e).__name__}: {e}")
+
+
+def warn(lines) -> None:
+    """Each of lines as one `bcam-lab: warning: ...` line on stderr."""
+    for w in lines:
+        print(one_line(f"{PREFIX}: warning: {w}"), file=sys.stderr)
+
+
+def print_json(obj) -> None:
+    """obj as one line of JSON on stdout; a non-finite number is null, never NaN."""
+    from virtual_bench.core.atomic import jsonable
+    print(json.dumps(jsonable(obj), allow_nan=False))
 
 
 def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:

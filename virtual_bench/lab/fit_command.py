@@ -9,17 +9,7 @@ device, a list of objects, each with its "file", for several). Warnings go to st
 """
 from __future__ import annotations
 
-import json
-import sys
-
-from virtual_bench.core.atomic import jsonable
-
-from .exits import UsageError, one_line
-
-
-def _warn(lines) -> None:
-    for w in lines:
-        print(one_line(f"bcam-lab: warning: {w}"), file=sys.stderr)
+from .exits import UsageError, print_json, warn
 
 
 def load_device(path: str, a, device_id: str | None):
@@ -42,7 +32,7 @@ def load_device(path: str, a, device_id: str | None):
         warns.append(f"{dev.where()}: {int(outside.sum())} spots lie outside a {sensor.name} "
                      f"({sensor.size_um[0]:g} x {sensor.size_um[1]:g} um): is the sensor "
                      f"code {code:+d} right?")
-    _warn(app_e.warnings + dev.warnings + warns)
+    warn(app_e.warnings + dev.warnings + warns)
     return app, meas, dev.fields["device_id"], code
 
 
@@ -62,8 +52,7 @@ def devices(a) -> list[tuple[str, str]]:
 
 def _print(results: list[dict], text: list[str], as_json: bool) -> None:
     if as_json:
-        obj = results[0] if len(results) == 1 else results
-        print(json.dumps(jsonable(obj), allow_nan=False))
+        print_json(results[0] if len(results) == 1 else results)
     else:
         print("\n\n".join(text))
 

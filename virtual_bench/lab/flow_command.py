@@ -12,12 +12,9 @@ bad data exit 2, both saying that the images taken are kept (`--resume`).
 from __future__ import annotations
 
 import contextlib
-import json
-import sys
 
 from hardware.adapter import OperatorAbort
 from hardware.lwdaq import LWDAQError
-from virtual_bench.core.atomic import jsonable
 from virtual_bench.core.bench import Bench
 from virtual_bench.core.apparatus import Apparatus
 from virtual_bench.core.database import APPARATUS, apparatus_from_entry, read_database
@@ -27,7 +24,7 @@ from .apparatus_file import read_apparatus_file
 from .block_job import APPARATUS_FILE, run_block_job
 from .camera_job import DataOptions, check_type, run_data_job
 from .cameras import open_camera, open_positioner
-from .exits import Fault, UsageError
+from .exits import Fault, UsageError, print_json, warn
 from .outdir import check_out
 from .plan import MAX_EXPOSURES
 from .progress import ImageProgress
@@ -85,7 +82,7 @@ def calibrate_with_apparatus(a, bench: Bench, record: DeviceRecord, errors_of) -
     if a.camera == "simulated":
         _usage(check_type(record, app_file).type_and_code, bench["camera"]["sensor"])
     camera, kind, positioner = _camera(a, bench)
-    _warn(app_file.warnings)
+    warn(app_file.warnings)
     with _faults(a.out):
         return run_data_job(camera, kind, bench, out_dir=a.out, seed=a.seed,
                             app_file=app_file, resume=a.resume, positioner=positioner,
@@ -103,7 +100,7 @@ def _cmm(a, bench: Bench):
                              "the option is for cameras other than simulated")
         return None
     if a.apparatus is None:
-        _warn(["no --apparatus: using the bench's nominal apparatus (balls, ranges, "
+        warn(["no --apparatus: using the bench's nominal apparatus (balls, ranges, "
                "sources), not a CMM measurement"])
         return bench.apparatus()
     apps = [e for e in _usage(read_database, a.apparatus) if e.title == APPARATUS]
@@ -139,7 +136,7 @@ def calibrate_block(a, bench: Bench, record: DeviceRecord, errors_of) -> int:
             bar.close()
     s = block.summary
     if a.json:
-        print(json.dumps(jsonable(s), allow_nan=False))
+        print_json(s)
     else:
         truth = s.get("truth")
         print(f"block calibrated with {s['block_camera']} ({s['images']} images): rotation "
@@ -153,8 +150,3 @@ def calibrate_block(a, bench: Bench, record: DeviceRecord, errors_of) -> int:
               + (f" and appended to {record.append_to}" if record.append_to else "")
               + f"; calibrate each camera with --apparatus {a.out}/{APPARATUS_FILE}")
     return 3 if a.strict and not job.main.calibration.verdict.passed else 0
-
-
-def _warn(lines) -> None:
-    for w in lines:
-        print(f"bcam-lab: warning: {w}", file=sys.stderr)

@@ -26,9 +26,6 @@ import contextlib
 import json
 import os
 import time
-from importlib.metadata import PackageNotFoundError, version
-
-import numpy as np
 
 from virtual_bench.core import constants as nine
 from virtual_bench.core.atomic import write_text_atomic
@@ -44,6 +41,7 @@ from .procedure import calibrate_with_camera
 from .records import DeviceRecord, Resolved, database_text, login_name, write_database
 from .report import write_report
 from .stage_scan import stage_centres_mm
+from .version import package_version
 from .results import CalibrationRun, Job, load_job, save_job, save_run
 from .session import Session
 
@@ -52,10 +50,7 @@ BUDGET_DRAWS = 16  # draws per error term: each row's RMS known to ~18 %
 
 def _provenance(kind: str, seed: int, bench: Bench, camera: dict | None = None) -> str:
     """The comment of a database entry: what wrote it, how."""
-    try:
-        v = version("bcam-lab")
-    except PackageNotFoundError:
-        v = "unknown"
+    v = package_version()
     what = f"virtual calibration, seed {seed}, bench {bench['name']}" if kind == "simulated" \
         else f"{kind} camera {camera.get('id') if camera else ''}, seed {seed}"
     return f"written by bcam-lab {v}: {what}"

@@ -116,8 +116,6 @@ def cmd_plot(a) -> int:
 def cmd_reanalyse(a) -> int:
     """`bcam-lab reanalyse SESSION`: each analysis's constants, bias against the truth and
     z, one line per method (or --json)."""
-    import json
-
     import numpy as np
 
     from virtual_bench.core import constants as nine
@@ -145,8 +143,8 @@ def cmd_reanalyse(a) -> int:
                                 "sigma": nine.to_json(f.sigma), "bias": nine.to_json(bias),
                                 "z": [None if not np.isfinite(x) else float(x) for x in z]}
     if a.json:  # one line, a non-finite number as null (never NaN)
-        from virtual_bench.core.atomic import jsonable
-        print(json.dumps(jsonable(out), allow_nan=False))
+        from ..exits import print_json
+        print_json(out)
         return 0
     print("  " + nine.table_header(label_width=22))
     for analysis, methods in out.items():
