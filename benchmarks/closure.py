@@ -31,7 +31,7 @@ import time
 import numpy as np
 
 from virtual_bench.core import constants as nine
-from virtual_bench.core.atomic import write_text_atomic
+from virtual_bench.core.atomic import write_json_atomic
 from virtual_bench.core.bench import default_bench
 from virtual_bench.lab.calibration import run_calibration
 from virtual_bench.lab.note_figures import (FREIBURG_4M, FREIBURG_16M_BY_RANGE, TABLE4_ERROR,
@@ -148,14 +148,6 @@ def print_summary(s: dict, n: int, spp: int) -> None:
               f"{_cell(s['freiburg_16m']['bands'][:, i], note, 1)}")
 
 
-def _jsonable(x):
-    if isinstance(x, dict):
-        return {k: _jsonable(v) for k, v in x.items()}
-    if isinstance(x, np.ndarray):
-        return np.where(np.isfinite(x), x, None).tolist() if x.dtype.kind == "f" else x.tolist()
-    return x
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=20, help="how many seeds (default 20)")
@@ -182,9 +174,8 @@ def main() -> None:
     print_summary(summary, len(rows), a.spp)
     os.makedirs(a.out, exist_ok=True)
     path = os.path.join(a.out, "results.json")
-    write_text_atomic(path, json.dumps({"seeds": seeds, "spp": a.spp,
-                                        "resample_seed": 20001, "rows": rows,
-                                        "summary": _jsonable(summary)}, indent=1) + "\n")
+    write_json_atomic(path, {"seeds": seeds, "spp": a.spp, "resample_seed": 20001,
+                             "rows": rows, "summary": summary})
     print(f"\n{time.perf_counter() - t0:.0f} s; results in {path}")
 
 

@@ -44,7 +44,6 @@ from hardware.lwdaq import LWDAQCamera, LWDAQError  # noqa: E402
 from hardware.standin_server import FAULTS, StandInPositioner, StandInServer  # noqa: E402
 from virtual_bench.core.note_bench import note_apparatus, note_cameras  # noqa: E402
 from virtual_bench.lab.acquire import acquire  # noqa: E402
-from virtual_bench.lab.outdir import LOCK_FILE  # noqa: E402
 from virtual_bench.lab.plan import acquisition_plan  # noqa: E402
 from virtual_bench.lab.session import Session  # noqa: E402
 

@@ -37,7 +37,7 @@ from scipy.stats import norm
 
 from scenes.diffraction import pupil_psf
 from scenes.render import BenchRenderer
-from scenes.sensor_model import diffuse, diffusion_kernel
+from scenes.sensor_model import diffusion_kernel
 from virtual_bench.core.bench import default_bench
 from virtual_bench.core.images import read_image
 from virtual_bench.core.spots import find_spots

@@ -165,21 +165,21 @@ class SurfaceFigure:
     def is_flat(self) -> bool:
         return not self.terms
 
-    def sag(self, a, b) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(z, dz/da, dz/db), mm, each of the shape of a and b."""
+    def _summed(self, part: str, a, b) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The three arrays of every term's `part` (sag or hessian), added, in term order."""
         z = [np.zeros_like(np.asarray(a, dtype=float)) for _ in range(3)]
         for t in self.terms:
-            for acc, v in zip(z, t.sag(a, b)):
+            for acc, v in zip(z, getattr(t, part)(a, b)):
                 acc += v
         return z[0], z[1], z[2]
 
+    def sag(self, a, b) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(z, dz/da, dz/db), mm, each of the shape of a and b."""
+        return self._summed("sag", a, b)
+
     def hessian(self, a, b) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(d2z/da2, d2z/dadb, d2z/db2), 1/mm, each of the shape of a and b."""
-        z = [np.zeros_like(np.asarray(a, dtype=float)) for _ in range(3)]
-        for t in self.terms:
-            for acc, v in zip(z, t.hessian(a, b)):
-                acc += v
-        return z[0], z[1], z[2]
+        return self._summed("hessian", a, b)
 
 
 def zernike_mm(table: dict, lam_mm: float) -> dict:

@@ -32,7 +32,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import special, stats
+from scipy import special
 from scipy.signal import fftconvolve
 
 #: Sub-samples per cell side when a kernel is integrated over its cells.

@@ -10,7 +10,7 @@ from PIL import Image as PILImage
 from virtual_bench.core.images import (Image, ImageFileError, daq_bytes, read_image, write_daq,
                                        write_png)
 from virtual_bench.core.source_id import SourceIdentificationError, expected_pattern, identify_sources
-from virtual_bench.core.spots import MISSING_SPOT, Threshold, field_line, find_spots, parse_threshold
+from virtual_bench.core.spots import Threshold, find_spots, parse_threshold
 
 
 def test_reference_result_on_real_image(samples):

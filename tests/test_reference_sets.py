@@ -5,7 +5,6 @@ The issue's done-when: `bcam-lab reference-sets --out sets` then `bcam-lab regre
 sets/default` exits 0; one pixel changed by 30 counts, or the analysis's threshold, makes
 it exit 1 and name the image and the constants that moved."""
 import json
-import os
 import shutil
 
 import numpy as np

@@ -2,6 +2,7 @@
 (lab.outdir), the lock, crash leftovers, checksums on resume and replay, and a resumed
 acquisition equal to an uninterrupted one (in-process, the model camera; the subprocess
 kill test is tests/test_kill_resume.py)."""
+import contextlib
 import hashlib
 import json
 import os
@@ -163,20 +164,28 @@ def test_acquire_never_overwrites_an_image(tmp_path, capsys):
     assert main([*argv[:-4], "--sources", "5", "--orientation", "90", "--out", out]) == 2
 
 
-def test_the_lock_keeps_a_second_process_out_and_dies_with_its_holder(tmp_path):
-    folder = str(tmp_path / "s")
-    Session.open(folder, {"seed": 1}, resume=False).close()
+@contextlib.contextmanager
+def lock_held_elsewhere(folder: str):
+    """Another process holding folder's lock (`lab.outdir.Lock`) while the block runs;
+    yields its pid; SIGKILLed after (the kernel drops its lock, the file stays)."""
     holder = subprocess.Popen(
         [sys.executable, "-c", "import sys, time; from virtual_bench.lab.outdir import Lock; "
          "Lock.take(sys.argv[1]); print('held', flush=True); time.sleep(60)", folder],
         stdout=subprocess.PIPE, text=True)
     try:
         assert holder.stdout.readline().strip() == "held"
-        with pytest.raises(SessionError, match=f"in use by another bcam-lab .pid {holder.pid}"):
-            Session.open(folder, {"seed": 1}, resume=True)
+        yield holder.pid
     finally:
-        holder.kill()  # SIGKILL: the kernel drops its lock, the file stays
+        holder.kill()
         holder.wait()
+
+
+def test_the_lock_keeps_a_second_process_out_and_dies_with_its_holder(tmp_path):
+    folder = str(tmp_path / "s")
+    Session.open(folder, {"seed": 1}, resume=False).close()
+    with lock_held_elsewhere(folder) as pid:
+        with pytest.raises(SessionError, match=f"in use by another bcam-lab .pid {pid}"):
+            Session.open(folder, {"seed": 1}, resume=True)
     assert os.path.exists(os.path.join(folder, LOCK_FILE))
     Session.open(folder, {"seed": 1}, resume=True).close()  # the stale lock is no obstacle
 
@@ -324,19 +333,11 @@ def test_sweep_refuses_bad_numbers_and_huge_sweeps_before_anything(tmp_path, cap
 def test_a_sweeps_folder_is_locked_against_a_second_sweep(tmp_path, capsys):
     folder = str(tmp_path / "sweep")
     os.makedirs(folder)
-    holder = subprocess.Popen(
-        [sys.executable, "-c", "import sys, time; from virtual_bench.lab.outdir import Lock; "
-         "Lock.take(sys.argv[1]); print('held', flush=True); time.sleep(60)", folder],
-        stdout=subprocess.PIPE, text=True)
-    try:
-        assert holder.stdout.readline().strip() == "held"
+    with lock_held_elsewhere(folder) as pid:
         assert main(["sweep", "--out", folder, "--set", f"{CYLINDER}=0,1"]) == 2
         err = capsys.readouterr().err
-        assert err.count("\n") == 1 and f"in use by another bcam-lab (pid {holder.pid})" in err
+        assert err.count("\n") == 1 and f"in use by another bcam-lab (pid {pid})" in err
         assert os.listdir(folder) == [LOCK_FILE]  # no sweep.json: nothing written
-    finally:
-        holder.kill()
-        holder.wait()
 
 
 def test_plot_redraws_a_sweep_only_when_no_sweep_works_in_it(tmp_path, monkeypatch, capsys):
@@ -350,19 +351,11 @@ def test_plot_redraws_a_sweep_only_when_no_sweep_works_in_it(tmp_path, monkeypat
     sweep_mod.run_sweep(test_sweep.spec([(CYLINDER, [0, 2])], seeds=[1]), str(out),
                         progress=False)
     (out / "summary.csv").unlink()
-    holder = subprocess.Popen(
-        [sys.executable, "-c", "import sys, time; from virtual_bench.lab.outdir import Lock; "
-         "Lock.take(sys.argv[1]); print('held', flush=True); time.sleep(60)", str(out)],
-        stdout=subprocess.PIPE, text=True)
-    try:
-        assert holder.stdout.readline().strip() == "held"
+    with lock_held_elsewhere(str(out)):
         assert main(["plot", str(out)]) == 2
         err = capsys.readouterr().err
         assert err.count("\n") == 1 and "in use by another bcam-lab" in err
         assert not (out / "summary.csv").exists()
-    finally:
-        holder.kill()
-        holder.wait()
     assert main(["plot", str(out)]) == 0 and (out / "summary.csv").is_file()
     capsys.readouterr()
     (out / "sweep.json").write_text("[" * 5000)

@@ -170,10 +170,11 @@ def camera_arg(text: str) -> Camera:
     """A camera from a camera string or from a constants JSON file the lab writes: `fit
     --json`'s object (or its list, FILE#DEVICE picking one), a session's constants.json
     (FILE#METHOD picks a method; default joint, else the first)."""
+    if os.path.isfile(text):
+        return _constants_file(text)
     path, _, pick = text.partition("#")
-    if os.path.isfile(text) or (pick and os.path.isfile(path)):
-        return _constants_file(text if os.path.isfile(text) else path,
-                               None if os.path.isfile(text) else pick)
+    if pick and os.path.isfile(path):
+        return _constants_file(path, pick)
     try:
         return Camera.from_string(text)
     except ValueError as e:
