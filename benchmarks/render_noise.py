@@ -45,7 +45,8 @@ def one_sampler(bench, sampler, sizes, seeds):
             img.append(pixel_centroid_um(spots[0].electrons, spots[0].roi, pitch))
             rays = source_rays(R.optics, R.hole(0, "near", 5), R.radiance, n_rays=n, seed=s,
                                sampler=sampler)
-            diff.append(centroid_um(R._scene.trace(rays)) - centroid_um(trace_reference(R.optics, rays)))
+            diff.append(centroid_um(R._optics_scene().trace(rays))
+                        - centroid_um(trace_reference(R.optics, rays)))
         f, g, d = np.std(fast, 0, ddof=1), np.std(img, 0, ddof=1), np.mean(diff, 0)
         print(f"{n:>8} {f[0]:>9.4f},{f[1]:>9.4f} {np.median(tf):>11.3f} {g[0]:>9.4f},{g[1]:>9.4f} "
               f"{np.median(ti):>12.3f} {d[0]:>9.4f},{d[1]:>9.4f}")

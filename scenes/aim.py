@@ -57,34 +57,47 @@ def _jacobian(optics, p_src, e):
 
 
 def aimed_rays(optics: Optics, p_sources_optics: np.ndarray, stop_xy_mm: np.ndarray, *,
-               weights: np.ndarray | None = None, source_normal=(0.0, 0.0, 1.0)) -> dict:
+               weights: np.ndarray | None = None, source_normal=(0.0, 0.0, 1.0),
+               start_e: np.ndarray | None = None, iterations: int = ITERATIONS,
+               flux: bool = True) -> dict:
     """Rays from each source (S, 3), optics frame, through each stop point (K, 2).
 
-    weights: (K,) quadrature weights of the stop points (default 1). Returns {"o":
-    (S*K, 3) the sources, "d": (S*K, 3) unit, "w": (S*K,) the flux each carries (module
-    docstring, without Fresnel), "stop_xy": (S*K, 2) where each crosses the stop's plane,
-    "miss_mm": the largest distance from its target}. Source-major order."""
+    weights: (K,) quadrature weights of the stop points (default 1). start_e: (S, K, 2)
+    lens-plane points to start the iteration from (default: the straight lines), e.g. the
+    "e" of rays aimed at nearby targets, with fewer iterations. flux=False: "w" is 1 (the
+    Jacobian the flux needs is not computed). Returns {"o": (S*K, 3) the sources, "d":
+    (S*K, 3) unit, "w": (S*K,) the flux each carries (module docstring, without Fresnel),
+    "stop_xy": (S*K, 2) where each crosses the stop's plane, "e": (S, K, 2) the rays'
+    lens-plane points, "miss_mm": the largest distance from its target}. Source-major
+    order."""
     p = np.atleast_2d(np.asarray(p_sources_optics, float))  # (S, 3)
     tgt = np.asarray(stop_xy_mm, float)  # (K, 2)
     S, K = len(p), len(tgt)
     # first guess: the straight line from the source to the target, in the lens plane
     k = (p[:, 2] / (p[:, 2] - optics.stop_z_mm))[:, None, None]  # (S, 1, 1)
-    e = p[:, None, :2] + (tgt[None] - p[:, None, :2]) * k  # (S, K, 2)
+    e = p[:, None, :2] + (tgt[None] - p[:, None, :2]) * k if start_e is None \
+        else np.array(start_e, float)  # (S, K, 2)
     c = np.asarray(optics.stop_centre_mm)[None, None]
     Jc, _ = _jacobian(optics, p, p[:, None, :2] + (c - p[:, None, :2]) * k)
     Jinv = np.linalg.inv(Jc[:, 0])  # (S, 2, 2)
-    for _ in range(ITERATIONS):
+    for _ in range(iterations):
         s = _stop_hits(optics, p, e)
         e = e + np.einsum("sij,skj->ski", Jinv, tgt[None] - s)
-    J, s = _jacobian(optics, p, e)
+    if flux:
+        J, s = _jacobian(optics, p, e)
+    else:
+        s = _stop_hits(optics, p, e)
     o = np.repeat(p, K, axis=0)
     pe = np.concatenate([e.reshape(-1, 2), np.zeros((S * K, 1))], axis=1)
     d = pe - o
     r2 = np.einsum("ij,ij->i", d, d)
     d /= np.sqrt(r2)[:, None]
-    n = np.asarray(source_normal, float)
-    w = np.abs(d @ n) * np.abs(d[:, 2]) / r2 / np.abs(np.linalg.det(J)).reshape(-1)
+    if flux:
+        n = np.asarray(source_normal, float)
+        w = np.abs(d @ n) * np.abs(d[:, 2]) / r2 / np.abs(np.linalg.det(J)).reshape(-1)
+    else:
+        w = np.ones(S * K)
     if weights is not None:
         w = w * np.tile(np.asarray(weights, float), S)
-    return {"o": o, "d": d, "w": w, "stop_xy": s.reshape(-1, 2),
+    return {"o": o, "d": d, "w": w, "stop_xy": s.reshape(-1, 2), "e": e,
             "miss_mm": float(np.abs(s - tgt[None]).max())}

@@ -49,6 +49,10 @@ PUPIL_SAMPLES = 48  # grid cells across the exit pupil's diameter
 PIXEL_CELLS = 4     # fine cells per pixel side (2.5 um on a TC255P)
 WING_PX = 24        # the kernel's reach beyond the geometric blur, pixels
 COVERAGE_SUB = 8    # sub-samples per cell side for the rim's covered fraction
+#: The aim at the corrected grid starts from the rays aimed at the last one (its targets
+#: moved by ~um): two steps reach what four from the straight lines do (to ~1e-12 mm,
+#: tests/test_diffraction.py).
+WARM = {"iterations": 2}
 
 
 @dataclass
@@ -91,7 +95,8 @@ def wavefront(optics: Optics, p_source_optics: np.ndarray, *, n: int = PUPIL_SAM
     r, b0 = optics.stop_radius_mm, np.asarray(optics.stop_centre_mm, float)
     ex, ey = optics.ccd_ex[:2], optics.ccd_ey[:2]
     p_src = np.asarray(p_source_optics, float)[None]
-    chief = trace_reference(optics, aimed_rays(optics, p_src, b0[None]), clip_stop=False)
+    aim0 = aimed_rays(optics, p_src, b0[None])
+    chief = trace_reference(optics, aim0, clip_stop=False)
     c = optics.unfold(chief["p_ccd"])[0]
     d_c = optics.unfold_vector(chief["d_ccd"])[0]
     radius = abs((optics.stop_z_mm - c[2]) / d_c[2])
@@ -101,12 +106,16 @@ def wavefront(optics: Optics, p_source_optics: np.ndarray, *, n: int = PUPIL_SAM
     g = (np.arange(n) - (n - 1) / 2) * (2 * r / n)  # (n,) the sphere's grid
     G = np.stack(np.meshgrid(g, g), axis=-1).reshape(-1, 2)  # (n*n, 2) [row = y]
     xi = G.copy()  # stop coordinates along ex, ey
+    start = None  # the last rays' lens-plane points: where the next aim starts
     for _ in range(iterations):
-        res = trace_reference(optics, aimed_rays(optics, p_src, b0 + xi @ np.array([ex, ey])),
-                              clip_stop=False)
+        aim = aimed_rays(optics, p_src, b0 + xi @ np.array([ex, ey]), flux=False,
+                         start_e=start, **({} if start is None else WARM))
+        res = trace_reference(optics, aim, clip_stop=False)
         s, t = _sphere_points(optics, res, e1, e2, c, d_c, radius)
-        xi = xi + (G - s)
-    res = trace_reference(optics, aimed_rays(optics, p_src, b0 + xi @ np.array([ex, ey])),
+        xi, start = xi + (G - s), aim["e"]
+    res = trace_reference(optics, aimed_rays(optics, p_src, b0 + xi @ np.array([ex, ey]),
+                                             start_e=start,
+                                             **({} if start is None else WARM)),
                           clip_stop=False)
     s, t = _sphere_points(optics, res, e1, e2, c, d_c, radius)
     XI = xi.reshape(n, n, 2)
@@ -116,7 +125,7 @@ def wavefront(optics: Optics, p_source_optics: np.ndarray, *, n: int = PUPIL_SAM
     jac = np.abs(dx[..., 0] * dy[..., 1] - dx[..., 1] * dy[..., 0])
     cover = _coverage(XI, r)
     w = np.where(res["ok"], res["w"], 0.0).reshape(n, n)
-    w0 = trace_reference(optics, aimed_rays(optics, p_src, b0[None]))["w"][0]
+    w0 = trace_reference(optics, aim0)["w"][0]
     opl = (res["opl"] - t).reshape(n, n)
     opl0 = chief["opl"][0] - radius
     return Wavefront(g, np.sqrt(cover * jac * w / w0), opl - opl0,

@@ -104,12 +104,13 @@ class BenchRenderer:
         self.p_sources_global = np.array([self.placements.sources_global(placed[r], r)
                                           for r in range(2)])  # (2, 4, 3) as placed
         self.hole_radius_mm = sb["hole_small_diameter_mm"] / 2
-        self._scene = self._ccd = None
+        self._ccd = None
+        self._scenes: dict = {}  # the optics' Mitsuba scene, loaded at the first trace
+        # (shared with the copies `with_placements` makes); none for the reference tracer
         self.variant = "numpy-float64"
         if tracer.startswith("mitsuba"):
-            from .mitsuba_optics import OpticsScene  # deferred: Mitsuba is optional
-            self._scene = OpticsScene(self.optics, variant=variant)
-            self.variant = self._scene.variant
+            from .mitsuba_optics import use_variant  # deferred: Mitsuba is optional
+            self.variant = use_variant(variant)
         self.source = {"kind": source, "spp": source_spp, "seed": source_seed}
         ccd, s = bench["camera.ccd"], self.optics.sensor
         self.pattern = FixedPattern.from_ccd(ccd, (s.rows, s.columns))
@@ -122,6 +123,7 @@ class BenchRenderer:
                                   led["bandwidth_samples"]], sort_keys=True)) \
             if diffraction else None
         self.radiance: RadianceMap = uniform_radiance
+        self._rays: dict = {}  # rays_for_hole's answers: (hole, spp) -> rays
         if source == "model":
             from .source import SourceModel  # deferred: Mitsuba is optional
             self.radiance = SourceModel(bench, variant=variant).radiance_map(
@@ -131,6 +133,14 @@ class BenchRenderer:
             probe = self._probe_roi_px()
             self._ccd = CCDRenderer(self.optics, roi_px=probe, variant=variant,
                                     sampler="multijitter" if sampler == "sobol" else "independent")
+
+    def _optics_scene(self):
+        """The Mitsuba scene of the optics (None for the reference tracer), loaded once:
+        a process that only needs the truth (a render-ahead job's) never loads it."""
+        if self.tracer.startswith("mitsuba") and "optics" not in self._scenes:
+            from .mitsuba_optics import OpticsScene  # deferred: Mitsuba is optional
+            self._scenes["optics"] = OpticsScene(self.optics, variant=self.variant)
+        return self._scenes.get("optics")
 
     def with_placements(self, placements) -> "BenchRenderer":
         """The same renderer (its scene, source and kernels shared) with another set-up's
@@ -191,7 +201,8 @@ class BenchRenderer:
         radiance defaults to the renderer's (the source model's map, or uniform)."""
         rays = source_rays(self.optics, hole, radiance or self.radiance, n_rays=n_rays,
                            seed=seed, sampler=self.sampler)
-        out = self._scene.trace(rays) if self._scene else trace_reference(self.optics, rays)
+        scene = self._optics_scene()
+        out = scene.trace(rays) if scene else trace_reference(self.optics, rays)
         rim = rays["r_entrance"][out["ok"]]
         if rim.size and np.sum(rim > 0.97) > 1e-4 * rim.size:
             raise RuntimeError("rays from the rim of the entrance disk reach the CCD: "
@@ -282,9 +293,13 @@ class BenchRenderer:
         """The same for a source at any hole (e.g. a Freiburg station)."""
         if spp < 1:
             raise ValueError(f"spp must be >= 1, got {spp}")
-        out = self.trace(hole, n_rays=4096, seed=12345)
-        n = max(self._bin(out)[1].size * spp, 4096)  # the geometric region's pixels
-        return 1 << int(np.ceil(np.log2(n)))
+        key = (np.concatenate([hole.centre, hole.ex, hole.ey, hole.n, [hole.radius_mm]]
+                              ).tobytes(), int(spp))
+        if key not in self._rays:  # the same probe of the same hole: the same answer
+            out = self.trace(hole, n_rays=4096, seed=12345)
+            n = max(self._bin(out)[1].size * spp, 4096)  # the geometric region's pixels
+            self._rays[key] = 1 << int(np.ceil(np.log2(n)))
+        return self._rays[key]
 
     def _bin(self, out) -> tuple[tuple[int, int, int, int], np.ndarray]:
         sensor = self.optics.sensor

@@ -83,7 +83,7 @@ def test_mitsuba_agrees_with_the_reference_tracer_on_real_optics(mitsuba_variant
         for r in ("near", "far"):
             for sid in (5, 7):
                 rays = source_rays(R.optics, R.hole(o, r, sid), n_rays=2 ** 15, seed=o + sid)
-                m, ref = R._scene.trace(rays), trace_reference(R.optics, rays)
+                m, ref = R._optics_scene().trace(rays), trace_reference(R.optics, rays)
                 assert np.abs(centroid_um(m) - centroid_um(ref)).max() < 0.02
                 assert abs(m["w"].sum() / ref["w"].sum() - 1) < 2e-3  # flux, Fresnel included
 
@@ -114,7 +114,7 @@ def test_mitsuba_traces_the_same_figured_surfaces_as_the_reference(name, mitsuba
     R = renderer(default_bench().with_values(**changes), source="uniform")
     for o, r, sid in ((0, "near", 5), (90, "far", 7)):
         rays = source_rays(R.optics, R.hole(o, r, sid), n_rays=2 ** 14, seed=3)
-        m, ref = R._scene.trace(rays), trace_reference(R.optics, rays)
+        m, ref = R._optics_scene().trace(rays), trace_reference(R.optics, rays)
         both = m["ok"] & ref["ok"]  # a ray at the stop's rim may pass in one (float32)
         assert np.mean(m["ok"] != ref["ok"]) < 1e-3
         for out in (m, ref):
@@ -259,7 +259,7 @@ def test_scalar_variant_fallback_traces_like_the_reference(mitsuba_variant, tmp_
         "from virtual_bench.core.bench import default_bench\n"
         "R = BenchRenderer(default_bench(), source='uniform')\n"
         "rays = source_rays(R.optics, R.hole(90, 'far', 7), n_rays=2 ** 12, seed=4)\n"
-        "m, ref = R._scene.trace(rays), trace_reference(R.optics, rays)\n"
+        "m, ref = R._optics_scene().trace(rays), trace_reference(R.optics, rays)\n"
         "print(json.dumps({'variant': R.variant, 'd': (centroid_um(m) - centroid_um(ref))"
         ".tolist(), 'ok': [int(m['ok'].sum()), int(ref['ok'].sum())]}))\n")
     env = dict(os.environ, BCAM_LAB_VARIANT="scalar_rgb")
