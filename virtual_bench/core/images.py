@@ -256,6 +256,11 @@ def daq_bytes(image: Image, *, short: bool = False) -> bytes:
     return data.rstrip(b"\0").ljust(HEADER_BYTES, b"\0") if short else data
 
 
+#: zlib's level for PNG: 1 encodes a noisy frame 1.7-4x faster than the default 6 and
+#: makes it 4-19 % larger (a TC255P frame: 8 against 13 ms, 133 against 128 kB at 16 bits)
+PNG_COMPRESS_LEVEL = 1
+
+
 def write_daq(image: Image, path: str | os.PathLike, *, overwrite: bool = True) -> None:
     """Write an 8-bit image as .daq, atomically (overwrite=False: never over a file)."""
     write_bytes_atomic(os.fspath(path), daq_bytes(image), overwrite=overwrite)
@@ -271,5 +276,5 @@ def write_png(image: Image, path: str | os.PathLike, *, overwrite: bool = True) 
         p = np.frombuffer(daq_bytes(image), np.uint8).reshape(p.shape)
     im = PILImage.fromarray(p) if p.dtype == np.uint8 else \
         PILImage.fromarray(p.astype(np.uint16))
-    im.save(buf, format="PNG")
+    im.save(buf, format="PNG", compress_level=PNG_COMPRESS_LEVEL)
     write_bytes_atomic(os.fspath(path), buf.getvalue(), overwrite=overwrite)

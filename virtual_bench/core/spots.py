@@ -124,9 +124,9 @@ def find_spots(image: Image, threshold: Threshold | str, *, num_spots: int = 1,
     if n == 0:
         warnings.append(f"no spot: no pixel above threshold {T}")
         return Analysis([], T, warnings)
-    idx = np.arange(1, n + 1)
-    sizes = ndimage.sum_labels(np.ones_like(roi), lab, idx)
-    net = ndimage.sum_labels(roi - T, lab, idx)
+    # the pixels and the net brightness of each label (integer sums: exact in any order)
+    sizes = np.bincount(lab.ravel(), minlength=n + 1)[1:].astype(float)
+    net = np.bincount(lab.ravel(), weights=(roi - T).ravel(), minlength=n + 1)[1:]
     keep = np.ones(n, bool)
     if threshold.min_pixels is not None:
         keep &= sizes >= threshold.min_pixels

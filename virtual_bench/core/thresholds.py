@@ -64,9 +64,12 @@ class Threshold:
         median rounded half to even."""
         if self.symbol == "*":
             return None
-        st = background_statistics(roi)
-        return {"%": st["min"], "@": st["min"], "#": round(st["average"]),
-                "$": round(st["average"]), "&": st["median"]}[self.symbol]
+        v = np.asarray(roi)
+        if self.symbol in "%@":
+            return int(v.min())
+        if self.symbol in "#$":
+            return round(float(v.mean(dtype=float)))
+        return field_median(v)
 
     def level(self, roi: np.ndarray) -> int:
         """The integer threshold over the analysis area roi: (rows, columns)."""
