@@ -69,12 +69,16 @@ def analyse(spots: dict, excluded: dict, plan, apparatus_cmm: Apparatus, *,
     # below); a given one is an apparatus error like the others
     spec = replace(spec if spec is not None else ApparatusSpec(),
                    rotation_mrad=0.0 if rb is not None else rho_sigma)
-    try:  # the nine-constant model with only the block's offset: its residuals' model
-        plain = run_method("joint", apparatus, meas, sensor_code=sensor_code)
-    except (ValueError, np.linalg.LinAlgError) as e:
-        raise ValueError(f"the joint fit failed: {e}") from None
-    noise = measured_spot_noise(spots, plan) or spot_noise or residual_spot_noise(plain)
     options = {m: dict(o) for m, o in (method_options or {}).items()}
+    noise = measured_spot_noise(spots, plan) or spot_noise
+    plain = None  # the nine-constant model with only the block's offset: the residuals'
+    # model; a budget's draw (no uncertainty, its own joint options) has no use for it
+    if uncertainty or noise is None or ("joint" in methods and not options.get("joint")):
+        try:
+            plain = run_method("joint", apparatus, meas, sensor_code=sensor_code)
+        except (ValueError, np.linalg.LinAlgError) as e:
+            raise ValueError(f"the joint fit failed: {e}") from None
+        noise = noise or residual_spot_noise(plain)
     if uncertainty:
         options.setdefault("joint", {}).update(apparatus_prior=spec,
                                                spot_sigma_um=noise.per_number())
