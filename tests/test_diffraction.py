@@ -113,3 +113,19 @@ def test_diffraction_keeps_the_spots_flux_and_light_centroid(changes):
     assert abs(corr.sum()) < 1e-6  # the kernel is kept in float32
     # and it changes the spot: a lower, wider peak
     assert b.electrons.max() < 0.95 * a.electrons.max()
+
+
+def test_the_warm_aim_reaches_what_a_full_one_does(monkeypatch):
+    """The wavefront's second aim starts from the first's rays (`WARM`, two steps): its
+    pupil (optical paths, amplitudes, landings) against the same aim run to convergence
+    from there (eight steps), default bench with a figured mirror: the same to rounding
+    (1e-6 waves of path)."""
+    R = BenchRenderer(default_bench().with_values(camera__mirror1__zernike_waves={"Z8": 1.0}),
+                      tracer="reference", source="uniform")
+    p = R.hole(90, "near", 7).centre
+    warm = D.wavefront(R.optics, p)
+    monkeypatch.setattr(D, "WARM", {"iterations": 8})
+    full = D.wavefront(R.optics, p)
+    assert np.abs(warm.opd_mm - full.opd_mm).max() < 1e-6 * LAM_NM * 1e-6
+    assert np.abs(warm.amplitude - full.amplitude).max() < 1e-8
+    assert np.abs(warm.landing_um - full.landing_um).max() < 1e-6
