@@ -103,3 +103,39 @@ def test_the_budget_is_seeded_and_its_terms_are_the_models(tiny_clean):
     # exact spots, exact apparatus: the reference is the truth (model error 0)
     ref = np.array(a["bias"]["model and method"]["joint"]["constants"])
     assert np.all(np.abs(nine.printed(ref)) < 1e-3), ref
+
+
+def test_clean_data_from_a_calibrations_renders_equal_a_perfect_set_ups():
+    """What `clean_from_images` takes from a calibration's images (the light centroids of
+    a set-up with placements 3x the bench's and a stage scale error), moved back through
+    G, against the renders of the perfect set-up itself (other rays): within the rays'
+    noise, measured as two perfect renders' difference; without the move back they differ
+    by far more."""
+    from scenes.render import BenchRenderer
+    bench = ideal_bench()
+    model = bench.error_model()
+    renderer = BenchRenderer(bench, tracer="reference", source="uniform", diffraction=False)
+    plan = [s for s in acquisition_plan() if s.name in (
+        "data_near_o000_s5", "data_far_o090_s7", "data_near_o180_s6", "data_far_o270_s8",
+        "stage_o090_i03", "granite_i04")]
+    v = np.random.default_rng(8).normal(0, 1, N_VECTOR) * placement_sigmas(model) * 3
+    placed, eps = Placements.from_vector(v), 2e-4
+    moved = renderer.with_placements(placed)
+
+    def spot(r, s, seed, scale=1.0):
+        return np.asarray(r.spot(s.orientation_deg, s.range_name, s.source_id, n_rays=4096,
+                                 seed=seed, pixels=False,
+                                 shift_global_mm=(*(np.array(s.stage_mm) * scale), 0.0)
+                                 ).centroid_um)
+    light = {s.name: spot(moved, s, 20 + i, 1 + eps) for i, s in enumerate(plan)}
+    clean = bg.clean_from_images(moved, plan, sensor_code=1, light_um=light, freiburg={},
+                                 placements=placed, stage_scale_error=eps)
+    perfect = np.array([spot(renderer, s, 40 + i) for i, s in enumerate(plan)])
+    again = np.array([spot(renderer, s, 60 + i) for i, s in enumerate(plan)])
+    noise = np.sqrt(np.mean((perfect - again) ** 2))  # two renders' difference, um
+    got = np.array([clean.spots[s.name] for s in plan])
+    raw = np.array([light[s.name] for s in plan])
+    assert np.sqrt(np.mean((got - perfect) ** 2)) < 2 * noise + 1e-3
+    assert np.sqrt(np.mean((raw - perfect) ** 2)) > 10 * noise
+    assert set(clean.G) == {s.name for s in plan} and clean.G[plan[0].name].shape == (
+        2, N_VECTOR + 1)

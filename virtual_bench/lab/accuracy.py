@@ -140,37 +140,61 @@ def _distinct(pairs) -> tuple[list, np.ndarray]:
     return pts, np.array(rows)
 
 
-def observe(renderer: BenchRenderer, pairs, *, pivot_mount_mm, spp: int, seed: int,
-            noisy: bool, images: int = 1, light_offset_mm=(0.0, 0.0)) -> dict:
-    """Render each distinct source of pairs with spp rays per pixel of its spot (as the
-    calibration's images are, so that their measured spot noise applies); {"points":
-    (n, 3) mount mm of the true light centroids, "spots": (n, 2) um, "pairs": (m, 2)
-    indices}. noisy: the mean of the field's analysis of `images` exposures of the
-    render (the sensor's noise drawn for each); otherwise the noise-free fast centroid."""
-    pts, pair_idx = _distinct(pairs)
-    spots = np.zeros((len(pts), 2))
+def observe_source(renderer: BenchRenderer, index: int, point, *, pivot_mount_mm, spp: int,
+                   seed: int, noisy: bool, images: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """(spot (2,) um, light centroid (2,) um) of one Freiburg source, point (3,) mm from
+    the pivot, the index-th distinct source of its setup (its seeds): rendered with spp
+    rays per pixel of its spot (as the calibration's images are, so that their measured
+    spot noise applies); the spot is, when noisy, the mean of the field's analysis of
+    `images` exposures of the render (the sensor's noise drawn for each), otherwise the
+    light centroid: the noise-free centroid of the rays."""
     R_mount_block = np.diag([1.0, 1.0, -1.0])  # face towards the camera, block x, y = mount's
-    for i, p in enumerate(pts):
-        hole_mount = np.asarray(pivot_mount_mm) + p
-        hole = Hole.for_source(renderer.optics, hole_mount, R_mount_block,
-                               renderer.hole_radius_mm)
-        sp = renderer.spot_of_hole(hole, n_rays=renderer.rays_for_hole(hole, spp), seed=seed + i,
-                                   pixels=noisy)
-        if noisy:
-            full, bounds = renderer.full_frame([sp])
-            found = []
-            for k in range(images):
-                rng = np.random.default_rng([seed, i, 2] + ([k] if k else []))
-                counts, _ = renderer.expose(full, rng=rng)
-                a = find_spots(Image(counts, pitch_um=renderer.optics.sensor.pitch_um,
-                                     bounds=bounds), THRESHOLD, num_spots=1)
-                found.append([a.spots[0].x_um, a.spots[0].y_um])
-            spots[i] = np.mean(found, axis=0)
-        else:
-            spots[i] = sp.centroid_um
+    hole_mount = np.asarray(pivot_mount_mm) + np.asarray(point, float)
+    hole = Hole.for_source(renderer.optics, hole_mount, R_mount_block, renderer.hole_radius_mm)
+    sp = renderer.spot_of_hole(hole, n_rays=renderer.rays_for_hole(hole, spp),
+                               seed=seed + index, pixels=noisy)
+    light = np.asarray(sp.centroid_um, float)
+    if not noisy:
+        return light, light
+    full, bounds = renderer.full_frame([sp])
+    found = []
+    for k in range(images):
+        rng = np.random.default_rng([seed, index, 2] + ([k] if k else []))
+        counts, _ = renderer.expose(full, rng=rng)
+        a = find_spots(Image(counts, pitch_um=renderer.optics.sensor.pitch_um,
+                             bounds=bounds), THRESHOLD, num_spots=1)
+        found.append([a.spots[0].x_um, a.spots[0].y_um])
+    return np.mean(found, axis=0), light
+
+
+def distinct_sources(pairs) -> list:
+    """The distinct source points (3,) of a setup's pairs, in `observe`'s order."""
+    return _distinct(pairs)[0]
+
+
+def observe(renderer: BenchRenderer, pairs, *, pivot_mount_mm, spp: int, seed: int,
+            noisy: bool, images: int = 1, light_offset_mm=(0.0, 0.0), spots=None) -> dict:
+    """Each distinct source of pairs observed (`observe_source`): {"points": (n, 3) mount
+    mm of the true light centroids, "spots": (n, 2) um, "light_um": (n, 2) the renders'
+    light centroids, "pairs": (m, 2) indices}. spots: `observe_source`'s answer for each
+    distinct source when they were observed elsewhere (on Dask workers,
+    `lab.render_ahead`), with the same arguments."""
+    if spots is None:
+        spots = [observe_source(renderer, i, p, pivot_mount_mm=pivot_mount_mm, spp=spp,
+                                seed=seed, noisy=noisy, images=images)
+                 for i, p in enumerate(_distinct(pairs)[0])]
+    return observations(pairs, spots, pivot_mount_mm=pivot_mount_mm,
+                        light_offset_mm=light_offset_mm)
+
+
+def observations(pairs, spots, *, pivot_mount_mm, light_offset_mm=(0.0, 0.0)) -> dict:
+    """`observe`'s dict from `observe_source`'s answer for each distinct source of
+    pairs."""
+    pts, pair_idx = _distinct(pairs)
+    both = np.array(spots, float).reshape(len(pts), 2, 2)  # [source, spot | light, axis]
     light = np.array([*light_offset_mm, 0.0])
-    return {"points": np.asarray(pivot_mount_mm) + np.array(pts) + light, "spots": spots,
-            "pairs": pair_idx}
+    return {"points": np.asarray(pivot_mount_mm) + np.array(pts) + light,
+            "spots": both[:, 0], "light_um": both[:, 1], "pairs": pair_idx}
 
 
 def mechanical(obs: dict, balls_mount: np.ndarray, errors: FreiburgErrors,

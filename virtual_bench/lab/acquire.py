@@ -6,7 +6,8 @@ pose first, names each image's shot to the camera (its identity: a resumed sessi
 exactly the shots it lacks, each the same image it would have been) and records each image
 with its spot (`lab.measure.spot_of`) before the next is taken (with the camera's own warnings about it, e.g. a System Server whose spot differs
 from the lab's). The camera is any `hardware.adapter.CameraAdapter`, reaching here as an
-object.
+object; one with a `prefetch(shots)` (`lab.render_ahead`) is given the missing shots
+first, to render them ahead.
 It analyses nothing beyond the one spot it records with each image.
 """
 from __future__ import annotations
@@ -29,6 +30,8 @@ def acquire(camera, session: Session, plan: list[Shot], *, positioner=None,
     if progress is not None and hasattr(progress, "start"):  # lab.progress.ImageProgress
         progress.start(len(plan), sum(session.done(s.name) for s in plan),
                        os.path.basename(os.path.normpath(session.root)) or "images")
+    if hasattr(camera, "prefetch"):  # lab.render_ahead: every missing image submitted now
+        camera.prefetch([s for s in plan if not session.done(s.name)])
     for index, shot in enumerate(plan):
         here = (shot.orientation_deg, shot.range_name, shot.stage_mm)
         if positioner is not None and not session.done(shot.name) and here != pose:

@@ -4,7 +4,9 @@ constants and Freiburg figures, by Monte Carlo about noise-free data, in seconds
 Order of calls: `clean_data(renderer, plan, ...)` traces every shot of the calibration's
 plan and every Freiburg source once, noise-free (the fast light centroid, no pixels), with
 a perfect set-up, and differentiates each shot's spot with respect to the set-up's
-placements (`core.placements`) and the stage's scale through the true camera; then
+placements (`core.placements`) and the stage's scale through the true camera; or
+`clean_from_images(renderer, plan, ...)` takes the same light centroids from a
+calibration's own renders, moved back to a perfect set-up to first order; then
 `run_budget(clean, model, ...)` analyses (`lab.analysis`, without uncertainties) the
 reference (the clean data as they are: the model and the method's own error) and, for
 each random term that is on, `draws` perturbed copies: the spot noise measured on the
@@ -37,10 +39,11 @@ from virtual_bench.core.sensors import sensor_by_name
 from scenes.pupil import entrance_pupil_mount, radiance_centroid_mm
 from scenes.render import BenchRenderer
 
-from .accuracy import evaluate, freiburg_setups, mechanical_moved, observe
+from .accuracy import evaluate, freiburg_setups, mechanical_moved, observations, observe
 from .analysis import analyse
 from .calibration import apparatus_spec, camera_truth_json
 from .fit import ALL_METHODS
+from .render_ahead import worker_renderer
 
 #: The random terms in the budget's order, and the bias rows.
 RANDOM = ("spot_noise", "cmm", "block_calibration", "camera_seating", "cage_placement",
@@ -51,6 +54,7 @@ GEOMETRIC = ("camera_seating", "cage_placement", "block_range", "block_rotation"
 FIGURES = ("sagitta_rms_urad", "absolute_rms_urad")
 TABLE6 = "analytic-global"  # the note's Table 6: the two programs' difference
 N_RAYS = 1 << 15  # rays per noise-free centroid
+DRAWS_PRIORITY = 18  # Dask: the draws (a moment's work) ahead of other work queued
 
 
 @dataclass
@@ -105,46 +109,105 @@ def _spot_jacobian(camera: Camera, app: Apparatus, p_global, plan, step: float =
 
 
 def clean_data(renderer, plan, truth: dict, *, sensor_code: int, seed: int,
-               spp: int = 16) -> CleanData:
+               spp: int = 16, jacobian: bool = True) -> CleanData:
     """The noise-free data (module docstring) of renderer's bench, with its set-up made
     perfect (the renderer's scene and source are shared, not rebuilt). truth: the
     calibration's (`lab.calibration`): the camera's constants, its entrance pupil, the
-    light's centroid offset."""
+    light's centroid offset. jacobian=False: no G (data that are only analysed as they
+    are, never drawn about: the flat mirrors' reference)."""
     clean = renderer.with_placements(Placements.none())
-    app = clean.apparatus
     spots = {}
     for i, s in enumerate(plan):
         sp = clean.spot(s.orientation_deg, s.range_name, s.source_id, n_rays=N_RAYS,
                         seed=seed + i, pixels=False, shift_global_mm=(*s.stage_mm, 0.0))
         spots[s.name] = np.asarray(sp.centroid_um, float)
-    constants = nine.from_json(truth["camera"], where="truth")
-    camera = Camera.from_constants(constants, sensor_code=sensor_code)
-    J = _spot_jacobian(camera, app, clean.p_sources_global, plan)
     pupil = np.asarray(truth["entrance_pupil_mount_mm"], float)
     light = truth["light_centroid_offset_mm"]
     obs = {name: observe(clean, pairs, pivot_mount_mm=pupil, spp=spp, seed=seed, noisy=False,
                          light_offset_mm=light) for name, pairs in freiburg_setups().items()}
+    return _clean(clean, plan, truth, spots, obs, sensor_code,
+                  G=None if jacobian else np.zeros((len(plan), 2, N_VECTOR + 1)))
+
+
+def clean_from_images(renderer, plan, *, sensor_code: int, light_um: dict, freiburg: dict,
+                      placements: Placements, stage_scale_error: float) -> CleanData:
+    """The same noise-free data from a calibration's own renders, nothing rendered
+    again: light_um {shot: (2,) um} each image's light centroid (the noise-free centroid
+    of the rays its pixels were binned from: its sidecar's), moved back to a perfect
+    set-up through G (to first order, as every draw of the budget is; the set-up's
+    placements and the stage's scale error of the calibration, its `Setup`); freiburg:
+    {setup: obs} the light centroids of its Freiburg tests' renders (`observe`'s
+    "light_um"), which no placement moves. tests/test_budget.py compares it with
+    `clean_data`'s renders."""
+    clean = renderer.with_placements(Placements.none())
+    truth = perfect_truth(clean)
+    G = _spot_jacobian(Camera.from_constants(nine.from_json(truth["camera"], where="truth"),
+                                             sensor_code=sensor_code),
+                       clean.apparatus, clean.p_sources_global, plan)
+    u = np.append(placements.vector(), stage_scale_error)  # (N_VECTOR + 1,)
+    spots = {s.name: np.asarray(light_um[s.name], float) - G[i] @ u
+             for i, s in enumerate(plan)}
+    obs = {name: {**o, "spots": np.asarray(o["light_um"], float)}
+           for name, o in freiburg.items()}
+    return _clean(clean, plan, truth, spots, obs, sensor_code, G=G)
+
+
+def clean_task(camera: tuple, plan, *, sensor_code: int, light_um: dict, observed: dict,
+               placements: Placements, stage_scale_error: float) -> CleanData:
+    """`clean_from_images` on a Dask worker, with the renderer of the render-ahead camera
+    that took the images (camera: its (token, bench, options), `lab.render_ahead`) and
+    the Freiburg sources' answers {setup: `observe_source`'s, per distinct source}."""
+    renderer = worker_renderer(*camera)
+    truth = perfect_truth(renderer)
+    freiburg = {name: observations(pairs, observed[name],
+                                   pivot_mount_mm=truth["entrance_pupil_mount_mm"],
+                                   light_offset_mm=truth["light_centroid_offset_mm"])
+                for name, pairs in freiburg_setups().items()}
+    return clean_from_images(renderer, plan, sensor_code=sensor_code, light_um=light_um,
+                             freiburg=freiburg, placements=placements,
+                             stage_scale_error=stage_scale_error)
+
+
+def _clean(clean, plan, truth: dict, spots: dict, obs: dict, sensor_code: int, G=None
+           ) -> CleanData:
+    """The CleanData of a perfect set-up's renderer `clean` with these spots and
+    Freiburg observations."""
+    app = clean.apparatus
+    constants = nine.from_json(truth["camera"], where="truth")
+    if G is None:
+        camera = Camera.from_constants(constants, sensor_code=sensor_code)
+        G = _spot_jacobian(camera, app, clean.p_sources_global, plan)
     T0 = app.T_global_mount(0)
-    return CleanData(spots, {s.name: J[i] for i, s in enumerate(plan)}, obs, app,
-                     np.asarray(renderer.bench["source_block"]["sources_xy_global_mm"], float),
+    return CleanData(spots, {s.name: G[i] for i, s in enumerate(plan)}, obs, app,
+                     np.asarray(clean.bench["source_block"]["sources_xy_global_mm"], float),
                      constants, T0.inverse().apply(app.balls_global[0]), list(plan),
                      sensor_code)
 
 
 def budget_clean(bench, model: ErrorModel, plan, *, seed: int, spp: int = 16,
-                 tracer: str = "mitsuba", source: str = "model") -> CleanData:
+                 tracer: str = "mitsuba", source: str = "model", jacobian: bool = True
+                 ) -> CleanData:
     """The clean data of the bench as the model has it (its mirrors flat when the
     mirror figure is off), from a renderer of its own with a perfect set-up: what a
-    Dask worker computes beside the calibration."""
+    Dask worker computes beside the calibration (jacobian: as for `clean_data`)."""
     if not model.is_on("mirror_figure"):
         bench = bench.with_flat_mirrors()
     renderer = BenchRenderer(bench, tracer=tracer, source=source)
+    code = sensor_by_name(bench["camera"]["sensor"]).code
+    return clean_data(renderer, plan, perfect_truth(renderer), sensor_code=code, seed=seed,
+                      spp=spp, jacobian=jacobian)
+
+
+def perfect_truth(renderer) -> dict:
+    """The truth the clean data need, of renderer's camera with a perfect set-up: its
+    constants (`lab.calibration.camera_truth_json`), entrance pupil, the light's
+    centroid offset."""
+    renderer = renderer.with_placements(Placements.none())
     truth = camera_truth_json(renderer)
     truth["entrance_pupil_mount_mm"] = entrance_pupil_mount(renderer.optics).tolist()
     truth["light_centroid_offset_mm"] = radiance_centroid_mm(
         renderer.radiance, renderer.hole_radius_mm).tolist()
-    code = sensor_by_name(bench["camera"]["sensor"]).code
-    return clean_data(renderer, plan, truth, sensor_code=code, seed=seed, spp=spp)
+    return truth
 
 
 @dataclass
@@ -332,7 +395,7 @@ def submit_budget(client, clean, model: ErrorModel, *, noise, spec, seed: int,
     clean data being computed on a worker). Returns what `gather_budget` needs."""
     options = _options(model, noise, spec)
     f_jobs = client.submit(budget_draws, clean, model, noise=noise, seed=seed, draws=draws,
-                           pure=False)
+                           pure=False, priority=DRAWS_PRIORITY)  # a moment's work
     futures = [client.submit(chunk_outcomes, clean, f_jobs, i, parts, options=options,
                              methods=methods, kept=kept, pure=False) for i in range(parts)]
     return {"jobs": f_jobs, "parts": futures, "clean": clean, "options": options,

@@ -36,9 +36,10 @@ from scenes.render import BenchRenderer
 from scenes.truth import truth_for_sources
 
 from . import stage_scan
-from .accuracy import (AccuracyTest, FreiburgErrors, evaluate, freiburg_setups, mechanical,
-                       observe, predicted)
+from .accuracy import (AccuracyTest, FreiburgErrors, distinct_sources, evaluate,
+                       freiburg_setups, mechanical, observe, predicted)
 from .procedure import calibrate_with_camera
+from .render_ahead import RenderAhead, camera_token
 from .results import Calibration, CalibrationRun, save_run
 from .session import Session
 
@@ -78,6 +79,20 @@ def draw_setup(bench: Bench, model: ErrorModel, seed: int) -> Setup:
     return Setup(app, placements, cmm, eps)
 
 
+def camera_options(bench: Bench, model: ErrorModel, seed: int, *, spp: int, tracer: str,
+                   source: str, diffraction: bool = True, image_seed: int | None = None
+                   ) -> tuple[Bench, Setup, dict]:
+    """(the bench as the model has it, the set-up drawn with seed, the keywords of its
+    `hardware.simulated.SimulatedCamera`): what `run_calibration` renders with, and what
+    a render-ahead camera made before it needs (`lab.render_ahead`)."""
+    bench = bench if model.is_on("mirror_figure") else bench.with_flat_mirrors()
+    setup = draw_setup(bench, model, seed)
+    return bench, setup, {"seed": seed if image_seed is None else image_seed, "spp": spp,
+                          "apparatus": setup.apparatus, "placements": setup.placements,
+                          "stage_scale": 1 + setup.stage_scale_error, "tracer": tracer,
+                          "source": source, "diffraction": diffraction}
+
+
 def camera_truth_json(renderer: BenchRenderer) -> dict:
     """The camera's true nine constants over the calibration's field and ranges, by both
     routes of `scenes.truth` (with the model error), and the ideal camera's exact ones
@@ -110,21 +125,40 @@ def _truth(bench: Bench, renderer: BenchRenderer, setup: Setup) -> dict:
     return truth
 
 
+def _freiburg_options(truth: dict, *, seed: int, spp: int,
+                      errors: FreiburgErrors) -> dict:
+    """The keywords of `lab.accuracy.observe` for both Freiburg setups."""
+    return {"pivot_mount_mm": np.array(truth["entrance_pupil_mount_mm"]), "spp": spp,
+            "seed": seed, "noisy": errors.noisy, "images": errors.images_averaged}
+
+
+def submit_freiburg(camera, truth: dict, *, seed: int, spp: int,
+                    errors: FreiburgErrors) -> dict:
+    """{setup: futures of its distinct sources' spots} on a render-ahead camera's workers
+    (`lab.render_ahead`); {} for a camera that renders only here."""
+    if not hasattr(camera, "submit_freiburg"):
+        return {}
+    kw = _freiburg_options(truth, seed=seed, spp=spp, errors=errors)
+    return {name: camera.submit_freiburg(distinct_sources(pairs), **kw)
+            for name, pairs in freiburg_setups().items()}
+
+
 def _freiburg(renderer: BenchRenderer, cal: Calibration, truth: dict, *, seed: int,
-              spp: int, errors: FreiburgErrors) -> dict[str, AccuracyTest]:
+              spp: int, errors: FreiburgErrors, submitted: dict | None = None
+              ) -> dict[str, AccuracyTest]:
     """Both Freiburg setups for every method, with Freiburg's own errors, and each
-    method's prediction."""
-    pupil = np.array(truth["entrance_pupil_mount_mm"])
+    method's prediction. submitted: `submit_freiburg`'s futures (else observed here)."""
     # the far range's spot noise, measured on the calibration's images, per axis
     sigma = float(np.sqrt(np.mean(cal.spot_noise.sigma_um[1] ** 2))) if errors.noisy else 0.0
     T0 = renderer.apparatus.T_global_mount(0)
     balls_mount = T0.inverse().apply(renderer.apparatus.balls_global[0])  # (3, 3)
     rng = np.random.default_rng([seed, 5000])
+    kw = _freiburg_options(truth, seed=seed, spp=spp, errors=errors)
     out = {}
     for name, pairs in freiburg_setups().items():
-        obs = observe(renderer, pairs, pivot_mount_mm=pupil, spp=spp, seed=seed,
-                      noisy=errors.noisy, images=errors.images_averaged,
-                      light_offset_mm=truth["light_centroid_offset_mm"])
+        futures = (submitted or {}).get(name)
+        obs = observe(renderer, pairs, **kw, light_offset_mm=truth["light_centroid_offset_mm"],
+                      spots=None if futures is None else [f.result() for f in futures])
         obs = mechanical(obs, balls_mount, errors, rng)
         out[name] = AccuracyTest(
             name, {m: evaluate(f.camera, obs) for m, f in cal.fits.items()},
@@ -163,7 +197,8 @@ def run_calibration(bench: Bench, *, out_dir: str, seed: int, errors: ErrorModel
                     repeat_of: Calibration | None = None, tracer: str = "mitsuba",
                     source: str = "model", progress=None, sensor_code: int | None = None,
                     stage_centres_mm: dict | None = None, device_id: str | None = None,
-                    image_seed: int | None = None, diffraction: bool = True
+                    image_seed: int | None = None, diffraction: bool = True,
+                    client=None, ahead: RenderAhead | None = None, behind=None
                     ) -> CalibrationRun:
     """The whole virtual calibration (module docstring), saved in out_dir. errors: the
     error model (default: the bench's). repeat_of: the note's repeat of that calibration
@@ -176,18 +211,30 @@ def run_calibration(bench: Bench, *, out_dir: str, seed: int, errors: ErrorModel
     noise; default seed): another one takes new images of the same set-up (seed draws the
     set-up's errors), as a reference set measures its seed-to-seed spread. diffraction=False
     leaves the exit pupil's diffraction out of every image (ten times cheaper; a study's
-    choice, recorded in the session)."""
+    choice, recorded in the session). client: a Dask client whose workers render the
+    images and observe Freiburg's sources ahead (`lab.render_ahead`; the same files);
+    ahead: the render-ahead camera of this calibration, made (and prefetched) earlier
+    (`camera_options`); behind: called once the images are taken and analysed (a job
+    queues its own work behind them) with {"calibration", "session", "camera", "setup",
+    "freiburg": `submit_freiburg`'s futures}."""
     model = bench.error_model() if errors is None else errors
     timings = {}
     t0 = time.perf_counter()
-    bench = bench if model.is_on("mirror_figure") else bench.with_flat_mirrors()
-    setup = draw_setup(bench, model, seed)
-    camera = SimulatedCamera(bench, seed=seed if image_seed is None else image_seed, spp=spp,
-                             apparatus=setup.apparatus,
-                             placements=setup.placements,
-                             stage_scale=1 + setup.stage_scale_error, tracer=tracer,
-                             source=source, diffraction=diffraction)
+    bench, setup, options = camera_options(bench, model, seed, spp=spp, tracer=tracer,
+                                           source=source, diffraction=diffraction,
+                                           image_seed=image_seed)
+    if ahead is not None:
+        if ahead.token != camera_token(bench, options):
+            raise ValueError("the render-ahead camera given is not this calibration's")
+        camera = ahead
+    elif client is not None:
+        camera = RenderAhead(client, bench, options)
+    else:
+        camera = SimulatedCamera(bench, **options)
     truth = _truth(bench, camera.renderer, setup)
+    freiburg_errors = FreiburgErrors.from_model(model)
+    submitted = submit_freiburg(camera, truth, seed=seed, spp=spp, errors=freiburg_errors) \
+        if freiburg else {}
     timings["setup_s"] = time.perf_counter() - t0
     header = {"bench": bench.to_dict(), "seed": seed, "camera_kind": "simulated",
               "errors": model.to_json(), "spp": spp, "tracer": tracer, "source": source,
@@ -214,13 +261,16 @@ def run_calibration(bench: Bench, *, out_dir: str, seed: int, errors: ErrorModel
         seed=seed, spot_source="field" if model.is_on("spot_noise") else "render",
         progress=progress, timings=timings, stage_centres_mm=stage_centres_mm,
         sensor_code_of=lambda name: _check_code(name, sensor_code), **options)
+    if behind is not None:
+        behind({"calibration": cal, "session": session, "camera": camera, "setup": setup,
+                "freiburg": submitted})
     run = CalibrationRun(seed=seed, device_id=device_id or bench["camera"]["id"],
                          calibration=cal, truth=truth, errors=model.to_json(), spp=spp,
                          timings_s=timings)
     if freiburg:
         t0 = time.perf_counter()
         run.freiburg = _freiburg(camera.renderer, cal, truth, seed=seed, spp=spp,
-                                 errors=FreiburgErrors.from_model(model))
+                                 errors=freiburg_errors, submitted=submitted)
         timings["freiburg_s"] = time.perf_counter() - t0
     save_run(out_dir, run)
     return run

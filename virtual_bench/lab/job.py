@@ -1,17 +1,22 @@
 """The lab's main job, `bcam-lab calibrate`: a calibration with everything around it.
 
-Order of calls: `run_job(bench, out_dir=..., seed=..., record=DeviceRecord(...))`:
-1. with the budget on, a Dask cluster (`lab.parallel`) starts computing the budget's clean
-   data (`lab.budget`: noise-free spots of a perfect set-up, with and without the mirror
-   figure) on its workers while
+Order of calls: `run_job(bench, out_dir=..., seed=..., record=DeviceRecord(...))`, on a
+Dask cluster (`lab.parallel`) whose workers render while this process writes, analyses
+and reports (`lab.render_ahead`; by Dask's priorities, highest first):
+1. the budget's flat-mirror renders (`lab.budget`, when the mirror figure is on: its
+   bias row) fill the workers' first seconds, while here the set-up and truth are made;
 2. the calibration itself (`lab.calibration.run_calibration`) runs here in out_dir,
-   resumable; its files: bench.json, calibration.txt (apparatus and the 64 numbers in
-   the field's format, with the record's device id, type and operator, which `bcam-lab
-   fit` and the field's software read; also appended to `record.append_to`), cameras.txt
-   (the seven-constant camera string for the field's software, and the nine constants),
-   beside the calibration.json and constants.json of the run (`lab.results`);
-3. the error budget's draws go to the workers (they need the calibration's measured spot
-   noise) while here
+   resumable, its images rendered ahead on the workers and written here as they come,
+   Freiburg's sources observed there behind them; its files: bench.json, calibration.txt
+   (apparatus and the 64 numbers in the field's format, with the record's device id, type
+   and operator, which `bcam-lab fit` and the field's software read; also appended to
+   `record.append_to`), cameras.txt (the seven-constant camera string for the field's
+   software, and the nine constants), beside the calibration.json and constants.json of
+   the run (`lab.results`);
+3. once its images are taken and analysed, the repeat's images and the error budget go
+   to the workers: the budget's clean data from the calibration's own renders (its
+   images' light centroids and its Freiburg sources': nothing rendered again), then its
+   draws (they need the measured spot noise), while here the Freiburg tests end and
 4. repeatability (the note's Table 7), as the note did it: the calibration again in
    out_dir/repeat with the first one's CMM numbers, block positions and rotation bias,
    the camera, roll cage and block placed again, new noise;
@@ -32,12 +37,14 @@ from virtual_bench.core.atomic import write_text_atomic
 from virtual_bench.core.bench import Bench
 from virtual_bench.core.error_model import ErrorModel
 from virtual_bench.core.placements import placement_sigmas
+from virtual_bench.core.sensors import sensor_by_name
 
-from .budget import budget_clean, gather_budget, submit_budget
-from .calibration import apparatus_spec, run_calibration
-from .parallel import dask_client
+from .budget import budget_clean, clean_task, gather_budget, submit_budget
+from .calibration import apparatus_spec, camera_options, run_calibration
+from .parallel import dask_client, default_workers
 from .plan import acquisition_plan
-from .procedure import calibrate_with_camera
+from .procedure import calibrate_with_camera, procedure_plan
+from .render_ahead import REPEAT_PRIORITY, RenderAhead
 from .records import DeviceRecord, Resolved, database_text, login_name, write_database
 from .report import write_report
 from .stage_scan import stage_centres_mm
@@ -46,6 +53,9 @@ from .results import CalibrationRun, Job, load_job, save_job, save_run
 from .session import Session
 
 BUDGET_DRAWS = 16  # draws per error term: each row's RMS known to ~18 %
+#: the budget's clean data from the images: a short task that the budget's analyses wait
+#: for, ahead of the repeat's images (lab.render_ahead's priorities)
+CLEAN_PRIORITY = 18
 
 
 def _provenance(kind: str, seed: int, bench: Bench, camera: dict | None = None) -> str:
@@ -87,31 +97,69 @@ def _write_outputs(out_dir: str, bench: Bench, seed: int, run: CalibrationRun,
                       cameras_text(run, resolved.device_id))
 
 
+def _prefetch_repeat(client, bench: Bench, model: ErrorModel, seed: int, kw: dict
+                     ) -> RenderAhead:
+    """The repeat's camera, its images submitted (behind the main calibration's): the
+    repeat takes no stage scan, block images or granite bar."""
+    b, _, options = camera_options(bench, model, seed + 1, spp=kw["spp"], tracer=kw["tracer"],
+                                   source=kw["source"])
+    camera = RenderAhead(client, b, options, priority=REPEAT_PRIORITY)
+    camera.prefetch(procedure_plan(bench["source_block"]["source_ids"],
+                                   stage_centres_mm=kw["stage_centres_mm"],
+                                   rotation_given=True, block_given=True))
+    return camera
+
+
 def _repeat(bench: Bench, main: CalibrationRun, out_dir: str, seed: int, kw: dict,
-            resolved: Resolved) -> dict:
+            resolved: Resolved, ahead: RenderAhead | None = None) -> dict:
     """The note's Table 7: the calibration again with the first's CMM numbers, block
     positions and rotation bias (camera, cage and block placed again, new noise); each
-    method's second minus first (9,)."""
+    method's second minus first (9,). ahead: its render-ahead camera (`_prefetch_repeat`)."""
     folder = os.path.join(out_dir, "repeat")
     again = run_calibration(bench, out_dir=folder, seed=seed + 1, freiburg=False,
-                            repeat_of=main.calibration, **kw)
+                            repeat_of=main.calibration, ahead=ahead, **kw)
     _write_outputs(folder, bench, seed + 1, again, resolved)
     first, second = main.calibration.fits, again.calibration.fits
     return {m: (second[m].constants() - first[m].constants()).tolist()
             for m in first if m in second}
 
 
-def _start_budget(client, bench: Bench, model: ErrorModel, seed: int, spp: int,
-                  tracer: str, source: str) -> dict:
-    """The budget's clean data, submitted (with flat mirrors too when the figure is on)."""
-    plan = acquisition_plan(bench["source_block"]["source_ids"],
+def _budget_plan(bench: Bench) -> list:
+    return acquisition_plan(bench["source_block"]["source_ids"],
                             stage_centres_mm=stage_centres_mm(bench))
-    kw = {"seed": seed, "spp": spp, "tracer": tracer, "source": source, "pure": False}
-    out = {"clean": client.submit(budget_clean, bench, model, plan, **kw), "flat": None}
-    if model.is_on("mirror_figure") and not bench.has_flat_mirrors():
-        out["flat"] = client.submit(budget_clean, bench, model.switched(mirror_figure=False),
-                                    plan, **kw)
-    return out
+
+
+def _start_flat(client, bench: Bench, model: ErrorModel, seed: int, spp: int,
+                tracer: str, source: str):
+    """The flat mirrors' clean data submitted when the figure is on (the mirror figure's
+    bias row; its reference alone, no draws), else None: it fills the workers' time
+    before the calibration's first images come."""
+    if not model.is_on("mirror_figure") or bench.has_flat_mirrors():
+        return None
+    return client.submit(budget_clean, bench, model.switched(mirror_figure=False),
+                         _budget_plan(bench), seed=seed, spp=spp, tracer=tracer,
+                         source=source, jacobian=False, pure=False)
+
+
+def _submit_clean(client, bench: Bench, model: ErrorModel, seed: int, kw: dict, done: dict):
+    """The budget's clean data as a task: from the calibration's own images (its
+    sidecars' light centroids, its Freiburg sources' answers: nothing rendered again,
+    `lab.budget.clean_task`) when it took every shot of the budget's plan (not so with
+    the block calibration off), else rendered (`lab.budget.budget_clean`). done: what
+    `run_calibration` gives its `behind`."""
+    plan = _budget_plan(bench)
+    camera, session = done["camera"], done["session"]
+    if not model.is_on("block_calibration") or not isinstance(camera, RenderAhead):
+        return client.submit(budget_clean, bench, model, plan, seed=seed, spp=kw["spp"],
+                             tracer=kw["tracer"], source=kw["source"], pure=False)
+    light = {s.name: session.sidecar(s.name)["spots"][0]["centroid_um"] for s in plan}
+    setup = done["setup"]
+    return client.submit(clean_task, (camera.token, camera.bench, camera.options), plan,
+                         sensor_code=sensor_by_name(bench["camera"]["sensor"]).code,
+                         light_um=light, observed=done["freiburg"],
+                         placements=setup.placements,
+                         stage_scale_error=setup.stage_scale_error, pure=False,
+                         priority=CLEAN_PRIORITY)
 
 
 def _finish(out_dir: str, job: Job) -> Job:
@@ -139,26 +187,34 @@ def run_job(bench: Bench, *, out_dir: str, seed: int, resume: bool = False,
           "resume": resume, "sensor_code": resolved.sensor_code, "errors": model,
           "stage_centres_mm": stage_centres_mm(bench), "device_id": resolved.device_id}
     with contextlib.ExitStack() as stack:
-        client = stack.enter_context(dask_client(workers=workers)) if budget else None
-        started = _start_budget(client, bench, model, seed, spp, tracer, source) \
-            if budget else None
-        main = run_calibration(bench, out_dir=out_dir, seed=seed, **kw)
+        client = stack.enter_context(dask_client(workers=workers))
+        flat = _start_flat(client, bench, model, seed, spp, tracer, source) if budget else None
+        budget_tasks, ahead = {}, {}
+
+        def behind(done):  # the main images taken and analysed: the repeat's images and
+            # the budget's analyses queued, while the Freiburg tests go on here
+            if repeat:
+                ahead["repeat"] = _prefetch_repeat(client, bench, model, seed, kw)
+            if budget:
+                budget_tasks["started_s"] = time.perf_counter()
+                clean = _submit_clean(client, bench, model, seed, kw, done)
+                budget_tasks.update(submit_budget(
+                    client, clean, model, noise=done["calibration"].spot_noise,
+                    spec=apparatus_spec(model), seed=seed, draws=budget_draws,
+                    parts=4 * (workers or default_workers())))  # short tasks: a tight end
+        main = run_calibration(bench, out_dir=out_dir, seed=seed, client=client,
+                               behind=behind, **kw)
         _write_outputs(out_dir, bench, seed, main, resolved, append_to=record.append_to)
         job = Job(seed, resolved.device_id, bench["name"], "simulated", main,
                   timings_s=dict(main.timings_s), images_taken=main.calibration.taken)
-        t0 = time.perf_counter()
-        if budget:
-            cal = main.calibration
-            submitted = submit_budget(client, started["clean"], model, noise=cal.spot_noise,
-                                      spec=apparatus_spec(model), seed=seed,
-                                      draws=budget_draws, parts=2 * (workers or 2))
         if repeat:
             t1 = time.perf_counter()
-            job.repeatability = _repeat(bench, main, out_dir, seed, kw, resolved)
+            job.repeatability = _repeat(bench, main, out_dir, seed, kw, resolved,
+                                        ahead.get("repeat"))
             job.timings_s["repeatability_s"] = time.perf_counter() - t1
         if budget:
-            job.budget = gather_budget(client, submitted, flat=started["flat"])
-            job.timings_s["error_budget_s"] = time.perf_counter() - t0
+            job.budget = gather_budget(client, budget_tasks, flat=flat)
+            job.timings_s["error_budget_s"] = time.perf_counter() - budget_tasks["started_s"]
     job.timings_s["total_s"] = time.perf_counter() - t_all
     return _finish(out_dir, job)
 

@@ -43,8 +43,12 @@ def dask_client(*, workers: int | None = None, address: str | None = None):
         with Client(address) as client:
             yield client
         return
-    with LocalCluster(n_workers=workers or default_workers(), threads_per_worker=1,
-                      processes=True, dashboard_address="127.0.0.1:0",
-                      silence_logs=logging.ERROR) as cluster, Client(cluster) as client:
+    import dask
+    # every task goes to a worker when submitted, so that the workers run them by their
+    # priority (Dask's queue of root tasks would let a later, lower task jump ahead)
+    with dask.config.set({"distributed.scheduler.worker-saturation": float("inf")}), \
+            LocalCluster(n_workers=workers or default_workers(), threads_per_worker=1,
+                         processes=True, dashboard_address="127.0.0.1:0",
+                         silence_logs=logging.ERROR) as cluster, Client(cluster) as client:
         client.run(_one_thread)
         yield client

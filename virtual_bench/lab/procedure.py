@@ -45,6 +45,19 @@ def images_sensor(session: Session, plan) -> str:
     return img.sensor
 
 
+def procedure_plan(source_ids, *, stage_centres_mm: dict | None = None,
+                   rotation_given: bool = False, block_given: bool = False) -> list:
+    """The shots the procedure takes (step 1 of the module docstring): the plan
+    (`lab.plan`) without the granite bar when the rotation bias is given, without the
+    stage scan and the block images when the block's source positions are."""
+    plan = acquisition_plan(source_ids, stage_centres_mm=stage_centres_mm)
+    if rotation_given:
+        plan = [s for s in plan if s.step != "granite"]
+    if block_given:
+        plan = [s for s in plan if s.step not in ("stage", "block")]
+    return plan
+
+
 def calibrate_with_camera(camera, session: Session, apparatus_cmm: Apparatus, *,
                           nominal_xy_mm, block_xy_mm=None, spot_source: str = "field",
                           rotation_bias_mrad: float | None = None,
@@ -66,11 +79,9 @@ def calibrate_with_camera(camera, session: Session, apparatus_cmm: Apparatus, *,
     sensor_code_of(sensor name) -> the signed sensor code of the fits (default: the
     images' sensor, front-facing). timings (a dict) receives the seconds of each stage."""
     timings = {} if timings is None else timings
-    plan = acquisition_plan(apparatus_cmm.source_ids, stage_centres_mm=stage_centres_mm)
-    if rotation_bias_mrad is not None:
-        plan = [s for s in plan if s.step != "granite"]
-    if block_xy_mm is not None:
-        plan = [s for s in plan if s.step not in ("stage", "block")]
+    plan = procedure_plan(apparatus_cmm.source_ids, stage_centres_mm=stage_centres_mm,
+                          rotation_given=rotation_bias_mrad is not None,
+                          block_given=block_xy_mm is not None)
     threshold = camera.describe().get("threshold", THRESHOLD)
     t0 = time.perf_counter()
     taken = acquire(camera, session, plan, progress=progress, positioner=positioner,

@@ -187,6 +187,11 @@ class Session:
                                f"in {side}): truncated or changed since it was taken")
         return meta, path
 
+    def sidecar(self, name: str) -> dict:
+        """The sidecar of image `name` (its image file's SHA-256 checked), without
+        decoding the image."""
+        return self._checked_meta(name)[0]
+
     def load(self, name: str) -> tuple[Image, dict]:
         """The image `name` and its sidecar; SessionError naming the file if missing or
         corrupt (its SHA-256 checked)."""
