@@ -18,6 +18,7 @@ from scenes.render import BenchRenderer
 from virtual_bench.core.apparatus import RANGE_NAMES
 from virtual_bench.core.bench import Bench
 from virtual_bench.core.images import Image
+from virtual_bench.core.placements import Placements
 
 from .adapter import CameraAdapter, check_shot
 
@@ -29,17 +30,24 @@ class SimulatedCamera(CameraAdapter):
     rays per source instead). tracer, source: as for scenes.render.BenchRenderer.
     apparatus: where the roll cage's balls truly are (default: the bench's); placements:
     the set-up's errors per image set (`core.placements`, default none);
-    stage_scale: the micrometer stage's true travel per nominal mm (its scale error)."""
+    stage_scale: the micrometer stage's true travel per nominal mm (its scale error).
+    base: a renderer of the same bench, tracer, source, apparatus and diffraction (e.g.
+    another set-up's camera's) whose scene, source and kernels this one shares, placed
+    with placements (its own construction arguments are then not used)."""
 
     def __init__(self, bench: Bench, *, seed: int, spp: int = 64, n_rays: int | None = None,
                  tracer: str = "mitsuba", source: str = "model", variant: str | None = None,
                  apparatus=None, placements=None, stage_scale: float = 1.0,
-                 diffraction: bool = True):
+                 diffraction: bool = True, base: BenchRenderer | None = None):
         self.bench, self.seed, self.spp, self.n_rays = bench, int(seed), int(spp), n_rays
         self.stage_scale = float(stage_scale)  # true stage travel per nominal mm
-        self.renderer = BenchRenderer(bench, tracer=tracer, variant=variant, source=source,
-                                      apparatus=apparatus, placements=placements,
-                                      diffraction=diffraction)
+        if base is not None:  # its scene, source and kernels shared, with our placements
+            self.renderer = base.with_placements(placements if placements is not None
+                                                 else Placements.none())
+        else:
+            self.renderer = BenchRenderer(bench, tracer=tracer, variant=variant,
+                                          source=source, apparatus=apparatus,
+                                          placements=placements, diffraction=diffraction)
 
     def describe(self) -> dict:
         s = self.renderer.optics.sensor

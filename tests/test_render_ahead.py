@@ -20,7 +20,8 @@ def test_workers_render_the_images_this_process_would(mitsuba_variant):
     """Three shots (a stage scan's, the granite bar's, a data image) from workers whose
     Dr.Jit runs one thread, against the camera here (two threads): the same 8-bit pixels,
     16-bit twin and seed; a shot withdrawn by a later prefetch, or never submitted, is
-    rendered here as the same image."""
+    rendered here as the same image; a second set-up's camera, built on the workers from
+    the first's renderer (`shared_camera`), renders what a camera of its own does."""
     from hardware.simulated import SimulatedCamera
     from virtual_bench.lab.parallel import dask_client
     from virtual_bench.lab.render_ahead import RenderAhead
@@ -41,6 +42,15 @@ def test_workers_render_the_images_this_process_would(mitsuba_variant):
             assert np.array_equal(a.pixels16, h.pixels16)
             assert a.metadata["seed"] == h.metadata["seed"]
         assert not ahead._futures
+        # another set-up's camera on the same workers shares the first's renderer there
+        b4, _, options4 = camera_options(bench, bench.error_model(), 4, spp=2,
+                                         tracer="mitsuba", source="uniform")
+        again = RenderAhead(client, b4, options4)
+        again.prefetch(shots[1:])
+        fresh = SimulatedCamera(b4, **options4)
+        for s in shots[1:]:
+            assert np.array_equal(again.take_image(**_pose(s)).pixels16,
+                                  fresh.take_image(**_pose(s)).pixels16)
 
 
 def test_a_render_ahead_camera_must_be_the_calibrations_own(tmp_path):

@@ -30,7 +30,8 @@ IMAGE_PRIORITY = 20
 FREIBURG_PRIORITY = 15
 REPEAT_PRIORITY = 10
 
-_CAMERAS: dict = {}  # in a worker: token -> SimulatedCamera
+_CAMERAS: dict = {}  # in a process: token -> SimulatedCamera
+_BASES: dict = {}  # in a process: the renderers the cameras of one bench share
 _CACHE_SIZE = 4  # a calibration's camera and its repeat's, with room for a second job
 
 
@@ -39,13 +40,27 @@ def camera_token(bench: Bench, options: dict) -> str:
     return tokenize(bench.to_dict(), dict(options))
 
 
+def shared_camera(bench: Bench, options: dict):
+    """`SimulatedCamera(bench, **options)`, its renderer's scene, source and kernels
+    shared with the other set-ups' cameras of the same bench in this process (a
+    calibration and its repeat): the same images as a camera of its own."""
+    from hardware.simulated import SimulatedCamera  # deferred: Mitsuba loads with it
+    from scenes.render import BenchRenderer
+    what = {k: options.get(k) for k in ("tracer", "source", "apparatus", "diffraction")}
+    key = tokenize(bench.to_dict(), what)
+    if key not in _BASES:
+        if len(_BASES) >= _CACHE_SIZE:
+            _BASES.pop(next(iter(_BASES)))
+        _BASES[key] = BenchRenderer(bench, **{k: v for k, v in what.items() if v is not None})
+    return SimulatedCamera(bench, **options, base=_BASES[key])
+
+
 def _worker_camera(token: str, bench: Bench, options: dict):
     """The camera of these options in this process, built on first use."""
-    from hardware.simulated import SimulatedCamera  # deferred: Mitsuba loads with it
     if token not in _CAMERAS:
         if len(_CAMERAS) >= _CACHE_SIZE:
             _CAMERAS.pop(next(iter(_CAMERAS)))
-        _CAMERAS[token] = SimulatedCamera(bench, **options)
+        _CAMERAS[token] = shared_camera(bench, options)
     return _CAMERAS[token]
 
 
@@ -83,8 +98,7 @@ class RenderAhead:
     def local(self):
         """The camera here (built on first use)."""
         if self._local is None:
-            from hardware.simulated import SimulatedCamera  # deferred: Mitsuba loads with it
-            self._local = SimulatedCamera(self.bench, **self.options)
+            self._local = shared_camera(self.bench, self.options)
         return self._local
 
     @property
