@@ -464,7 +464,8 @@ def build_parser() -> argparse.ArgumentParser:
                    "none,spot_noise (the names: README, Error model)")
     v.add_argument("--budget-draws", type=integer, default=16,
                    help="draws per error term of the budget (default 16)")
-    v.add_argument("--jobs", type=integer, help="the budget's Dask workers (default: the cores)")
+    v.add_argument("--jobs", type=integer,
+                   help="the job's Dask workers: renders and budget (default: the cores)")
     v.add_argument("--camera", default="simulated",
                    help="simulated (default), lwdaq://HOST:PORT?driver=IP&... or replay:DIR")
     v.add_argument("--positioner", choices=("manual", "none", "standin"),

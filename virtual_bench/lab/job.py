@@ -176,8 +176,8 @@ def run_job(bench: Bench, *, out_dir: str, seed: int, resume: bool = False,
             budget_draws: int = BUDGET_DRAWS, workers: int | None = None) -> Job:
     """The main job (module docstring). record: the database entries' device id,
     operator (default "bcam-lab", a virtual one), calibration type and sensor code.
-    errors: the error model (default: the bench's). workers: the budget's Dask workers
-    (default: the cores)."""
+    errors: the error model (default: the bench's). workers: the job's Dask workers, who
+    render its images and run its budget (default: the cores)."""
     t_all = time.perf_counter()
     model = bench.error_model() if errors is None else errors
     resolved = record.check().resolve(bench["camera"]["sensor"],
