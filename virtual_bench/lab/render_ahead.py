@@ -75,7 +75,7 @@ def _render(token: str, bench: Bench, options: dict, shot: dict):
 
 
 def _observe(token: str, bench: Bench, options: dict, index: int, point, kw: dict):
-    """One Freiburg source's spot (2,) um on a worker."""
+    """One Freiburg source's `observe_source` answer (spot, light centroid) on a worker."""
     return observe_source(_worker_camera(token, bench, options).renderer, index, point, **kw)
 
 
@@ -137,7 +137,7 @@ class RenderAhead:
         """The shot's image: its task's result (the same pose asked), else rendered here."""
         if shot in self._futures:
             kw, future = self._futures.pop(shot)
-            asked = {"shot": shot, **pose}
+            asked = {"shot": shot, "stage_mm": (0.0, 0.0), **pose}
             if all(_same(asked[k], kw[k]) for k in kw):
                 return future.result()
             future.cancel()
