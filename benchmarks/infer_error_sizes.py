@@ -11,8 +11,9 @@ the term's size s_X; the spot noise (the note's sensor, measured on the default 
 images: --spot-noise-um) adds its own. The sizes that match Table 7 are then solved for:
 block_range from Pz (F follows), block_rotation from psi, the cage's rotation and
 translation from Px, Py, tx, ty (their RMS), each after the other terms' share. Freiburg:
-the stations' RMS about their mean (the 16 m test) and the 4 m sagitta from the sources'
-size, the 4 m absolute error from the mount's after the calibration's own share.
+each setup's sources from its own figures (the 4.4 m setup's from its sagitta, the 16 m
+setup's from its stations' RMS about their mean), the 4 m absolute error from the mount's
+after the calibration's own share and the sources'.
 
 Prints every sensitivity and the sizes; it changes no file. The bench's sizes are the
 printed ones, rounded (core/default_bench.toml). Run: python benchmarks/infer_error_sizes.py
@@ -28,7 +29,7 @@ from scipy.optimize import minimize_scalar
 from virtual_bench.core import constants as nine
 from virtual_bench.core.bench import default_bench
 from virtual_bench.lab import budget as bg
-from virtual_bench.lab.accuracy import evaluate, mechanical_moved
+from virtual_bench.lab.accuracy import FreiburgErrors, evaluate, mechanical_moved
 from virtual_bench.lab.calibration import apparatus_spec
 from virtual_bench.lab.note_figures import FREIBURG_4M, FREIBURG_16M_BY_RANGE, TABLE7_STD
 from virtual_bench.lab.plan import acquisition_plan
@@ -61,6 +62,7 @@ def freiburg_shares(clean, model, noise: SpotNoise, draws: int, seed: int) -> di
     squared, of the calibration's own errors (every non-Freiburg term at the bench's
     sizes, superposed) and of Freiburg's sources and mount at theirs."""
     options = bg._options(model, noise, apparatus_spec(model))
+    errors = FreiburgErrors.from_model(model)
     cal_terms = [t for t in bg.RANDOM if not t.startswith("freiburg") and model.is_on(t)]
     out = {"calibration": [], "freiburg_sources": [], "freiburg_mount": []}
     for k in range(draws):
@@ -70,8 +72,8 @@ def freiburg_shares(clean, model, noise: SpotNoise, draws: int, seed: int) -> di
         fits = bg._fits(clean, d, ("joint",), options, None)
         cam = fits["joint"].camera
         for name in out:
-            src = {s: (rng.normal(0, model.size("freiburg_sources", "sigma_mm"),
-                                  o["points"].shape) if name == "freiburg_sources" else 0.0)
+            src = {s: (rng.normal(0, errors.sources_sigma_mm(s), o["points"].shape)
+                       if name == "freiburg_sources" else 0.0)
                    for s, o in clean.freiburg.items()}
             mount = rng.normal(0, model.size("freiburg_mount", "sigma_mm"), (3, 3)) \
                 if name == "freiburg_mount" else np.zeros((3, 3))
@@ -141,28 +143,30 @@ def main() -> None:
     for i, lab in enumerate(labels):
         print(f"  {lab:22s} {np.sqrt(fr['calibration'][i]):7.2f} "
               f"{np.sqrt(fr['freiburg_sources'][i]):7.2f} {np.sqrt(fr['freiburg_mount'][i]):7.2f}")
-    s0, m0 = model.sizes["freiburg_sources"]["sigma_mm"], model.sizes["freiburg_mount"]["sigma_mm"]
+    errors = FreiburgErrors.from_model(model)
+    s4, s16 = errors.sources_sigma_mm("freiburg_4m"), errors.sources_sigma_mm("freiburg_16m")
+    m0 = model.sizes["freiburg_mount"]["sigma_mm"]
+    # the 4.4 m setup's sources from its sagitta alone (the mount does not move a sagitta)
+    need4 = FREIBURG_4M["sagitta_rms_urad"] ** 2 - fr["calibration"][0] - fr["freiburg_mount"][0]
+    src4 = s4 * np.sqrt(max(need4, 0) / fr["freiburg_sources"][0])
+    # the 16 m setup's from its stations, the relative least squares over them
     targets = [(2 + j, v) for j, r in enumerate(fr["ranges_m"]) for rr, v in
                FREIBURG_16M_BY_RANGE.items() if abs(r - rr) < 0.3]
-    targets.append((0, FREIBURG_4M["sagitta_rms_urad"]))
-    ratios = [(v ** 2 - fr["calibration"][i] - fr["freiburg_mount"][i])
-              / fr["freiburg_sources"][i] for i, v in targets]
 
-    def misfit(x):  # relative, each figure against the note's
+    def misfit(x):  # relative, each station against the note's
         return sum((np.sqrt(fr["calibration"][i] + fr["freiburg_mount"][i]
                             + fr["freiburg_sources"][i] * x ** 2) / v - 1) ** 2
                    for i, v in targets)
-    src = s0 * minimize_scalar(misfit, bounds=(0.0, 10.0), method="bounded").x
-    print(f"inferred: freiburg_sources {src * 1000:.1f} um, the relative least-squares "
-          "compromise of the 16 m stations at "
-          + ", ".join(f"{fr['ranges_m'][i - 2]:.1f} m" for i, _ in targets if i >= 2)
-          + " and the 4 m sagitta, which alone would give "
-          + ", ".join(f"{s0 * np.sqrt(max(r, 0)) * 1000:.1f}" for r in ratios) + " um")
+    src16 = s16 * minimize_scalar(misfit, bounds=(0.0, 10.0), method="bounded").x
+    print(f"inferred: freiburg_sources sigma_mm {src4 * 1000:.1f} um (the 4.4 m setup: its "
+          f"sagitta), sigma_16m_mm {src16 * 1000:.1f} um (the 16 m setup: the relative "
+          "least squares of its stations at "
+          + ", ".join(f"{fr['ranges_m'][i - 2]:.1f} m" for i, _ in targets) + ")")
     need = FREIBURG_4M["absolute_rms_urad"] ** 2 - fr["calibration"][1] \
-        - fr["freiburg_sources"][1] * (src / s0) ** 2
+        - fr["freiburg_sources"][1] * (src4 / s4) ** 2
     print(f"inferred: freiburg_mount {m0 * np.sqrt(max(need, 0) / fr['freiburg_mount'][1]) * 1000:.2f}"
           f" um per ball and axis (the 4 m absolute after the calibration's "
-          f"{np.sqrt(fr['calibration'][1]):.1f} urad)")
+          f"{np.sqrt(fr['calibration'][1]):.1f} urad and the sources')")
     print(f"total {time.perf_counter() - t0:.0f} s")
 
 

@@ -139,3 +139,36 @@ def test_clean_data_from_a_calibrations_renders_equal_a_perfect_set_ups():
     assert np.sqrt(np.mean((raw - perfect) ** 2)) > 10 * noise
     assert set(clean.G) == {s.name for s in plan} and clean.G[plan[0].name].shape == (
         2, N_VECTOR + 1)
+
+
+def test_each_freiburg_setup_draws_its_own_sources_size():
+    """The 4.4 m and the 16 m setups' sources at their own sizes (the bench's): in the
+    calibration's mechanical bearings and in the budget's draws; a term off draws
+    nothing; an error model saved before the 16 m setup had a size of its own gives it
+    the 4.4 m setup's."""
+    from virtual_bench.core.error_model import ErrorModel
+    from virtual_bench.lab.accuracy import FreiburgErrors, mechanical
+    model = ideal_bench().error_model()
+    s4, s16 = (model.sizes["freiburg_sources"][k] for k in ("sigma_mm", "sigma_16m_mm"))
+    assert s16 > 1.5 * s4 > 0
+    errors = FreiburgErrors.from_model(model)
+    obs = {"points": np.zeros((4000, 3)) + [0.0, 0.0, 4000.0], "pairs": np.zeros((0, 2), int)}
+    balls = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, -40.0], [30.0, 0.0, -20.0]])
+    for setup, want in (("freiburg_4m", s4), ("freiburg_16m", s16)):
+        got = mechanical(obs, balls, FreiburgErrors(errors.source_sigma_mm, 0.0, 1, True,
+                                                    errors.source_sigma_16m_mm),
+                         np.random.default_rng(3), setup=setup)["mechanical"] - obs["points"]
+        assert abs(np.std(got) / want - 1) < 0.05, setup
+    from types import SimpleNamespace
+    clean = SimpleNamespace(freiburg={k: {"points": obs["points"]}
+                                      for k in ("freiburg_4m", "freiburg_16m")})
+    d = bg.draw_term("freiburg_sources", clean, model, np.zeros((2, 2)),
+                     np.random.default_rng(4))
+    assert abs(np.std(d.sources["freiburg_4m"]) / s4 - 1) < 0.05
+    assert abs(np.std(d.sources["freiburg_16m"]) / s16 - 1) < 0.05
+    assert FreiburgErrors.from_model(model.switched(freiburg_sources=False)
+                                     ).sources_sigma_mm("freiburg_16m") == 0
+    old = model.to_json()
+    del old["freiburg_sources"]["sigma_16m_mm"]
+    assert FreiburgErrors.from_model(ErrorModel.from_json(old)).sources_sigma_mm(
+        "freiburg_16m") == s4

@@ -78,10 +78,12 @@ TERMS: tuple[ErrorTerm, ...] = (
               "[camera.mirror2], [camera.filter]); off: flat surfaces", {}, "assumed",
               "the bench file's figure"),
     ErrorTerm("freiburg_sources", "the Freiburg stations' source positions against their "
-              "mechanical reference (the 'mechanical' bearings of 5.2)",
-              {"sigma_mm": "per source and axis, 1-sigma"}, "inferred",
-              "the 16 m test's errors scaling as 1/range (6 urad at 4 m, 2 urad at 12 m) "
-              "and the 4 m sagitta (7.2 urad), which disagree: a compromise "
+              "mechanical reference (the 'mechanical' bearings of 5.2), each setup its own",
+              {"sigma_mm": "the 4.4 m setup's, per source and axis, 1-sigma",
+               "sigma_16m_mm": "the 16 m setup's (its stations over 16 m of bench), the same"},
+              "inferred",
+              "the 4 m sagitta (7.2 urad) for the 4.4 m setup; the 16 m test's errors "
+              "scaling as 1/range (6 urad at 4 m, 2 urad at 12 m) for the 16 m setup "
               "(benchmarks/infer_error_sizes.py)"),
     ErrorTerm("freiburg_mount", "the Freiburg CMM's measurement of each camera's three "
               "balls in situ: the camera's frame as the mechanical bearings take it",

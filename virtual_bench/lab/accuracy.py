@@ -91,21 +91,37 @@ class AccuracyTest:
 @dataclass(frozen=True)
 class FreiburgErrors:
     """Freiburg's own errors (`core.error_model`'s freiburg_* terms): each source's
-    position against its mechanical reference (mm per axis), the in-situ measurement of
-    the camera's three balls (mm per ball and axis), the images averaged per spot, and
-    whether the spots have noise at all (False: noise-free light centroids)."""
+    position against its mechanical reference (mm per axis; the 4.4 m setup's, and the
+    16 m setup's when it has its own), the in-situ measurement of the camera's three
+    balls (mm per ball and axis), the images averaged per spot, and whether the spots
+    have noise at all (False: noise-free light centroids)."""
 
     source_sigma_mm: float = 0.0
     mount_sigma_mm: float = 0.0
     images_averaged: int = 1
     noisy: bool = True
+    source_sigma_16m_mm: float | None = None
 
     @classmethod
     def from_model(cls, model) -> "FreiburgErrors":
         return cls(model.size("freiburg_sources", "sigma_mm"),
                    model.size("freiburg_mount", "sigma_mm"),
                    int(model.sizes["freiburg_spot_noise"]["images_averaged"]),
-                   model.is_on("freiburg_spot_noise"))
+                   model.is_on("freiburg_spot_noise"), freiburg_16m_sigma(model))
+
+    def sources_sigma_mm(self, setup: str) -> float:
+        """The sources' sigma (mm per axis) of one setup (`freiburg_setups`' names)."""
+        if setup == "freiburg_16m" and self.source_sigma_16m_mm is not None:
+            return self.source_sigma_16m_mm
+        return self.source_sigma_mm
+
+
+def freiburg_16m_sigma(model) -> float:
+    """The 16 m setup's sources' sigma (mm) under model; a model saved before the setups
+    had sizes of their own has the 4.4 m setup's for both."""
+    if "sigma_16m_mm" not in model.sizes["freiburg_sources"]:
+        return model.size("freiburg_sources", "sigma_mm")
+    return model.size("freiburg_sources", "sigma_16m_mm")
 
 
 def freiburg_setups() -> dict:
@@ -198,12 +214,12 @@ def observations(pairs, spots, *, pivot_mount_mm, light_offset_mm=(0.0, 0.0)) ->
 
 
 def mechanical(obs: dict, balls_mount: np.ndarray, errors: FreiburgErrors,
-               rng: np.random.Generator) -> dict:
-    """obs with "mechanical": the sources (n, 3) as Freiburg's metrology had them in the
-    camera's mount frame (`mechanical_moved`), with errors drawn from rng, always (zeros
-    when off)."""
+               rng: np.random.Generator, *, setup: str = "freiburg_4m") -> dict:
+    """obs (of setup) with "mechanical": the sources (n, 3) as Freiburg's metrology had
+    them in the camera's mount frame (`mechanical_moved`), with errors drawn from rng,
+    always (zeros when off)."""
     pts = np.asarray(obs["points"], float)
-    d_src = rng.normal(0.0, 1.0, pts.shape) * errors.source_sigma_mm
+    d_src = rng.normal(0.0, 1.0, pts.shape) * errors.sources_sigma_mm(setup)
     d_balls = rng.normal(0.0, 1.0, (3, 3)) * errors.mount_sigma_mm
     return mechanical_moved(obs, balls_mount, d_src, d_balls)
 
@@ -272,11 +288,12 @@ def _mount_jacobian(camera: Camera, obs: dict, balls_mount: np.ndarray) -> np.nd
 
 
 def predicted(camera: Camera, covariance, obs: dict, *, spot_sigma_um: float,
-              errors: FreiburgErrors = FreiburgErrors(), balls_mount=None) -> PredictedErrors:
+              errors: FreiburgErrors = FreiburgErrors(), balls_mount=None,
+              setup: str = "freiburg_4m") -> PredictedErrors:
     """RMS sagitta and absolute errors (urad) that the constants' covariance (9, 9), a
     spot noise of spot_sigma_um per axis per image (averaged over errors.images_averaged)
-    and Freiburg's own errors (the mount's measurement needs balls_mount) predict, to
-    first order."""
+    and Freiburg's own errors (those of setup; the mount's measurement needs
+    balls_mount) predict, to first order."""
     v0 = camera.constants()
     steps = np.array([1e-3, 1e-3, 1e-2, 1e-2, 1e-2, 1e-3, 1e-2, 1e-5, 1e-5])
     plain = {k: obs[k] for k in ("points", "spots", "pairs")}
@@ -294,7 +311,7 @@ def predicted(camera: Camera, covariance, obs: dict, *, spot_sigma_um: float,
     var_abs = np.einsum("nak,kl,nal->na", J, C, J)
     var_sag = np.einsum("nak,kl,nal->na", js, C, js)
     R = obs["points"][:, 2] - camera.pivot_mm[2]  # (n,) mm
-    src = (errors.source_sigma_mm / R) ** 2  # rad^2 per axis
+    src = (errors.sources_sigma_mm(setup) / R) ** 2  # rad^2 per axis
     var_abs += src[:, None]
     var_sag += (src[i] + src[j])[:, None]
     if errors.mount_sigma_mm and balls_mount is not None:
@@ -316,4 +333,4 @@ def bearing_uncertainty(camera: Camera, covariance, setup: str = "freiburg_4m"
     pts, rows = _distinct(freiburg_setups()[setup])
     points = camera.pivot_mm + np.array(pts)
     obs = {"spots": camera.image_of(points), "pairs": rows, "points": points}
-    return predicted(camera, covariance, obs, spot_sigma_um=0.0)
+    return predicted(camera, covariance, obs, spot_sigma_um=0.0, setup=setup)

@@ -39,7 +39,8 @@ from virtual_bench.core.sensors import sensor_by_name
 from scenes.pupil import entrance_pupil_mount, radiance_centroid_mm
 from scenes.render import BenchRenderer
 
-from .accuracy import evaluate, freiburg_setups, mechanical_moved, observations, observe
+from .accuracy import (FreiburgErrors, evaluate, freiburg_setups, mechanical_moved,
+                       observations, observe)
 from .analysis import analyse
 from .calibration import apparatus_spec, camera_truth_json
 from .fit import ALL_METHODS
@@ -241,8 +242,8 @@ def draw_term(term: str, clean: CleanData, model: ErrorModel, noise_um: np.ndarr
         v = Placements.draw(one, rng).vector()
         d.shifts = {s: clean.G[s][:, :-1] @ v for s in clean.G}
     elif term == "freiburg_sources":
-        sigma = one.size("freiburg_sources", "sigma_mm")
-        d.sources = {k: rng.normal(0.0, sigma, o["points"].shape)
+        errors = FreiburgErrors.from_model(one)
+        d.sources = {k: rng.normal(0.0, errors.sources_sigma_mm(k), o["points"].shape)
                      for k, o in clean.freiburg.items()}
     elif term == "freiburg_mount":
         d.mount = rng.normal(0.0, one.size("freiburg_mount", "sigma_mm"), (3, 3))

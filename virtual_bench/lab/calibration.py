@@ -159,11 +159,11 @@ def _freiburg(renderer: BenchRenderer, cal: Calibration, truth: dict, *, seed: i
         futures = (submitted or {}).get(name)
         obs = observe(renderer, pairs, **kw, light_offset_mm=truth["light_centroid_offset_mm"],
                       spots=None if futures is None else [f.result() for f in futures])
-        obs = mechanical(obs, balls_mount, errors, rng)
+        obs = mechanical(obs, balls_mount, errors, rng, setup=name)
         out[name] = AccuracyTest(
             name, {m: evaluate(f.camera, obs) for m, f in cal.fits.items()},
             {m: predicted(f.camera, f.covariance, obs, spot_sigma_um=sigma, errors=errors,
-                          balls_mount=balls_mount) for m, f in cal.fits.items()})
+                          balls_mount=balls_mount, setup=name) for m, f in cal.fits.items()})
     return out
 
 
