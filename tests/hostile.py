@@ -557,24 +557,43 @@ def digests(folder: str) -> dict[str, str]:
     return out
 
 
+def _sidecars(folder: str) -> int:
+    """How many images a session folder holds (their sidecars)."""
+    images = os.path.join(folder, "images")
+    return sum(f.endswith(".json") for f in os.listdir(images)) if os.path.isdir(images) \
+        else 0
+
+
 def kill_and_resume(folder: str, seed: int, kills: int) -> dict:
-    """An uninterrupted run, and one killed `kills` times at random points (each of its
-    resumed runs killed at a point drawn from random.Random(seed) in 0.3 s to 80 % of the
-    uninterrupted run's time) and resumed to the end; what differs between their files."""
+    """An uninterrupted run, and one killed `kills` times at random points and resumed to
+    the end; what differs between their files. Each run is killed at a point drawn from
+    random.Random(seed) in 0.3 s to 80 % of the time it is expected to take: the fixed
+    part (a resumed run of the finished session, timed on a copy of it: start, analysis,
+    Freiburg, report) plus the uninterrupted run's rest in the share of images still
+    missing (a resumed run takes only those)."""
+    whole = os.path.join(folder, "whole")
     t0 = time.monotonic()
-    code, err = run_killed(os.path.join(folder, "whole"))
+    code, err = run_killed(whole)
     whole_s = time.monotonic() - t0
     if code != 0:
         raise RuntimeError(f"the uninterrupted run failed: {err}")
+    shutil.copytree(whole, os.path.join(folder, "done"))
+    t0 = time.monotonic()
+    code, err = run_killed(os.path.join(folder, "done"), "--resume")
+    fixed_s = min(time.monotonic() - t0, whole_s)
+    if code != 0:
+        raise RuntimeError(f"the resumed run of a finished session failed: {err}")
+    total = _sidecars(whole)
     rng, parts, outcomes = random.Random(seed), os.path.join(folder, "parts"), []
     for i in range(kills):
-        after = round(rng.uniform(0.3, 0.8 * whole_s), 2)
+        expected = fixed_s + (whole_s - fixed_s) * (1 - _sidecars(parts) / total)
+        after = round(rng.uniform(0.3, 0.8 * expected), 2)
         outcomes.append((after, run_killed(parts, *(["--resume"] if i else []),
                                            kill_after_s=after)[0]))
     final, err = run_killed(parts, "--resume")
     a, b = digests(os.path.join(folder, "whole")), digests(parts)
     return {"seed": seed, "kills": outcomes, "final": final, "final_err": err,
-            "whole_s": whole_s, "files": len(a), "missing": sorted(set(a) ^ set(b)),
+            "whole_s": whole_s, "fixed_s": fixed_s, "files": len(a), "missing": sorted(set(a) ^ set(b)),
             "images": sum(k.startswith("images/") and k.endswith(".daq") for k in a),
             "differ": sorted(k for k in a if k in b and a[k] != b[k] and k not in NOT_COMPARED),
             "not_compared": sorted(k for k in a if k in NOT_COMPARED)}
