@@ -57,19 +57,21 @@ def test_a_full_disk_is_one_line_exit_1_and_leaves_no_partial_file(tmp_path, cap
 
 
 def test_a_session_interrupted_by_a_full_disk_resumes_to_the_same_bytes(tmp_path, monkeypatch):
+    # both sessions start at the same second (session.json holds it), whenever they run
+    monkeypatch.setenv("SOURCE_DATE_EPOCH", "1700000000")
     plan = PLAN[:45]
     whole = Session.open(str(tmp_path / "whole"), {"seed": 7}, resume=False)
     acquire(camera(), whole, plan)
     parts = str(tmp_path / "parts")
     s = Session.open(parts, {"seed": 7}, resume=False)
-    calls = full_disk_after(monkeypatch, 40)  # the disk fills after 13 images
-    with pytest.raises(OSError, match="No space"):
-        acquire(camera(), s, plan)
-    assert calls["n"] >= 40 and leftovers(parts) == []
-    monkeypatch.undo()  # space freed
+    with pytest.MonkeyPatch.context() as disk:
+        calls = full_disk_after(disk, 40)  # the disk fills after 13 images
+        with pytest.raises(OSError, match="No space"):
+            acquire(camera(), s, plan)
+    assert calls["n"] >= 40 and leftovers(parts) == []  # space freed
     acquire(camera(), Session.open(parts, {"seed": 7}, resume=True), plan)
     a, b = digests(str(tmp_path / "whole")), digests(parts)
-    assert a.keys() == b.keys() and [k for k in a if a[k] != b[k]] == ["session.json"]
+    assert a.keys() == b.keys() and [k for k in a if a[k] != b[k]] == []
 
 
 def test_a_file_size_limit_in_a_subprocess(tmp_path):

@@ -46,11 +46,13 @@ class Stop(Exception):
     pass
 
 
-def test_a_resumed_acquisition_is_the_uninterrupted_one(tmp_path):
+def test_a_resumed_acquisition_is_the_uninterrupted_one(tmp_path, monkeypatch):
     """Interrupted after 10, 40 and 70 images (a new camera object each time: a new
-    process), resumed: every file is the same bytes as an uninterrupted session's. Shots
-    of one pose (stage_o000_i10, block_o000_s5, data_near_o000_s5 ...) are each their own
-    image; with a per-pose count restarting at each resume they were copies."""
+    process), resumed: every file is the same bytes as an uninterrupted session's (both
+    started at the same second, which session.json holds). Shots of one pose
+    (stage_o000_i10, block_o000_s5, data_near_o000_s5 ...) are each their own image; with
+    a per-pose count restarting at each resume they were copies."""
+    monkeypatch.setenv("SOURCE_DATE_EPOCH", "1700000000")
     whole = Session.open(str(tmp_path / "whole"), {"seed": 7}, resume=False)
     acquire(camera(), whole, PLAN)
     parts = str(tmp_path / "parts")
@@ -69,7 +71,7 @@ def test_a_resumed_acquisition_is_the_uninterrupted_one(tmp_path):
         s.close()
     a, b = digests(str(tmp_path / "whole")), digests(parts)
     assert a.keys() == b.keys() and len(a) == 3 * len(PLAN) + 1
-    assert [k for k in a if a[k] != b[k]] == ["session.json"]  # its start time only
+    assert [k for k in a if a[k] != b[k]] == []
     shared = [s.name for s in PLAN if (s.orientation_deg, s.range_name, s.source_id,
                                        s.stage_mm) == (0, "near", 5, (0.0, 0.0))]
     assert len(shared) >= 2 and len({a[f"images/{n}.daq"] for n in shared}) == len(shared)
