@@ -40,6 +40,15 @@ def camera_token(bench: Bench, options: dict) -> str:
     return tokenize(bench.to_dict(), dict(options))
 
 
+def _cached(cache: dict, key: str, make):
+    """cache[key], made on first use; the oldest entry goes when _CACHE_SIZE are held."""
+    if key not in cache:
+        if len(cache) >= _CACHE_SIZE:
+            cache.pop(next(iter(cache)))
+        cache[key] = make()
+    return cache[key]
+
+
 def shared_camera(bench: Bench, options: dict):
     """`SimulatedCamera(bench, **options)`, its renderer's scene, source and kernels
     shared with the other set-ups' cameras of the same bench in this process (a
@@ -47,21 +56,14 @@ def shared_camera(bench: Bench, options: dict):
     from hardware.simulated import SimulatedCamera  # deferred: Mitsuba loads with it
     from scenes.render import BenchRenderer
     what = {k: options.get(k) for k in ("tracer", "source", "apparatus", "diffraction")}
-    key = tokenize(bench.to_dict(), what)
-    if key not in _BASES:
-        if len(_BASES) >= _CACHE_SIZE:
-            _BASES.pop(next(iter(_BASES)))
-        _BASES[key] = BenchRenderer(bench, **{k: v for k, v in what.items() if v is not None})
-    return SimulatedCamera(bench, **options, base=_BASES[key])
+    base = _cached(_BASES, tokenize(bench.to_dict(), what), lambda: BenchRenderer(
+        bench, **{k: v for k, v in what.items() if v is not None}))
+    return SimulatedCamera(bench, **options, base=base)
 
 
 def _worker_camera(token: str, bench: Bench, options: dict):
     """The camera of these options in this process, built on first use."""
-    if token not in _CAMERAS:
-        if len(_CAMERAS) >= _CACHE_SIZE:
-            _CAMERAS.pop(next(iter(_CAMERAS)))
-        _CAMERAS[token] = shared_camera(bench, options)
-    return _CAMERAS[token]
+    return _cached(_CAMERAS, token, lambda: shared_camera(bench, options))
 
 
 def worker_renderer(token: str, bench: Bench, options: dict):
@@ -81,16 +83,16 @@ def _observe(token: str, bench: Bench, options: dict, index: int, point, kw: dic
 
 class RenderAhead:
     """A simulated camera whose images are rendered on a Dask client's workers (module
-    docstring): `SimulatedCamera(bench, **options)`. camera: the same camera built here,
-    if there is one (else it is built when first needed: its renderer serves the truth,
-    and any shot that was not submitted). priority: of its images' tasks."""
+    docstring): `SimulatedCamera(bench, **options)`; the same camera here is built when
+    first needed (its renderer serves the truth, and any shot that was not submitted).
+    priority: of its images' tasks."""
 
-    def __init__(self, client, bench: Bench, options: dict, *, camera=None,
+    def __init__(self, client, bench: Bench, options: dict, *,
                  priority: int = IMAGE_PRIORITY):
         self.client, self.bench, self.options = client, bench, dict(options)
         self.token = camera_token(bench, self.options)
         self.priority = priority
-        self._local = camera
+        self._local = None
         self._bench_f = None
         self._futures: dict = {}
 
