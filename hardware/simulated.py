@@ -72,8 +72,8 @@ class SimulatedCamera(CameraAdapter):
         ids = tuple(int(i) for i in source_ids)
         stage = tuple(float(v) for v in stage_mm)
         seed = self.image_seed(shot, orientation_deg, range_name, ids, stage)
-        n = self.n_rays or max(self.renderer.rays_for_spp(orientation_deg, range_name, i,
-                                                          self.spp) for i in ids)
+        n = self.n_rays or max(self.renderer.rays_for_holes(
+            [self.renderer.hole(orientation_deg, range_name, i) for i in ids], self.spp))
         img, _ = self.renderer.image(orientation_deg, range_name, ids, n_rays=n, seed=seed,
                                      shift_global_mm=(*(np.array(stage) * self.stage_scale), 0.0))
         img.metadata.update({"camera": self.describe(), "shot_name": shot, "spp": self.spp,

@@ -44,7 +44,8 @@ from .optics import Optics
 from .rays import Hole, RadianceMap, source_rays, uniform_radiance
 from .reference import centroid_um, trace_reference
 from .sensor_model import (FixedPattern, diffuse, diffusion_kernel, digitise, expose,
-                           mean_electrons, noise_streams, read_noise, shot_noise)
+                           expose_many, mean_electrons, noise_streams, read_noise,
+                           shot_noise)
 
 TRACERS = ("mitsuba", "mitsuba-ccd", "reference")  # forward, backward (CCD sensor), numpy
 SOURCES = ("model", "uniform")  # the LED + opal + hole render, or a uniformly lit hole
@@ -199,40 +200,87 @@ class BenchRenderer:
               radiance: RadianceMap | None = None) -> dict:
         """Landing points and flux of one bundle (see scenes.reference for the dict);
         radiance defaults to the renderer's (the source model's map, or uniform)."""
-        rays = source_rays(self.optics, hole, radiance or self.radiance, n_rays=n_rays,
-                           seed=seed, sampler=self.sampler)
+        return self.trace_bundles([hole], n_rays=[n_rays], seeds=[seed], radiance=radiance)[0]
+
+    def trace_bundles(self, holes, *, n_rays, seeds, radiance: RadianceMap | None = None
+                      ) -> list[dict]:
+        """`trace` of each hole (n_rays[i] rays, seeds[i]) in one call of the Mitsuba
+        tracer: the same landing points, bit for bit, as one call each (every ray is
+        traced on its own; tests/test_render.py), at the cost of about one call (its
+        overhead, not its rays, dominates a spot's trace). The numpy tracer traces each
+        bundle on its own."""
+        bundles = [source_rays(self.optics, h, radiance or self.radiance, n_rays=int(n),
+                               seed=int(s), sampler=self.sampler)
+                   for h, n, s in zip(holes, n_rays, seeds, strict=True)]
         scene = self._optics_scene()
-        out = scene.trace(rays) if scene else trace_reference(self.optics, rays)
-        rim = rays["r_entrance"][out["ok"]]
-        if rim.size and np.sum(rim > 0.97) > 1e-4 * rim.size:
-            raise RuntimeError("rays from the rim of the entrance disk reach the CCD: "
-                               "scenes.rays.entrance_disk_mm is too small for this bench")
-        return out
+        if scene is None:
+            outs = [trace_reference(self.optics, rays) for rays in bundles]
+        else:
+            both = scene.trace({k: np.concatenate([rays[k] for rays in bundles])
+                                for k in ("o", "d", "w")})
+            ends = np.cumsum([len(rays["w"]) for rays in bundles])[:-1]
+            outs = [dict(zip(both, parts)) for parts in
+                    zip(*(np.split(v, ends) for v in both.values()))]
+        for rays, out in zip(bundles, outs):
+            rim = rays["r_entrance"][out["ok"]]
+            if rim.size and np.sum(rim > 0.97) > 1e-4 * rim.size:
+                raise RuntimeError("rays from the rim of the entrance disk reach the CCD: "
+                                   "scenes.rays.entrance_disk_mm is too small for this bench")
+        return outs
 
     def spot(self, orientation_deg: int, range_name: str, source_id: int, *, n_rays: int,
              seed: int, radiance: RadianceMap | None = None, pixels: bool = True,
              shift_global_mm=(0.0, 0.0, 0.0)) -> SpotRender:
         """Trace one source; with pixels, bin its light over a region of interest."""
-        hole = self.hole(orientation_deg, range_name, source_id, shift_global_mm=shift_global_mm)
-        sp = self.spot_of_hole(hole, n_rays=n_rays, seed=seed, radiance=radiance, pixels=pixels)
-        sp.source_id, sp.orientation_deg, sp.range_name = source_id, orientation_deg, range_name
+        return self.spots(orientation_deg, range_name, [source_id], n_rays=n_rays,
+                          seeds=[seed], radiance=radiance, pixels=pixels,
+                          shift_global_mm=shift_global_mm)[0]
+
+    def spots(self, orientation_deg: int, range_name: str, source_ids, *, n_rays: int,
+              seeds, radiance: RadianceMap | None = None, pixels: bool = True,
+              shift_global_mm=(0.0, 0.0, 0.0)) -> list[SpotRender]:
+        """`spot` of each source (seeds[i] its seed), traced in one call (`trace_bundles`)."""
+        holes = [self.hole(orientation_deg, range_name, sid, shift_global_mm=shift_global_mm)
+                 for sid in source_ids]
+        sps = self.spots_of_holes(holes, n_rays=[n_rays] * len(holes), seeds=seeds,
+                                  radiance=radiance, pixels=pixels)
         T = self.placements.T_global_mount(self.apparatus, ORIENTATIONS_DEG.index(
             orientation_deg), RANGE_NAMES.index(range_name))
-        sp.truth["p_source_global_mm"] = T.apply(np.array(sp.truth["p_source_mount_mm"])).tolist()
-        return sp
+        for sid, sp in zip(source_ids, sps):
+            sp.source_id, sp.orientation_deg, sp.range_name = sid, orientation_deg, range_name
+            sp.truth["p_source_global_mm"] = T.apply(np.array(sp.truth["p_source_mount_mm"])
+                                                     ).tolist()
+        return sps
 
     def spot_of_hole(self, hole: Hole, *, n_rays: int, seed: int,
                      radiance: RadianceMap | None = None, pixels: bool = True) -> SpotRender:
         """Trace a source at any hole (optics frame), e.g. on a Freiburg station."""
+        return self.spots_of_holes([hole], n_rays=[n_rays], seeds=[seed], radiance=radiance,
+                                   pixels=pixels)[0]
+
+    def spots_of_holes(self, holes, *, n_rays, seeds, radiance: RadianceMap | None = None,
+                       pixels: bool = True) -> list[SpotRender]:
+        """`spot_of_hole` of each hole (n_rays[i] rays, seeds[i]): the forward tracer's
+        bundles traced in one call (`trace_bundles`), the CCD sensor's one by one."""
         if self._ccd is not None:
-            c, roi, e = self._backward(hole, n_rays, seed, radiance)
-            flux = float(e.sum()) * (self.optics.sensor.pitch_um * 1e-3) ** 2
+            found = []
+            for h, n, s in zip(holes, n_rays, seeds, strict=True):
+                c, roi, e = self._backward(h, n, s, radiance)
+                found.append((c, float(e.sum()) * (self.optics.sensor.pitch_um * 1e-3) ** 2,
+                              roi, e))
         else:
-            out = self.trace(hole, n_rays=n_rays, seed=seed, radiance=radiance)
-            c, flux = centroid_um(out), float(out["w"].sum())
-            roi, e = ((0, 0, 0, 0), np.zeros((0, 0)))
-            if pixels:
-                roi, e = self._bin(out)
+            found = []
+            for out in self.trace_bundles(holes, n_rays=n_rays, seeds=seeds,
+                                          radiance=radiance):
+                roi, e = self._bin(out) if pixels else ((0, 0, 0, 0), np.zeros((0, 0)))
+                found.append((centroid_um(out), float(out["w"].sum()), roi, e))
+        return [self._spot_render(h, int(n), int(s), radiance, pixels, *f)
+                for h, n, s, f in zip(holes, n_rays, seeds, found)]
+
+    def _spot_render(self, hole: Hole, n_rays: int, seed: int, radiance, pixels: bool,
+                     c, flux: float, roi, e) -> SpotRender:
+        """The SpotRender of one traced hole: its pixels (when asked, or the CCD
+        sensor's) diffracted and diffused, and its truth."""
         info = {}
         if pixels or self._ccd is not None:
             if self.diffraction is not None:
@@ -291,15 +339,22 @@ class BenchRenderer:
 
     def rays_for_hole(self, hole: Hole, spp: int) -> int:
         """The same for a source at any hole (e.g. a Freiburg station)."""
+        return self.rays_for_holes([hole], spp)[0]
+
+    def rays_for_holes(self, holes, spp: int) -> list[int]:
+        """`rays_for_hole` of each hole, the probes not made before traced in one call."""
         if spp < 1:
             raise ValueError(f"spp must be >= 1, got {spp}")
-        key = (np.concatenate([hole.centre, hole.ex, hole.ey, hole.n, [hole.radius_mm]]
-                              ).tobytes(), int(spp))
-        if key not in self._rays:  # the same probe of the same hole: the same answer
-            out = self.trace(hole, n_rays=4096, seed=12345)
+        keys = [(np.concatenate([h.centre, h.ex, h.ey, h.n, [h.radius_mm]]).tobytes(),
+                 int(spp)) for h in holes]
+        new = {k: h for k, h in zip(keys, holes) if k not in self._rays}
+        # the same probe of the same hole: the same answer
+        outs = self.trace_bundles(list(new.values()), n_rays=[4096] * len(new),
+                                  seeds=[12345] * len(new)) if new else []
+        for k, out in zip(new, outs):
             n = max(self._bin(out)[1].size * spp, 4096)  # the geometric region's pixels
-            self._rays[key] = 1 << int(np.ceil(np.log2(n)))
-        return self._rays[key]
+            self._rays[k] = 1 << int(np.ceil(np.log2(n)))
+        return [self._rays[k] for k in keys]
 
     def _bin(self, out) -> tuple[tuple[int, int, int, int], np.ndarray]:
         sensor = self.optics.sensor
@@ -328,9 +383,9 @@ class BenchRenderer:
         ids = list(source_ids)
         if not ids:
             raise ValueError("no source is lit: expected one or more source ids")
-        spots = [self.spot(orientation_deg, range_name, sid, n_rays=n_rays, seed=seed + 7919 * i,
+        spots = self.spots(orientation_deg, range_name, ids, n_rays=n_rays,
+                           seeds=[seed + 7919 * i for i in range(len(ids))],
                            radiance=radiance, shift_global_mm=shift_global_mm)
-                 for i, sid in enumerate(ids)]
         sensor = self.optics.sensor
         full, bounds = self.full_frame(spots)
         exp = self.bench["exposure"]
@@ -359,6 +414,10 @@ class BenchRenderer:
         """Counts of the whole sensor's electrons (rows, columns) by the bench's exposure
         and this camera's fixed pattern (scenes.sensor_model.expose)."""
         return expose(full, self.bench["exposure"], rng=rng, pattern=self.pattern)
+
+    def expose_many(self, full: np.ndarray, *, rngs) -> list:
+        """[`expose` with each generator of rngs] (scenes.sensor_model.expose_many)."""
+        return expose_many(full, self.bench["exposure"], rngs=rngs, pattern=self.pattern)
 
     def full_frame(self, spots) -> tuple[np.ndarray, tuple[int, int, int, int]]:
         """The whole sensor's electrons (rows, columns) holding the spots' light, and the

@@ -164,12 +164,18 @@ def shot_noise(mean: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     whatever its mean, so a changed mean changes that pixel's draw only. It does not
     clip at the full well (`digitise` does)."""
     m = np.asarray(mean, dtype=float)
-    u = rng.random(m.shape)
-    out = np.zeros(m.shape)
+    return _shot_of_uniform(m, rng.random(m.shape)[None])[0]
+
+
+def _shot_of_uniform(m: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """(k, *m.shape) `shot_noise` of mean m for each of k exposures' uniform numbers u
+    (k, *m.shape): pixel by pixel, so the same numbers whatever k."""
+    out = np.zeros(u.shape)
     low = (m > 0) & (m < NORMAL_LIMIT_ELECTRONS)
-    out[low] = _poisson_inverse(u[low], m[low])
+    m_low = np.broadcast_to(m[low], (u.shape[0], int(low.sum())))
+    out[:, low] = _poisson_inverse(u[:, low].ravel(), m_low.ravel()).reshape(m_low.shape)
     high = m >= NORMAL_LIMIT_ELECTRONS
-    out[high] = np.rint(m[high] + np.sqrt(m[high]) * special.ndtri(u[high]))
+    out[:, high] = np.rint(m[high] + np.sqrt(m[high]) * special.ndtri(u[:, high]))
     return np.clip(np.nan_to_num(out, nan=0.0, posinf=0.0), 0, None)  # u = 0 gives -1
 
 
@@ -211,11 +217,22 @@ def expose(electrons: np.ndarray, exposure: dict, *, rng: np.random.Generator,
     or None; counts_scale: its offsets' scale (an ADC of another range sees them scaled).
     Returns (counts, info) with info = {"scale", "saturated_pixels", "peak_electrons"}.
     """
-    shot_rng, read_rng = noise_streams(rng)
+    return expose_many(electrons, exposure, rngs=[rng], scale=scale, pattern=pattern,
+                       counts_scale=counts_scale)[0]
+
+
+def expose_many(electrons: np.ndarray, exposure: dict, *, rngs, scale: float | None = None,
+                pattern: FixedPattern | None = None, counts_scale: float = 1.0) -> list:
+    """[`expose` with each generator of rngs]: exposures of the same light, their shot
+    noise inverted together (the same counts as one `expose` each)."""
+    streams = [noise_streams(rng) for rng in rngs]
     mean, scale = mean_electrons(electrons, exposure, scale=scale, pattern=pattern)
-    shot = shot_noise(mean, shot_rng)
-    counts, saturated = digitise(shot, read_noise(exposure, mean.shape, read_rng), exposure,
-                                 pattern=pattern, counts_scale=counts_scale)
-    info = {"scale": scale, "saturated_pixels": saturated,
-            "peak_electrons": float(mean.max()) if mean.size else 0.0}
-    return counts, info
+    shots = _shot_of_uniform(mean, np.stack([shot.random(mean.shape) for shot, _ in streams])
+                             .reshape(len(streams), *mean.shape))
+    out = []
+    for shot, (_, read_rng) in zip(shots, streams):
+        counts, saturated = digitise(shot, read_noise(exposure, mean.shape, read_rng),
+                                     exposure, pattern=pattern, counts_scale=counts_scale)
+        out.append((counts, {"scale": scale, "saturated_pixels": saturated,
+                             "peak_electrons": float(mean.max()) if mean.size else 0.0}))
+    return out

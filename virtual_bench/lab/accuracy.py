@@ -164,23 +164,35 @@ def observe_source(renderer: BenchRenderer, index: int, point, *, pivot_mount_mm
     spot noise applies); the spot is, when noisy, the mean of the field's analysis of
     `images` exposures of the render (the sensor's noise drawn for each), otherwise the
     light centroid: the noise-free centroid of the rays."""
+    return observe_sources(renderer, [index], [point], pivot_mount_mm=pivot_mount_mm,
+                           spp=spp, seed=seed, noisy=noisy, images=images)[0]
+
+
+def observe_sources(renderer: BenchRenderer, indices, points, *, pivot_mount_mm, spp: int,
+                    seed: int, noisy: bool, images: int = 1) -> list:
+    """`observe_source` of each (index, point), their rays traced in one call (the same
+    answers: `BenchRenderer.trace_bundles`) and each one's exposures drawn together."""
     R_mount_block = np.diag([1.0, 1.0, -1.0])  # face towards the camera, block x, y = mount's
-    hole_mount = np.asarray(pivot_mount_mm) + np.asarray(point, float)
-    hole = Hole.for_source(renderer.optics, hole_mount, R_mount_block, renderer.hole_radius_mm)
-    sp = renderer.spot_of_hole(hole, n_rays=renderer.rays_for_hole(hole, spp),
-                               seed=seed + index, pixels=noisy)
-    light = np.asarray(sp.centroid_um, float)
-    if not noisy:
-        return light, light
-    full, bounds = renderer.full_frame([sp])
-    found = []
-    for k in range(images):
-        rng = np.random.default_rng([seed, index, 2] + ([k] if k else []))
-        counts, _ = renderer.expose(full, rng=rng)
-        a = find_spots(Image(counts, pitch_um=renderer.optics.sensor.pitch_um,
-                             bounds=bounds), THRESHOLD, num_spots=1)
-        found.append([a.spots[0].x_um, a.spots[0].y_um])
-    return np.mean(found, axis=0), light
+    holes = [Hole.for_source(renderer.optics, np.asarray(pivot_mount_mm) + np.asarray(p, float),
+                             R_mount_block, renderer.hole_radius_mm) for p in points]
+    sps = renderer.spots_of_holes(holes, n_rays=renderer.rays_for_holes(holes, spp),
+                                  seeds=[seed + i for i in indices], pixels=noisy)
+    out = []
+    for index, sp in zip(indices, sps):
+        light = np.asarray(sp.centroid_um, float)
+        if not noisy:
+            out.append((light, light))
+            continue
+        full, bounds = renderer.full_frame([sp])
+        rngs = [np.random.default_rng([seed, index, 2] + ([k] if k else []))
+                for k in range(images)]
+        found = []
+        for counts, _ in renderer.expose_many(full, rngs=rngs):
+            a = find_spots(Image(counts, pitch_um=renderer.optics.sensor.pitch_um,
+                                 bounds=bounds), THRESHOLD, num_spots=1)
+            found.append([a.spots[0].x_um, a.spots[0].y_um])
+        out.append((np.mean(found, axis=0), light))
+    return out
 
 
 def distinct_sources(pairs) -> list:
@@ -196,9 +208,9 @@ def observe(renderer: BenchRenderer, pairs, *, pivot_mount_mm, spp: int, seed: i
     distinct source when they were observed elsewhere (on Dask workers,
     `lab.render_ahead`), with the same arguments."""
     if spots is None:
-        spots = [observe_source(renderer, i, p, pivot_mount_mm=pivot_mount_mm, spp=spp,
-                                seed=seed, noisy=noisy, images=images)
-                 for i, p in enumerate(_distinct(pairs)[0])]
+        pts = _distinct(pairs)[0]
+        spots = observe_sources(renderer, range(len(pts)), pts, pivot_mount_mm=pivot_mount_mm,
+                                spp=spp, seed=seed, noisy=noisy, images=images)
     return observations(pairs, spots, pivot_mount_mm=pivot_mount_mm,
                         light_offset_mm=light_offset_mm)
 

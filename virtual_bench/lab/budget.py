@@ -44,7 +44,7 @@ from .accuracy import (FreiburgErrors, evaluate, freiburg_setups, mechanical_mov
 from .analysis import analyse
 from .calibration import apparatus_spec, camera_truth_json
 from .fit import ALL_METHODS
-from .render_ahead import worker_renderer
+from .render_ahead import freiburg_answers, worker_renderer
 
 #: The random terms in the budget's order, and the bias rows.
 RANDOM = ("spot_noise", "cmm", "block_calibration", "camera_seating", "cage_placement",
@@ -55,6 +55,7 @@ GEOMETRIC = ("camera_seating", "cage_placement", "block_range", "block_rotation"
 FIGURES = ("sagitta_rms_urad", "absolute_rms_urad")
 TABLE6 = "analytic-global"  # the note's Table 6: the two programs' difference
 N_RAYS = 1 << 15  # rays per noise-free centroid
+TRACE_GROUP = 16  # centroids traced in one call (the same as one by one: BenchRenderer)
 DRAWS_PRIORITY = 18  # Dask: the draws (a moment's work) ahead of other work queued
 
 
@@ -118,10 +119,13 @@ def clean_data(renderer, plan, truth: dict, *, sensor_code: int, seed: int,
     are, never drawn about: the flat mirrors' reference)."""
     clean = renderer.with_placements(Placements.none())
     spots = {}
-    for i, s in enumerate(plan):
-        sp = clean.spot(s.orientation_deg, s.range_name, s.source_id, n_rays=N_RAYS,
-                        seed=seed + i, pixels=False, shift_global_mm=(*s.stage_mm, 0.0))
-        spots[s.name] = np.asarray(sp.centroid_um, float)
+    for at in range(0, len(plan), TRACE_GROUP):  # a group's rays traced in one call
+        shots = plan[at:at + TRACE_GROUP]
+        holes = [clean.hole(s.orientation_deg, s.range_name, s.source_id,
+                            shift_global_mm=(*s.stage_mm, 0.0)) for s in shots]
+        sps = clean.spots_of_holes(holes, n_rays=[N_RAYS] * len(holes),
+                                   seeds=range(seed + at, seed + at + len(holes)), pixels=False)
+        spots.update({s.name: np.asarray(sp.centroid_um, float) for s, sp in zip(shots, sps)})
     pupil = np.asarray(truth["entrance_pupil_mount_mm"], float)
     light = truth["light_centroid_offset_mm"]
     obs = {name: observe(clean, pairs, pivot_mount_mm=pupil, spp=spp, seed=seed, noisy=False,
@@ -157,10 +161,11 @@ def clean_task(camera: tuple, plan, *, sensor_code: int, light_um: dict, observe
                placements: Placements, stage_scale_error: float) -> CleanData:
     """`clean_from_images` on a Dask worker, with the renderer of the render-ahead camera
     that took the images (camera: its (token, bench, options), `lab.render_ahead`) and
-    the Freiburg sources' answers {setup: `observe_source`'s, per distinct source}."""
+    the Freiburg sources' answers {setup: `submit_freiburg`'s results, `observe_source`'s
+    per distinct source in groups}."""
     renderer = worker_renderer(*camera)
     truth = perfect_truth(renderer)
-    freiburg = {name: observations(pairs, observed[name],
+    freiburg = {name: observations(pairs, freiburg_answers(observed[name]),
                                    pivot_mount_mm=truth["entrance_pupil_mount_mm"],
                                    light_offset_mm=truth["light_centroid_offset_mm"])
                 for name, pairs in freiburg_setups().items()}

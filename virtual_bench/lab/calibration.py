@@ -39,7 +39,7 @@ from . import stage_scan
 from .accuracy import (AccuracyTest, FreiburgErrors, distinct_sources, evaluate,
                        freiburg_setups, mechanical, observe, predicted)
 from .procedure import calibrate_with_camera
-from .render_ahead import RenderAhead, camera_token
+from .render_ahead import RenderAhead, camera_token, freiburg_answers
 from .results import Calibration, CalibrationRun, save_run
 from .session import Session
 
@@ -158,7 +158,8 @@ def _freiburg(renderer: BenchRenderer, cal: Calibration, truth: dict, *, seed: i
     for name, pairs in freiburg_setups().items():
         futures = (submitted or {}).get(name)
         obs = observe(renderer, pairs, **kw, light_offset_mm=truth["light_centroid_offset_mm"],
-                      spots=None if futures is None else [f.result() for f in futures])
+                      spots=None if futures is None else
+                      freiburg_answers([f.result() for f in futures]))
         obs = mechanical(obs, balls_mount, errors, rng, setup=name)
         out[name] = AccuracyTest(
             name, {m: evaluate(f.camera, obs) for m, f in cal.fits.items()},

@@ -21,7 +21,7 @@ from dask.base import tokenize
 
 from virtual_bench.core.bench import Bench
 
-from .accuracy import observe_source
+from .accuracy import observe_sources
 
 #: Dask priorities: the images the acquisition waits for first, then Freiburg's sources
 #: (the error budget's clean data wait for them too), then a job's repeat (rendered while
@@ -29,6 +29,9 @@ from .accuracy import observe_source
 IMAGE_PRIORITY = 20
 FREIBURG_PRIORITY = 15
 REPEAT_PRIORITY = 10
+#: Freiburg sources per task: their rays are traced in one call, whose cost is mostly
+#: its own (not its rays'), and 53 sources in 10 tasks still share 2 workers evenly
+FREIBURG_GROUP = 6
 
 _CAMERAS: dict = {}  # in a process: token -> SimulatedCamera
 _BASES: dict = {}  # in a process: the renderers the cameras of one bench share
@@ -76,9 +79,11 @@ def _render(token: str, bench: Bench, options: dict, shot: dict):
     return _worker_camera(token, bench, options).take_image(**shot)
 
 
-def _observe(token: str, bench: Bench, options: dict, index: int, point, kw: dict):
-    """One Freiburg source's `observe_source` answer (spot, light centroid) on a worker."""
-    return observe_source(_worker_camera(token, bench, options).renderer, index, point, **kw)
+def _observe(token: str, bench: Bench, options: dict, indices, points, kw: dict) -> list:
+    """Freiburg sources' `observe_source` answers (spot, light centroid) on a worker, their
+    rays traced together (`lab.accuracy.observe_sources`)."""
+    return observe_sources(_worker_camera(token, bench, options).renderer, indices, points,
+                           **kw)
 
 
 class RenderAhead:
@@ -146,11 +151,21 @@ class RenderAhead:
         return self.local.take_image(shot=shot, **pose)
 
     def submit_freiburg(self, points, **kw) -> list:
-        """Futures of `lab.accuracy.observe_source` for each point (index i, point)."""
+        """Futures of `lab.accuracy.observe_source`'s answers for the points (index i,
+        point), FREIBURG_GROUP points a task: each a list (`freiburg_answers` joins
+        them). The answers do not depend on the grouping."""
         bench_f, options_f = self._scattered()
-        return [self.client.submit(_observe, self.token, bench_f, options_f, i, p, kw,
+        starts = range(0, len(points), FREIBURG_GROUP)
+        return [self.client.submit(_observe, self.token, bench_f, options_f,
+                                   list(range(i, min(i + FREIBURG_GROUP, len(points)))),
+                                   list(points[i:i + FREIBURG_GROUP]), kw,
                                    pure=False, priority=FREIBURG_PRIORITY)
-                for i, p in enumerate(points)]
+                for i in starts]
+
+
+def freiburg_answers(groups) -> list:
+    """The answers of `submit_freiburg`'s tasks (their results), one per point."""
+    return [answer for group in groups for answer in group]
 
 
 def _same(a, b) -> bool:
