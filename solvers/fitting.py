@@ -14,10 +14,10 @@ from scipy.optimize import least_squares
 def minimise(fun, jac, p0: np.ndarray) -> np.ndarray:
     """The least-squares minimum of fun (residuals) with Jacobian jac, from p0. ValueError
     when neither Gauss-Newton nor Levenberg-Marquardt gives finite parameters."""
-    p = gauss_newton(fun, jac, p0.copy())
-    if p is None:  # Gauss-Newton did not settle: Levenberg-Marquardt (MINPACK) instead
-        try:
-            p = least_squares(fun, p0, jac=jac, method="lm", xtol=1e-15, ftol=1e-15,
+    p, settled = gauss_newton(fun, jac, p0.copy())
+    if not settled:  # Gauss-Newton did not settle: Levenberg-Marquardt (MINPACK) from
+        try:  # the lowest point it reached
+            p = least_squares(fun, p, jac=jac, method="lm", xtol=1e-15, ftol=1e-15,
                               gtol=1e-15, max_nfev=200).x
         except (ValueError, np.linalg.LinAlgError) as e:  # non-finite model: no camera
             raise ValueError(f"the fit did not converge: {e}") from None
@@ -26,26 +26,35 @@ def minimise(fun, jac, p0: np.ndarray) -> np.ndarray:
     return p
 
 
-def gauss_newton(fun, jac, p, *, iterations: int = 12, tol: float = 1e-12):
+ROUNDING = 1e-9  # a cost that changes by less than this share of itself has not changed
+
+
+def gauss_newton(fun, jac, p, *, iterations: int = 12, tol: float = 1e-12
+                 ) -> tuple[np.ndarray, bool]:
     """Gauss-Newton steps from p while each lowers the cost, until a step is below tol of
-    the parameters (the analytic start is close: three or four steps); None if a step
-    raises the cost or it does not settle."""
+    the parameters (the analytic start is close: three or four steps), or until a step
+    changes the cost by no more than its rounding (ROUNDING): p (the lower of the two) is
+    then the minimum to the cost's precision, as the step was the linearised problem's
+    own minimum. Returns (the lowest point reached, whether it settled there); it has
+    not when a step raises the cost by more, or it does not settle in `iterations`."""
     r = fun(p)
     cost = float(r @ r)
     for _ in range(iterations):
         J = jac(p)
         if not (np.all(np.isfinite(J)) and np.all(np.isfinite(r))):
-            return None
+            return p, False
         step = np.linalg.lstsq(J, r, rcond=None)[0]
         trial = p - step
         r_new = fun(trial)
         c = float(r_new @ r_new)
-        if not c <= cost * (1 + 1e-12) + 1e-300:
-            return None
-        p, r, cost = trial, r_new, c
-        if np.all(np.abs(step) <= tol * (np.abs(p) + 1e-3)):
-            return p
-    return None
+        if not c <= cost * (1 + ROUNDING) + 1e-300:
+            return p, False
+        settled = c >= cost * (1 - ROUNDING)  # the cost changed by its rounding only
+        if c <= cost:
+            p, r, cost = trial, r_new, c
+        if settled or np.all(np.abs(step) <= tol * (np.abs(p) + 1e-3)):
+            return p, True
+    return p, False
 
 
 def reject_worst(r: np.ndarray, use: np.ndarray, rejected: list[int], *,

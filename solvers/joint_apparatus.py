@@ -25,7 +25,7 @@ from virtual_bench.core.sensors import sensor_for_code
 from .analytic import start_camera
 from .checks import check_data, check_result
 from .fitting import minimise, observability_report, reject_worst, spot_name
-from .nuisance import ApparatusNuisance
+from .nuisance import apparatus_nuisance
 from .projection import INTERNAL, constants_jacobian, from_internal, project, to_internal
 from .result import FitResult
 
@@ -39,7 +39,7 @@ class _Problem:
         self.centre = np.asarray(sensor_for_code(sensor_code).centre_um)
         self.obs = spots_um.reshape(-1, 2)  # (32, 2)
         self.sigma = np.broadcast_to(np.asarray(sigma_um, float), (2, 4, 4, 2)).reshape(-1, 2)
-        self.nz = ApparatusNuisance(apparatus, spec)
+        self.nz = apparatus_nuisance(apparatus, spec)
 
     def model(self, x):
         """pred (32, 2) um and its Jacobian (32, 2, 9 + n)."""

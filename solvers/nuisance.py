@@ -8,7 +8,9 @@ the ball measurement's repeatability and the camera's seating), then
 frames for nuisance values nu, `nuisance.jacobian` (32, 3, n) its derivative (computed
 once: the parameters are small), and `nuisance.prior_rows(nu)` the whitened prior
 residuals (L nu, with L^T L the prior precision). The fit that uses them is
-`solvers.joint`. This module fits nothing.
+`solvers.joint`, through `apparatus_nuisance(apparatus, spec)`, which builds them once per
+apparatus and spec (a lab fits every camera of its day with one apparatus). This module
+fits nothing.
 """
 from __future__ import annotations
 
@@ -19,6 +21,8 @@ from virtual_bench.core.apparatus_errors import ApparatusSpec
 from virtual_bench.core.frames import Transform, mount_frame, small_rotation
 
 STEP = 1e-6  # mm or mrad: finite-difference step of the geometry
+_BUILT: dict = {}  # apparatus_nuisance's: key -> ApparatusNuisance
+_KEEP = 8  # apparatus and spec pairs kept
 
 
 def _rotvec_mrad(R: np.ndarray) -> np.ndarray:
@@ -126,3 +130,18 @@ class ApparatusNuisance:
     def prior_rows(self, nu: np.ndarray) -> np.ndarray:
         """The whitened prior residuals L nu (one per parameter with a prior)."""
         return self.L @ nu
+
+
+def apparatus_nuisance(apparatus: Apparatus, spec: ApparatusSpec) -> ApparatusNuisance:
+    """`ApparatusNuisance(apparatus, spec)`, built once per apparatus and spec (it depends
+    on nothing else; the fits only read it); the last _KEEP are kept. It does not notice
+    an apparatus's arrays changed in place after its first use."""
+    key = (apparatus.balls_global.tobytes(), apparatus.ranges_z_mm.tobytes(),
+           apparatus.sources_xy_mm.tobytes(), float(apparatus.axis_direction),
+           float(apparatus.source_rotation_mrad),
+           tuple(sorted((k, float(v)) for k, v in vars(spec).items())))
+    if key not in _BUILT:
+        if len(_BUILT) >= _KEEP:
+            _BUILT.pop(next(iter(_BUILT)))
+        _BUILT[key] = ApparatusNuisance(apparatus, spec)
+    return _BUILT[key]

@@ -47,3 +47,16 @@ def test_balls_for_frame_inverts_mount_frame(rng):
     assert np.allclose(T2.R, T.R, atol=1e-12) and np.allclose(T2.t, T.t)
     p = rng.normal(0, 100, (5, 3))
     assert np.allclose(T.inverse().apply(T.apply(p)), p)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.floats(-3, 3, allow_nan=False), min_size=3, max_size=3),
+       st.integers(-9, 0))
+def test_small_rotation_is_the_product_of_rotations_about_the_axes(angles, exponent):
+    """Written out for speed, it gives the floats of Rz @ Ry @ Rx by `rotation_about`."""
+    from virtual_bench.core.frames import rotation_about
+    a = np.array(angles) * 10.0 ** exponent
+    want = (rotation_about([0, 0, 1], a[2]) @ rotation_about([0, 1, 0], a[1])
+            @ rotation_about([1, 0, 0], a[0]))
+    got = small_rotation(*a)
+    assert np.array_equal(got, want) and np.array_equal(np.signbit(got), np.signbit(want))

@@ -220,3 +220,43 @@ def test_errors_in_variables_joint_fit_is_honest_under_apparatus_errors():
     assert np.median(np.array(z_plain).std(axis=0, ddof=1)[[0, 1, 2, 5]]) < 0.5
     assert np.all(np.abs(z.mean(axis=0)) < 3.5 / np.sqrt(len(z))), z.mean(axis=0)
     assert np.all(np.abs(z.std(axis=0, ddof=1) - 1) < 0.3), z.std(axis=0, ddof=1)
+
+
+def test_gauss_newton_settles_at_levenberg_marquardts_minimum(rng):
+    """The errors-in-variables fit, whose Gauss-Newton steps end in a cost that moves by
+    its rounding: it settles there (no fall back to Levenberg-Marquardt), at the minimum
+    MINPACK finds from the same start to 1e-6 of each parameter's sigma."""
+    from scipy.optimize import least_squares
+    from solvers import fitting
+    from solvers.analytic import start_camera
+    from solvers.joint_apparatus import _Problem
+    from virtual_bench.core.apparatus_errors import ApparatusSpec
+    settled = 0
+    for _ in range(6):
+        cam, app, meas, _ = _data(rng, noise=0.3)
+        prob = _Problem(app, meas.spots_um, 0.3, 1, ApparatusSpec(rotation_mrad=0.05))
+        use = np.ones(32, bool)
+        fun, jac = (lambda p: prob.residuals(p, use)), (lambda p: prob.jacobian(p, use))
+        x0 = np.concatenate([to_internal(start_camera(app, meas)), np.zeros(prob.nz.n)])
+        x, ok = fitting.gauss_newton(fun, jac, x0.copy())
+        settled += ok
+        lm = least_squares(fun, x0, jac=jac, method="lm", xtol=1e-15, ftol=1e-15,
+                           gtol=1e-15, max_nfev=400).x
+        sigma = np.sqrt(np.diag(np.linalg.pinv(jac(lm).T @ jac(lm))))
+        assert np.all(np.abs(fitting.minimise(fun, jac, x0) - lm) < 1e-6 * sigma)
+    assert settled >= 3  # most settle by themselves; the rest go on from their best point
+
+
+def test_an_apparatus_nuisance_is_built_once_per_apparatus_and_spec():
+    """The same object for an equal apparatus and spec (fits only read it), another for
+    another spec or apparatus, and what a fresh build gives."""
+    from solvers.nuisance import ApparatusNuisance, apparatus_nuisance
+    from virtual_bench.core.apparatus_errors import ApparatusSpec
+    spec = ApparatusSpec(rotation_mrad=0.05)
+    a = apparatus_nuisance(note_apparatus(), spec)
+    assert apparatus_nuisance(note_apparatus(), ApparatusSpec(rotation_mrad=0.05)) is a
+    assert apparatus_nuisance(note_apparatus(), ApparatusSpec()) is not a
+    assert apparatus_nuisance(note_apparatus(tilt_mrad=[0.0, 1.0, 0.0]), spec) is not a
+    fresh = ApparatusNuisance(note_apparatus(), spec)
+    assert a.names == fresh.names and np.array_equal(a.jacobian, fresh.jacobian)
+    assert np.array_equal(a.L, fresh.L)

@@ -104,6 +104,21 @@ def rotation_about(axis: np.ndarray, angle_rad: float) -> np.ndarray:
 
 
 def small_rotation(rx: float, ry: float, rz: float) -> np.ndarray:
-    """(3, 3) rotation Rz(rz) @ Ry(ry) @ Rx(rx), angles in rad."""
-    return (rotation_about([0, 0, 1], rz) @ rotation_about([0, 1, 0], ry)
-            @ rotation_about([1, 0, 0], rx))
+    """(3, 3) rotation Rz(rz) @ Ry(ry) @ Rx(rx), angles in rad: each factor the same
+    floats as `rotation_about` gives for its axis (written out: the fits call this in
+    their inner loops)."""
+    return _axis_rotation(2, rz) @ _axis_rotation(1, ry) @ _axis_rotation(0, rx)
+
+
+_AXIS_PLANES = ((1, 2), (2, 0), (0, 1))  # axis -> (i, j): R[j, i] = sin, R[i, j] = -sin
+
+
+def _axis_rotation(axis: int, angle_rad: float) -> np.ndarray:
+    """(3, 3) `rotation_about` the unit axis (0 x, 1 y, 2 z), term by term as it sums
+    I + sin K + (1 - cos) K K (so bit for bit the same)."""
+    i, j = _AXIS_PLANES[axis]
+    s, one_c = np.sin(angle_rad), 1 - np.cos(angle_rad)
+    R = np.eye(3)
+    R[i, i] = R[j, j] = 1 - one_c
+    R[j, i], R[i, j] = s, -s
+    return R
