@@ -4,7 +4,11 @@ Run: .venv/bin/python benchmarks/solver_speed.py [--n 200] [--seed 1]
 Prints figures; asserts nothing. Data: cameras like the note's Table 5, 0.3 um spot noise,
 a random block offset, on the default bench (virtual_bench.core.note_bench). Each solver
 returns its sigma by linear propagation through its Jacobian (solvers.linear); "analytic
-(scatter)" is the note's internal scatter of each stage, for comparison. The baseline is a
+(scatter)" is the note's internal scatter of each stage, for comparison. The lab's joint
+method is the errors-in-variables fit (the apparatus's errors as nuisances), whose
+nuisance model is built once per apparatus (`solvers.nuisance.apparatus_nuisance`): it is
+timed with one apparatus for all, as a lab's day has, and with the model built anew for
+each calibration. The baseline is a
 fixed numpy workload (500 least-squares solutions of 64 x 11 and 500 2 x 2 solves), so
 that a loaded machine shows in both: compare ratios, not milliseconds, across runs. The
 field's own calibrator (Pascal, seven constants) was measured at 3.6 ms on this machine
@@ -25,6 +29,7 @@ from solver_data import table5_like_camera  # noqa: E402
 from solvers.analytic import fit_analytic  # noqa: E402
 from solvers.global_fit import fit_global  # noqa: E402
 from solvers.joint import fit_joint  # noqa: E402
+from solvers.nuisance import _BUILT  # noqa: E402
 from virtual_bench.core.apparatus_errors import ApparatusSpec  # noqa: E402
 from virtual_bench.core.database import calibration_text  # noqa: E402
 from virtual_bench.core.note_bench import note_apparatus  # noqa: E402
@@ -64,17 +69,24 @@ def main():
     print(f"seed {a.seed}, {a.n} calibrations, 0.3 um spot noise, {os.cpu_count()} cores, "
           f"load average {os.getloadavg()[0]:.2f}")
     base = median_ms(lambda _: baseline(), range(20))
-    print(f"{'numpy baseline':30s} median {base:7.2f} ms")
+    print(f"{'numpy baseline':32s} median {base:7.2f} ms")
+    spec = ApparatusSpec(rotation_mrad=0.05)
+
+    def cold_eiv(m):  # its apparatus's nuisance model built again, as for a new apparatus
+        _BUILT.clear()
+        return fit_joint(app, m, apparatus_prior=spec, spot_sigma_um=0.3)
+
     cases = [("analytic (sigma: propagated)", lambda m: fit_analytic(app, m)),
              ("analytic (sigma: scatter)", lambda m: fit_analytic(app, m, uncertainty="scatter")),
              ("global (sigma: propagated)", lambda m: fit_global(app, m)),
-             ("joint (sigma: propagated)", lambda m: fit_joint(app, m)),
-             ("joint, apparatus as nuisances", lambda m: fit_joint(
-                 app, m, apparatus_prior=ApparatusSpec(rotation_mrad=0.05), spot_sigma_um=0.3))]
+             ("plain joint (sigma: propagated)", lambda m: fit_joint(app, m)),
+             ("joint: the lab's (EIV)", lambda m: fit_joint(
+                 app, m, apparatus_prior=spec, spot_sigma_um=0.3)),
+             ("joint (EIV), a new apparatus", cold_eiv)]
     for name, f in cases:
         f(data[0])  # warm
         ms = median_ms(f, data)
-        print(f"{name:30s} median {ms:7.2f} ms over {a.n}  ({ms / base:.2f} x the baseline; "
+        print(f"{name:32s} median {ms:7.2f} ms over {a.n}  ({ms / base:.2f} x the baseline; "
               f"{ms / 4.0:.2f} x 4 ms)")
     with tempfile.TemporaryDirectory() as d:
         p = os.path.join(d, "cal.txt")

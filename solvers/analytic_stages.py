@@ -80,9 +80,12 @@ P1, P2 = np.diag([1.0, -1.0]), np.array([[0.0, 1.0], [1.0, 0.0]])
 
 def _K(e: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(B, 1, 2, 2) K = I + [[e1, e2], [e2, -e1]] and its inverse."""
-    a, b = e[:, 0, None, None, None], e[:, 1, None, None, None]
-    K = np.eye(2) + a * P1 + b * P2
-    return K, (np.eye(2) - a * P1 - b * P2) / (1 - a * a - b * b)
+    a, b = e[:, 0, None], e[:, 1, None]  # (B, 1)
+    K = np.empty((len(e), 1, 2, 2))  # I + a P1 + b P2, written out (the same floats)
+    K[..., 0, 0], K[..., 0, 1], K[..., 1, 0], K[..., 1, 1] = 1 + a, b, b, 1 - a
+    Kinv = np.empty_like(K)
+    Kinv[..., 0, 0], Kinv[..., 0, 1], Kinv[..., 1, 0], Kinv[..., 1, 1] = 1 - a, -b, -b, 1 + a
+    return K, Kinv / (1 - a * a - b * b)[..., None, None]
 
 
 def roll_maps(apparatus: Apparatus, front: bool) -> np.ndarray:
@@ -130,12 +133,12 @@ class RollResiduals:
             self.MdT2 = np.sum(self.MdT * self.MdT, axis=(-1, -2))
 
     def __call__(self, e: np.ndarray) -> np.ndarray:
-        K, Kinv = _K(e)
-        T1 = self.V @ np.swapaxes(Kinv, -1, -2)  # undistorted, up to scale
-        pred = T1 @ self.Bt @ np.swapaxes(K, -1, -2)  # (B, 4, 6, 2): K B_k T1
+        K, Kinv = _K(e)  # both symmetric: each is its own transpose
+        T1 = self.V @ Kinv  # undistorted, up to scale
+        pred = T1 @ self.Bt @ K  # (B, 4, 6, 2): K B_k T1
         if self.extra is not None:
             kappa = np.sum(T1 * self.MdT, axis=(-1, -2)) / self.MdT2
-            pred = pred + kappa[..., None, None] * (self.MN @ np.swapaxes(K, -1, -2))
+            pred = pred + kappa[..., None, None] * (self.MN @ K)
         obs = self.obs
         s = np.sum(pred * obs, axis=(-1, -2)) / np.sum(pred * pred, axis=(-1, -2))
         return ((s[..., None, None] * pred - obs) * 1000.0).reshape(len(e), -1)
@@ -229,14 +232,14 @@ def _perspective_eq1(U, s, M, pivot_xy, Pz0, half_width: float = 0.5):
     ranges agree, and that scale F a_z: (B, 4), (B, 4). U (B, 2, 4, 6, 2) mm, s (2, 4, 4, 3)
     mount mm, M (B, 2, 2), pivot_xy (B or 1, 2), Pz0 (B, 4) the start: secant iterations
     from Pz0 -+ half_width."""
-    Mt = np.swapaxes(M, -1, -2)[:, None, None]  # (B, 1, 1, 2, 2)
+    UM = -U @ M[:, None, None]  # (B, 2, 4, 6, 2): U . (-M dt) = dt . (-U M), per pair
+    s_xy = s[..., :2] - pivot_xy[:, None, None, None, :]  # (B, 2, 4, 4, 2)
 
     def scales(Pz):  # (B, 2, 4): F a_z seen at each range for pivot z = Pz
-        u = np.broadcast_to(s, (len(U),) + s.shape).copy()
-        u[..., :2] -= pivot_xy[:, None, None, None, :]
-        u[..., 2] -= Pz[:, None, :, None]
-        dt = pair_vectors(u[..., :2] / u[..., 2:3])
-        return np.sum(U * (-dt @ Mt), axis=(-1, -2)) / np.sum(dt * dt, axis=(-1, -2))
+        dt = pair_vectors(s_xy / (s[..., 2] - Pz[:, None, :, None])[..., None])
+        dt = dt.reshape(dt.shape[:3] + (12,))  # the six pairs' two coordinates, together
+        return (np.einsum("brkn,brkn->brk", UM.reshape(dt.shape), dt)
+                / np.einsum("brkn,brkn->brk", dt, dt))
 
     a, b = Pz0 - half_width, Pz0 + half_width
     fa, fb = scales(a), scales(b)

@@ -27,15 +27,17 @@ def minimise(fun, jac, p0: np.ndarray) -> np.ndarray:
 
 
 ROUNDING = 1e-9  # a cost that changes by less than this share of itself has not changed
+HALVINGS = 3  # a step that raises the cost is halved up to this many times
 
 
 def gauss_newton(fun, jac, p, *, iterations: int = 12, tol: float = 1e-12
                  ) -> tuple[np.ndarray, bool]:
-    """Gauss-Newton steps from p while each lowers the cost, until a step is below tol of
-    the parameters (the analytic start is close: three or four steps), or until a step
-    changes the cost by no more than its rounding (ROUNDING): p (the lower of the two) is
-    then the minimum to the cost's precision, as the step was the linearised problem's
-    own minimum. Returns (the lowest point reached, whether it settled there); it has
+    """Gauss-Newton steps from p while each lowers the cost (a step that does not is
+    halved, at most HALVINGS times: near the minimum of a problem whose residuals are
+    not small the full step can overshoot), until a step is below tol of the parameters
+    (the analytic start is close: three or four steps), or until a step changes the cost
+    by no more than its rounding (ROUNDING): p (the lower of the two) is then the minimum
+    to the cost's precision, as the step was the linearised problem's own minimum. Returns (the lowest point reached, whether it settled there); it has
     not when a step raises the cost by more, or it does not settle in `iterations`."""
     r = fun(p)
     cost = float(r @ r)
@@ -44,10 +46,14 @@ def gauss_newton(fun, jac, p, *, iterations: int = 12, tol: float = 1e-12
         if not (np.all(np.isfinite(J)) and np.all(np.isfinite(r))):
             return p, False
         step = np.linalg.lstsq(J, r, rcond=None)[0]
-        trial = p - step
-        r_new = fun(trial)
-        c = float(r_new @ r_new)
-        if not c <= cost * (1 + ROUNDING) + 1e-300:
+        for _ in range(1 + HALVINGS):  # the step, halved while it raises the cost
+            trial = p - step
+            r_new = fun(trial)
+            c = float(r_new @ r_new)
+            if c <= cost * (1 + ROUNDING) + 1e-300:
+                break
+            step = step / 2
+        else:
             return p, False
         settled = c >= cost * (1 - ROUNDING)  # the cost changed by its rounding only
         if c <= cost:

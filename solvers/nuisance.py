@@ -18,11 +18,20 @@ import numpy as np
 
 from virtual_bench.core.apparatus import Apparatus
 from virtual_bench.core.apparatus_errors import ApparatusSpec
-from virtual_bench.core.frames import Transform, mount_frame, small_rotation
+from virtual_bench.core.frames import Transform, mount_frame
 
 STEP = 1e-6  # mm or mrad: finite-difference step of the geometry
 _BUILT: dict = {}  # apparatus_nuisance's: key -> ApparatusNuisance
 _KEEP = 8  # apparatus and spec pairs kept
+
+
+def _small_rotations(angles_rad: np.ndarray) -> np.ndarray:
+    """(k, 3, 3) `core.frames.small_rotation` of each row (rx, ry, rz) of angles_rad
+    (k, 3), all at once (its closed form: the same rotation to rounding)."""
+    (cx, cy, cz), (sx, sy, sz) = np.cos(angles_rad).T, np.sin(angles_rad).T
+    return np.stack([np.stack([cz * cy, cz * sy * sx - sz * cx, cz * sy * cx + sz * sx], -1),
+                     np.stack([sz * cy, sz * sy * sx + cz * cx, sz * sy * cx - cz * sx], -1),
+                     np.stack([-sy, cy * sx, cy * cx], -1)], -2)
 
 
 def _rotvec_mrad(R: np.ndarray) -> np.ndarray:
@@ -111,10 +120,8 @@ class ApparatusNuisance:
         origin = np.einsum("kij,kj->ki", self.Rt, self.cone + cmm)  # (4, 3)
         s_meas = np.einsum("kij,rnj->rkni", self.Rt, g) - origin[None, :, None]  # (2, 4, 4, 3)
         w = self._get(nu, "mount_frame", 24).reshape(4, 6)
-        out = np.empty_like(s_meas)  # (2, 4, 4, 3)
-        for k in range(4):
-            R = small_rotation(*(w[k, :3] * 1e-3))
-            out[:, k] = (s_meas[:, k] - w[k, 3:]) @ R  # R^T (s - t), rows
+        R = _small_rotations(w[:, :3] * 1e-3)  # (4, 3, 3)
+        out = np.einsum("rkni,kij->rknj", s_meas - w[None, :, None, 3:], R)  # R^T (s - t)
         return out.reshape(-1, 3)
 
     def _jacobian(self) -> np.ndarray:
