@@ -16,8 +16,10 @@ fixed pattern (column offsets, pixel response, hot pixels; its own seed) and the
 image's noise (the image's seed; shot and read noise each from its own stream, the shot
 noise by inversion, so a small change of one pixel's light changes that pixel only).
 
-Light from several lit sources is traced separately and added (light adds linearly; no
-source shadows another, since each bundle starts at its own hole). Pixels outside every
+Light from several lit sources is traced as separate bundles and added (light adds
+linearly; no source shadows another, since each bundle starts at its own hole); the
+bundles of one image go through the tracer in one call (`trace_bundles`: the same bits as
+a call each, at about the cost of one, which is mostly the call's own). Pixels outside every
 region of interest hold the dark level, the fixed pattern and read noise only. The
 analysis bounds of the image are the sensor's driver bounds (`core.sensors`: TC255P top 1,
 left 20, bottom 243, right 343), as a real acquisition's are: a spot whose light reaches
@@ -50,6 +52,7 @@ from .sensor_model import (FixedPattern, diffuse, diffusion_kernel, digitise, ex
 TRACERS = ("mitsuba", "mitsuba-ccd", "reference")  # forward, backward (CCD sensor), numpy
 SOURCES = ("model", "uniform")  # the LED + opal + hole render, or a uniformly lit hole
 ROI_MARGIN_PX = 3
+MAX_RAYS_PER_CALL = 1 << 21  # rays of one tracer call (`trace_bundles`), about 0.5 GB
 
 
 @dataclass
@@ -205,27 +208,31 @@ class BenchRenderer:
     def trace_bundles(self, holes, *, n_rays, seeds, radiance: RadianceMap | None = None
                       ) -> list[dict]:
         """`trace` of each hole (n_rays[i] rays, seeds[i]) in one call of the Mitsuba
-        tracer: the same landing points, bit for bit, as one call each (every ray is
-        traced on its own; tests/test_render.py), at the cost of about one call (its
-        overhead, not its rays, dominates a spot's trace). The numpy tracer traces each
-        bundle on its own."""
-        bundles = [source_rays(self.optics, h, radiance or self.radiance, n_rays=int(n),
-                               seed=int(s), sampler=self.sampler)
-                   for h, n, s in zip(holes, n_rays, seeds, strict=True)]
+        tracer (one per MAX_RAYS_PER_CALL rays): the same landing points, bit for bit, as
+        one call each (every ray is traced on its own; tests/test_render_batches.py), at
+        the cost of about one call (its overhead, not its rays, dominates a spot's
+        trace). The numpy tracer traces each bundle on its own."""
+        jobs = list(zip(holes, [int(n) for n in n_rays], [int(s) for s in seeds], strict=True))
         scene = self._optics_scene()
-        if scene is None:
-            outs = [trace_reference(self.optics, rays) for rays in bundles]
-        else:
-            both = scene.trace({k: np.concatenate([rays[k] for rays in bundles])
-                                for k in ("o", "d", "w")})
-            ends = np.cumsum([len(rays["w"]) for rays in bundles])[:-1]
-            outs = [dict(zip(both, parts)) for parts in
-                    zip(*(np.split(v, ends) for v in both.values()))]
-        for rays, out in zip(bundles, outs):
-            rim = rays["r_entrance"][out["ok"]]
-            if rim.size and np.sum(rim > 0.97) > 1e-4 * rim.size:
-                raise RuntimeError("rays from the rim of the entrance disk reach the CCD: "
-                                   "scenes.rays.entrance_disk_mm is too small for this bench")
+        outs = []
+        for group in _calls(jobs):  # each group's rays made, traced and checked together
+            bundles = [source_rays(self.optics, h, radiance or self.radiance, n_rays=n,
+                                   seed=s, sampler=self.sampler) for h, n, s in group]
+            if scene is None:
+                found = [trace_reference(self.optics, rays) for rays in bundles]
+            else:
+                both = scene.trace({k: np.concatenate([rays[k] for rays in bundles])
+                                    for k in ("o", "d", "w")})
+                ends = np.cumsum([len(rays["w"]) for rays in bundles])[:-1]
+                found = [dict(zip(both, parts)) for parts in
+                         zip(*(np.split(v, ends) for v in both.values()))]
+            for rays, out in zip(bundles, found):
+                rim = rays["r_entrance"][out["ok"]]
+                if rim.size and np.sum(rim > 0.97) > 1e-4 * rim.size:
+                    raise RuntimeError("rays from the rim of the entrance disk reach the CCD: "
+                                       "scenes.rays.entrance_disk_mm is too small for this "
+                                       "bench")
+            outs += found
         return outs
 
     def spot(self, orientation_deg: int, range_name: str, source_id: int, *, n_rays: int,
@@ -270,10 +277,11 @@ class BenchRenderer:
                               roi, e))
         else:
             found = []
-            for out in self.trace_bundles(holes, n_rays=n_rays, seeds=seeds,
-                                          radiance=radiance):
-                roi, e = self._bin(out) if pixels else ((0, 0, 0, 0), np.zeros((0, 0)))
-                found.append((centroid_um(out), float(out["w"].sum()), roi, e))
+            for group in _calls(list(zip(holes, n_rays, seeds))):  # binned call by call
+                hs, ns, ss = zip(*group)
+                for out in self.trace_bundles(hs, n_rays=ns, seeds=ss, radiance=radiance):
+                    roi, e = self._bin(out) if pixels else ((0, 0, 0, 0), np.zeros((0, 0)))
+                    found.append((centroid_um(out), float(out["w"].sum()), roi, e))
         return [self._spot_render(h, int(n), int(s), radiance, pixels, *f)
                 for h, n, s, f in zip(holes, n_rays, seeds, found)]
 
@@ -443,6 +451,20 @@ class BenchRenderer:
                 "spots": [{"source_id": s.source_id, "centroid_um": s.centroid_um.tolist(),
                            "roi": list(s.roi), "flux": s.flux, "diffraction": s.diffraction,
                            **s.truth} for s in spots]}
+
+
+def _calls(jobs: list) -> list[list]:
+    """jobs (hole, n_rays, seed) in consecutive groups of at most MAX_RAYS_PER_CALL rays (a
+    bigger bundle alone): the calls of `BenchRenderer.trace_bundles`, whose memory grows
+    with their rays."""
+    groups, size = [], MAX_RAYS_PER_CALL
+    for job in jobs:
+        if size + job[1] > MAX_RAYS_PER_CALL:
+            groups.append([])
+            size = 0
+        groups[-1].append(job)
+        size += job[1]
+    return groups
 
 
 def software_versions() -> dict:

@@ -26,10 +26,12 @@ def test_exposures_drawn_together_are_the_exposures_one_by_one():
     assert not np.array_equal(together[0][0], together[1][0])  # each its own noise
 
 
-def test_bundles_traced_together_land_where_each_alone_does(mitsuba_variant):
+def test_bundles_traced_together_land_where_each_alone_does(mitsuba_variant, monkeypatch):
     """Three sources of two ranges, of 2048 to 8192 rays, through Mitsuba in one call:
-    the same landing points, flux and flags as three calls; spots rendered together have
-    the same pixels; probes counted together the same rays."""
+    the same landing points, flux and flags as three calls, and as calls of at most 8192
+    rays; spots rendered together have the same pixels; probes counted together the same
+    rays."""
+    from scenes import render
     from scenes.render import BenchRenderer
     R = BenchRenderer(ideal_bench(), tracer="mitsuba", source="uniform")
     holes = [R.hole(0, "near", 5), R.hole(90, "far", 7), R.hole(0, "near", 8)]
@@ -40,6 +42,11 @@ def test_bundles_traced_together_land_where_each_alone_does(mitsuba_variant):
         assert set(out) == set(alone)
         for key in alone:
             assert np.array_equal(out[key], alone[key]), key
+    monkeypatch.setattr(render, "MAX_RAYS_PER_CALL", 8192)
+    assert [len(g) for g in render._calls(list(zip(holes, n, seeds)))] == [1, 1, 1]
+    for a, b in zip(R.trace_bundles(holes, n_rays=n, seeds=seeds), together):
+        assert all(np.array_equal(a[k], b[k]) for k in b)
+    monkeypatch.undo()
     spots = R.spots(0, "near", [5, 8], n_rays=4096, seeds=[1, 2])
     for sid, seed, sp in zip([5, 8], [1, 2], spots):
         alone = R.spot(0, "near", sid, n_rays=4096, seed=seed)
