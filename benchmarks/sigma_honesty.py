@@ -35,7 +35,10 @@ SETTINGS = ("all", "spot_noise")
 def one_run(setting: str, seed: int, spp: int) -> dict:
     """One calibration's z, D quadratic forms and Freiburg figures (runs on a worker)."""
     dr.set_thread_count(1)  # one core per worker
-    bench = default_bench().with_ideal_optics()
+    # each seed a camera of its own fixed pattern (PRNU, column offsets), as the note's
+    # figures are over cameras: one pattern for all would shift every seed alike
+    bench = default_bench().with_ideal_optics().with_values(
+        camera__ccd__fixed_pattern_seed=seed)
     model = bench.error_model()
     errors = model if setting == "all" else model.only(setting)
     with tempfile.TemporaryDirectory() as d:
@@ -51,6 +54,7 @@ def one_run(setting: str, seed: int, spp: int) -> dict:
         out["z_bias"][m] = ((f.constants() - bias - truth) / f.sigma).tolist()
         D, C = f.constants()[7:9], f.covariance[7:9, 7:9]
         out["d_chi2"][m] = float(D @ np.linalg.solve(C, D))
+        out.setdefault("d_zero", {})[m] = bool(np.all(D == 0))
         out["freiburg"][m] = {
             name: {"sagitta": (t.methods[m].sagitta_rms_urad, t.predicted[m].sagitta_rms_urad),
                    "absolute": (t.methods[m].absolute_rms_urad,
@@ -80,8 +84,11 @@ def report(results: list[dict]) -> None:
                       f"{zb[:, k].mean():+.2f}")
             q = np.array([r["d_chi2"][m] for r in rows])
             ok = abs(q.mean() - 2) < 3 * 2 / np.sqrt(n)
+            zero = sum(r.get("d_zero", {}).get(m, False) for r in rows)
             why = ("  (the note's global method averages four folded D's: at a truth of 0 "
-                   "their mean is biased away from 0)" if m == "global" else "")
+                   "their mean is biased away from 0)" if m == "global" else
+                   f"  ({zero} of {n} D exactly 0: the note's D grid, analytic_d_grid, puts a "
+                   "D below half its step at 0)" if zero else "")
             print(f"{m:9s} {'D':5s} mean D^T C^-1 D {q.mean():.2f} (expect 2 +- "
                   f"{2 / np.sqrt(n):.2f})  {'ok' if ok else 'OUT'}{why}")
         print(f"\n{'method':9s} {'setup':13s} {'figure':9s} {'measured':>9s} {'predicted':>9s} "
