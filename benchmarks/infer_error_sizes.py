@@ -96,7 +96,9 @@ def _truth_camera(clean, like):
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--draws", type=int, default=24)
+    # 120 paired draws know each variance to +-13 %; 24 (the first default) to +-29 %,
+    # which had put block_range's Pz at 0.89 mm where 120 draws give 0.71
+    ap.add_argument("--draws", type=int, default=120)
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--spot-noise-um", type=float, default=0.11,
                     help="the spot noise per axis (the default bench's images: 0.06-0.12)")
