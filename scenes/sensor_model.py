@@ -227,8 +227,7 @@ def expose_many(electrons: np.ndarray, exposure: dict, *, rngs, scale: float | N
     noise inverted together (the same counts as one `expose` each)."""
     streams = [noise_streams(rng) for rng in rngs]
     mean, scale = mean_electrons(electrons, exposure, scale=scale, pattern=pattern)
-    shots = _shot_of_uniform(mean, np.stack([shot.random(mean.shape) for shot, _ in streams])
-                             .reshape(len(streams), *mean.shape))
+    shots = _shot_of_uniform(mean, np.stack([shot.random(mean.shape) for shot, _ in streams]))
     out = []
     for shot, (_, read_rng) in zip(shots, streams):
         counts, saturated = digitise(shot, read_noise(exposure, mean.shape, read_rng),

@@ -75,13 +75,10 @@ def e_to_D(e: np.ndarray) -> np.ndarray:
     return 2 * h[:, None] * np.stack([np.cos(phi), np.sin(phi)], axis=1)
 
 
-P1, P2 = np.diag([1.0, -1.0]), np.array([[0.0, 1.0], [1.0, 0.0]])
-
-
 def _K(e: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(B, 1, 2, 2) K = I + [[e1, e2], [e2, -e1]] and its inverse."""
     a, b = e[:, 0, None], e[:, 1, None]  # (B, 1)
-    K = np.empty((len(e), 1, 2, 2))  # I + a P1 + b P2, written out (the same floats)
+    K = np.empty((len(e), 1, 2, 2))  # written out entry by entry
     K[..., 0, 0], K[..., 0, 1], K[..., 1, 0], K[..., 1, 1] = 1 + a, b, b, 1 - a
     Kinv = np.empty_like(K)
     Kinv[..., 0, 0], Kinv[..., 0, 1], Kinv[..., 1, 0], Kinv[..., 1, 1] = 1 - a, -b, -b, 1 + a

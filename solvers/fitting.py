@@ -37,8 +37,9 @@ def gauss_newton(fun, jac, p, *, iterations: int = 12, tol: float = 1e-12
     not small the full step can overshoot), until a step is below tol of the parameters
     (the analytic start is close: three or four steps), or until a step changes the cost
     by no more than its rounding (ROUNDING): p (the lower of the two) is then the minimum
-    to the cost's precision, as the step was the linearised problem's own minimum. Returns (the lowest point reached, whether it settled there); it has
-    not when a step raises the cost by more, or it does not settle in `iterations`."""
+    to the cost's precision, as the step was the linearised problem's own minimum.
+    Returns (the lowest point reached, whether it settled there); it has not when a step
+    raises the cost by more, or it does not settle in `iterations`."""
     r = fun(p)
     cost = float(r @ r)
     for _ in range(iterations):
