@@ -195,6 +195,34 @@ def observe_sources(renderer: BenchRenderer, indices, points, *, pivot_mount_mm,
     return out
 
 
+RENDER_NOISE_SOURCES = 3  # sources of a setup whose light is traced again ...
+RENDER_NOISE_SEEDS = 4  # ... with this many other seeds: 18 degrees of freedom, +-17 %
+
+
+def render_noise_um(renderer: BenchRenderer, points, *, pivot_mount_mm, spp: int,
+                    seed: int) -> float:
+    """The renders' own noise (um per axis, pooled): the scatter of the light centroid of
+    RENDER_NOISE_SOURCES of the points (spread over them) traced again with
+    RENDER_NOISE_SEEDS other seeds each, at the observations' rays. A simulation's error,
+    not a camera's: each source is rendered once and its exposures share that render, so
+    averaging them leaves it (a real source has none; its light's photon noise is the
+    sensor model's). The sampler's rays are not independent (Sobol): a formula for
+    independent rays would overstate it many times over, so it is measured."""
+    pts = list(points)
+    pick = pts[::max(len(pts) // RENDER_NOISE_SOURCES, 1)][:RENDER_NOISE_SOURCES]
+    R_mount_block = np.diag([1.0, 1.0, -1.0])
+    holes = [Hole.for_source(renderer.optics, np.asarray(pivot_mount_mm) + np.asarray(p, float),
+                             R_mount_block, renderer.hole_radius_mm) for p in pick]
+    n = renderer.rays_for_holes(holes, spp)
+    seeds = [int(np.random.SeedSequence([seed, 6000, k]).generate_state(1)[0] & 0x7FFFFFFF)
+             for k in range(RENDER_NOISE_SEEDS)]
+    sps = renderer.spots_of_holes([h for h in holes for _ in seeds],
+                                  n_rays=[m for m in n for _ in seeds],
+                                  seeds=seeds * len(holes), pixels=False)
+    c = np.array([sp.centroid_um for sp in sps]).reshape(len(holes), len(seeds), 2)
+    return float(np.sqrt(np.mean(np.var(c, axis=1, ddof=1))))
+
+
 def distinct_sources(pairs) -> list:
     """The distinct source points (3,) of a setup's pairs, in `observe`'s order."""
     return _distinct(pairs)[0]
@@ -300,12 +328,16 @@ def _mount_jacobian(camera: Camera, obs: dict, balls_mount: np.ndarray) -> np.nd
 
 
 def predicted(camera: Camera, covariance, obs: dict, *, spot_sigma_um: float,
+              pattern_sigma_um: float = 0.0, render_sigma_um: float = 0.0,
               errors: FreiburgErrors = FreiburgErrors(), balls_mount=None,
               setup: str = "freiburg_4m") -> PredictedErrors:
     """RMS sagitta and absolute errors (urad) that the constants' covariance (9, 9), a
-    spot noise of spot_sigma_um per axis per image (averaged over errors.images_averaged)
-    and Freiburg's own errors (those of setup; the mount's measurement needs
-    balls_mount) predict, to first order."""
+    spot noise of spot_sigma_um per axis per image (averaged over errors.images_averaged,
+    but for its share pattern_sigma_um, the camera's fixed pattern, the same in every
+    image of a spot; each spot's taken as independent of the others'), the renders' own
+    noise render_sigma_um per axis (`render_noise_um`: shared by a spot's images) and
+    Freiburg's own errors (those of setup; the mount's measurement needs balls_mount)
+    predict, to first order."""
     v0 = camera.constants()
     steps = np.array([1e-3, 1e-3, 1e-2, 1e-2, 1e-2, 1e-3, 1e-2, 1e-5, 1e-5])
     plain = {k: obs[k] for k in ("points", "spots", "pairs")}
@@ -331,7 +363,9 @@ def predicted(camera: Camera, covariance, obs: dict, *, spot_sigma_um: float,
         var_abs += np.sum(Jm ** 2, axis=-1) * errors.mount_sigma_mm ** 2
         var_sag += np.sum((Jm[i] - Jm[j]) ** 2, axis=-1) * errors.mount_sigma_mm ** 2
     n_img = max(int(errors.images_averaged), 1)
-    spot = (spot_sigma_um * 1e-3 / camera.ccd_to_pivot_mm) ** 2 / n_img  # rad^2 per axis
+    averaged = max(spot_sigma_um ** 2 - pattern_sigma_um ** 2, 0.0) / n_img \
+        + pattern_sigma_um ** 2 + render_sigma_um ** 2  # um^2 per axis
+    spot = averaged * (1e-3 / camera.ccd_to_pivot_mm) ** 2  # rad^2 per axis
     return PredictedErrors(float(np.sqrt(np.mean(var_sag) + 2 * spot) * 1e6),
                            float(np.sqrt(np.mean(var_abs) + spot) * 1e6))
 

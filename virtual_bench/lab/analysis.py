@@ -26,6 +26,7 @@ from virtual_bench.core.apparatus_errors import ApparatusSpec
 
 from . import block_calibration as bc
 from .fit import ALL_METHODS, run_method
+from .fixed_pattern import correlated_part, pattern_sigma_um
 from .measure import THRESHOLD, data_spots
 from .results import Calibration
 from .rotation import rotation_bias, rotation_jacobians, with_sources
@@ -39,7 +40,8 @@ def analyse(spots: dict, excluded: dict, plan, apparatus_cmm: Apparatus, *,
             spec: ApparatusSpec | None = None, placement_sigmas=None, seed: int = 0,
             uncertainty: bool = True, methods=ALL_METHODS, method_options: dict | None = None,
             measured: dict | None = None, taken: int = 0, threshold: str = THRESHOLD,
-            spot_noise: SpotNoise | None = None) -> Calibration:
+            spot_noise: SpotNoise | None = None, cov_pattern: np.ndarray | None = None
+            ) -> Calibration:
     """The analysis (module docstring). spots: {shot name: (x_um, y_um)} with NaN where
     left out (excluded names why). block_xy_mm: (4, 2) global mm given instead of the
     block calibration; rotation_bias_mrad (with its sigma): given instead of the granite
@@ -49,7 +51,8 @@ def analyse(spots: dict, excluded: dict, plan, apparatus_cmm: Apparatus, *,
     solver options}, e.g. {"analytic": {"d_method": "successive"}}. measured, taken: what
     the Calibration records as measured (default: spots) and how many images were taken.
     spot_noise: the spot noise measured another way (e.g. repeated exposures), used where
-    the plan has no tracks to measure it on."""
+    the plan has no tracks to measure it on. cov_pattern: (64, 64) um^2 the camera's fixed
+    pattern's errors of the 64 numbers (`lab.fixed_pattern`; None: not stated)."""
     for m in methods:
         if m not in ALL_METHODS:
             raise ValueError(f"method {m!r}: expected one of {', '.join(ALL_METHODS)}")
@@ -79,6 +82,8 @@ def analyse(spots: dict, excluded: dict, plan, apparatus_cmm: Apparatus, *,
         except (ValueError, np.linalg.LinAlgError) as e:
             raise ValueError(f"the joint fit failed: {e}") from None
         noise = noise or residual_spot_noise(plain)
+    if cov_pattern is not None:  # the share of the spot noise that averaging leaves
+        noise = replace(noise, pattern_um=pattern_sigma_um(cov_pattern))
     if uncertainty:
         options.setdefault("joint", {}).update(apparatus_prior=spec,
                                                spot_sigma_um=noise.per_number())
@@ -105,8 +110,10 @@ def analyse(spots: dict, excluded: dict, plan, apparatus_cmm: Apparatus, *,
         assign(fits, noise, cov_app, residual_model=plain.residual_jacobian,
                apparatus=apparatus, measurements=meas, spec=spec,
                rng=np.random.default_rng([seed, 99]), rotation=rotation,
-               cov_placement=cov_place)
+               cov_placement=cov_place, cov_pattern=cov_pattern)
         cov_app = cov_app + cov_place
+        if cov_pattern is not None:
+            cov_app = cov_app + correlated_part(cov_pattern)
     cal = Calibration(plan, spots if measured is None else measured, taken, mags, xy,
                       float(rho), float(rho_sigma),
                       None if rb is None else rb.measured_track_mrad, apparatus, meas, fits,

@@ -37,7 +37,8 @@ from scenes.truth import truth_for_sources
 
 from . import stage_scan
 from .accuracy import (AccuracyTest, FreiburgErrors, distinct_sources, evaluate,
-                       freiburg_setups, mechanical, observe, predicted)
+                       freiburg_setups, mechanical, observe, predicted,
+                       render_noise_um)
 from .procedure import calibrate_with_camera
 from .render_ahead import RenderAhead, camera_token, freiburg_answers
 from .results import Calibration, CalibrationRun, save_run
@@ -143,13 +144,29 @@ def submit_freiburg(camera, truth: dict, *, seed: int, spp: int,
             for name, pairs in freiburg_setups().items()}
 
 
+def submit_render_noise(camera, truth: dict, *, seed: int, spp: int) -> dict:
+    """{setup: a future of its renders' own noise (`lab.accuracy.render_noise_um`)} on a
+    render-ahead camera's workers; {} for a camera that renders only here."""
+    if not hasattr(camera, "submit_render_noise"):
+        return {}
+    pivot = np.array(truth["entrance_pupil_mount_mm"])
+    return {name: camera.submit_render_noise(distinct_sources(pairs), pivot_mount_mm=pivot,
+                                             spp=spp, seed=seed)
+            for name, pairs in freiburg_setups().items()}
+
+
 def _freiburg(renderer: BenchRenderer, cal: Calibration, truth: dict, *, seed: int,
-              spp: int, errors: FreiburgErrors, submitted: dict | None = None
-              ) -> dict[str, AccuracyTest]:
+              spp: int, errors: FreiburgErrors, submitted: dict | None = None,
+              render_noise: dict | None = None) -> dict[str, AccuracyTest]:
     """Both Freiburg setups for every method, with Freiburg's own errors, and each
-    method's prediction. submitted: `submit_freiburg`'s futures (else observed here)."""
+    method's prediction. submitted: `submit_freiburg`'s futures (else observed here);
+    render_noise: `submit_render_noise`'s (else measured here)."""
     # the far range's spot noise, measured on the calibration's images, per axis
+    # (and its share that averaging images leaves: the camera's fixed pattern)
     sigma = float(np.sqrt(np.mean(cal.spot_noise.sigma_um[1] ** 2))) if errors.noisy else 0.0
+    pattern = cal.spot_noise.pattern_um
+    pattern = float(np.sqrt(np.mean(pattern[1] ** 2))) if errors.noisy and pattern is not None \
+        else 0.0
     T0 = renderer.apparatus.T_global_mount(0)
     balls_mount = T0.inverse().apply(renderer.apparatus.balls_global[0])  # (3, 3)
     rng = np.random.default_rng([seed, 5000])
@@ -161,9 +178,15 @@ def _freiburg(renderer: BenchRenderer, cal: Calibration, truth: dict, *, seed: i
                       spots=None if futures is None else
                       freiburg_answers([f.result() for f in futures]))
         obs = mechanical(obs, balls_mount, errors, rng, setup=name)
+        if name in (render_noise or {}):
+            render = render_noise[name].result()
+        else:
+            render = render_noise_um(renderer, distinct_sources(pairs),
+                                     pivot_mount_mm=kw["pivot_mount_mm"], spp=spp, seed=seed)
         out[name] = AccuracyTest(
             name, {m: evaluate(f.camera, obs) for m, f in cal.fits.items()},
-            {m: predicted(f.camera, f.covariance, obs, spot_sigma_um=sigma, errors=errors,
+            {m: predicted(f.camera, f.covariance, obs, spot_sigma_um=sigma,
+                          pattern_sigma_um=pattern, render_sigma_um=render, errors=errors,
                           balls_mount=balls_mount, setup=name) for m, f in cal.fits.items()})
     return out
 
@@ -178,6 +201,13 @@ def _check_code(sensor_name: str, sensor_code: int | None) -> int:
         raise ValueError(f"sensor code {sensor_code:+d} is not the bench's camera's "
                          f"sensor ({sensor.name}, {sensor.code})")
     return int(sensor_code)
+
+
+def stated_prnu(bench: Bench, model: ErrorModel) -> float:
+    """The camera's pixel response non-uniformity the analysis states (`lab.fixed_pattern`):
+    the bench's `[camera.ccd] pixel_response_sigma` where the sensor's noise is on."""
+    return float(bench["camera.ccd"]["pixel_response_sigma"]) if model.is_on("spot_noise") \
+        else 0.0
 
 
 def analysis_options(model: ErrorModel, truth: dict) -> dict:
@@ -236,6 +266,7 @@ def run_calibration(bench: Bench, *, out_dir: str, seed: int, errors: ErrorModel
     freiburg_errors = FreiburgErrors.from_model(model)
     submitted = submit_freiburg(camera, truth, seed=seed, spp=spp, errors=freiburg_errors) \
         if freiburg else {}
+    render_noise = submit_render_noise(camera, truth, seed=seed, spp=spp) if freiburg else {}
     timings["setup_s"] = time.perf_counter() - t0
     header = {"bench": bench.to_dict(), "seed": seed, "camera_kind": "simulated",
               "errors": model.to_json(), "spp": spp, "tracer": tracer, "source": source,
@@ -261,7 +292,8 @@ def run_calibration(bench: Bench, *, out_dir: str, seed: int, errors: ErrorModel
         camera, session, app_cmm, nominal_xy_mm=bench["source_block"]["sources_xy_global_mm"],
         seed=seed, spot_source="field" if model.is_on("spot_noise") else "render",
         progress=progress, timings=timings, stage_centres_mm=stage_centres_mm,
-        sensor_code_of=lambda name: _check_code(name, sensor_code), **options)
+        sensor_code_of=lambda name: _check_code(name, sensor_code),
+        pixel_response_sigma=stated_prnu(bench, model), **options)
     if behind is not None:
         behind({"calibration": cal, "session": session, "camera": camera, "setup": setup,
                 "freiburg": submitted})
@@ -271,7 +303,8 @@ def run_calibration(bench: Bench, *, out_dir: str, seed: int, errors: ErrorModel
     if freiburg:
         t0 = time.perf_counter()
         run.freiburg = _freiburg(camera.renderer, cal, truth, seed=seed, spp=spp,
-                                 errors=freiburg_errors, submitted=submitted)
+                                 errors=freiburg_errors, submitted=submitted,
+                                 render_noise=render_noise)
         timings["freiburg_s"] = time.perf_counter() - t0
     save_run(out_dir, run)
     return run

@@ -29,6 +29,7 @@ from solvers import linear
 
 from .acquire import acquire
 from .analysis import analyse
+from .fixed_pattern import pattern_covariance
 from .measure import THRESHOLD, for_fits, image_warnings, measure
 from .plan import acquisition_plan
 from .results import Calibration
@@ -66,7 +67,8 @@ def calibrate_with_camera(camera, session: Session, apparatus_cmm: Apparatus, *,
                           placement_sigmas=None, method_options: dict | None = None,
                           seed: int = 0, stage_centres_mm: dict | None = None,
                           sensor_code_of: Callable[[str], int] | None = None,
-                          timings: dict | None = None) -> Calibration:
+                          timings: dict | None = None,
+                          pixel_response_sigma: float = 0.0) -> Calibration:
     """The procedure (module docstring). block_xy_mm (4, 2) replaces the block calibration,
     whose images are then not taken; a given rotation_bias_mrad (from an earlier
     calibration, as the note applied its granite-bar result to all later ones) with its
@@ -76,6 +78,9 @@ def calibrate_with_camera(camera, session: Session, apparatus_cmm: Apparatus, *,
     when given, added as stated; placement_sigmas: the set-up's stated placement errors
     (`lab.analysis`); method_options: extra solver options per method; seed: of the
     apparatus Monte Carlo. stage_centres_mm: the stage scan's centres (`lab.plan`).
+    pixel_response_sigma: the camera's stated PRNU (relative, 1-sigma per pixel), whose
+    correlated errors of the data spots (`lab.fixed_pattern`) the covariances carry
+    (0: none stated; spots from the renders' light, not the images, have none).
     sensor_code_of(sensor name) -> the signed sensor code of the fits (default: the
     images' sensor, front-facing). timings (a dict) receives the seconds of each stage."""
     timings = {} if timings is None else timings
@@ -90,6 +95,12 @@ def calibrate_with_camera(camera, session: Session, apparatus_cmm: Apparatus, *,
     t0 = time.perf_counter()
     measured, excluded = measure(session, plan, source=spot_source, threshold=threshold)
     spots = for_fits(measured, excluded)  # NaN where left out
+    cov_pattern = None
+    if pixel_response_sigma > 0 and spot_source == "field":
+        cov_pattern = pattern_covariance(lambda name: session.load(name)[0], plan,
+                                         apparatus_cmm.source_ids,
+                                         sigma_response=pixel_response_sigma,
+                                         threshold=threshold, left_out=set(excluded))
     timings["spot_analysis_s"] = time.perf_counter() - t0
     sensor = images_sensor(session, plan)
     code = sensor_code_of(sensor) if sensor_code_of else sensor_by_name(sensor).code
@@ -100,7 +111,7 @@ def calibrate_with_camera(camera, session: Session, apparatus_cmm: Apparatus, *,
                   rotation_bias_sigma_mrad=rotation_bias_sigma_mrad, spec=spec,
                   placement_sigmas=placement_sigmas, seed=seed,
                   method_options=method_options, measured=measured, taken=taken,
-                  threshold=threshold)
+                  threshold=threshold, cov_pattern=cov_pattern)
     timings["analysis_s"] = time.perf_counter() - t0
     cal.verdict = judge(cal, warnings=image_warnings(session, plan), failed=cal.refused,
                         cov_numbers=linear.diagonal(cal.spot_noise.per_number())

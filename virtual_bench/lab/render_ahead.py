@@ -10,7 +10,9 @@ worker builds the camera once per set of options (`_worker_camera`, cached by a 
 them) and renders the image the camera here would: every image's seed comes from its shot
 (`SimulatedCamera.image_seed`), never from which process or thread rendered it
 (tests/test_render_ahead.py compares the pixels). `submit_freiburg(...)` observes the
-Freiburg tests' sources on the workers the same way (`lab.accuracy.observe_source`).
+Freiburg tests' sources on the workers the same way (`lab.accuracy.observe_source`), and
+`submit_render_noise(...)` measures a setup's renders' own noise there
+(`lab.accuracy.render_noise_um`).
 
 It writes nothing and analyses nothing: the session writes each image as it comes, and a
 killed run loses only images not yet written (a resumed one submits what it lacks).
@@ -21,7 +23,7 @@ from dask.base import tokenize
 
 from virtual_bench.core.bench import Bench
 
-from .accuracy import observe_sources
+from .accuracy import observe_sources, render_noise_um
 
 #: Dask priorities: the images the acquisition waits for first, then Freiburg's sources
 #: (the error budget's clean data wait for them too), then a job's repeat (rendered while
@@ -84,6 +86,11 @@ def _observe(token: str, bench: Bench, options: dict, indices, points, kw: dict)
     rays traced together (`lab.accuracy.observe_sources`)."""
     return observe_sources(_worker_camera(token, bench, options).renderer, indices, points,
                            **kw)
+
+
+def _render_noise(token: str, bench: Bench, options: dict, points, kw: dict) -> float:
+    """A Freiburg setup's `lab.accuracy.render_noise_um` on a worker."""
+    return render_noise_um(_worker_camera(token, bench, options).renderer, points, **kw)
 
 
 class RenderAhead:
@@ -161,6 +168,14 @@ class RenderAhead:
                                    list(points[i:i + FREIBURG_GROUP]), kw,
                                    pure=False, priority=FREIBURG_PRIORITY)
                 for i in starts]
+
+
+    def submit_render_noise(self, points, **kw):
+        """A future of `lab.accuracy.render_noise_um(renderer, points, **kw)` (a Freiburg
+        setup's renders' own noise), at the Freiburg sources' priority."""
+        bench_f, options_f = self._scattered()
+        return self.client.submit(_render_noise, self.token, bench_f, options_f, list(points),
+                                  kw, pure=False, priority=FREIBURG_PRIORITY)
 
 
 def freiburg_answers(groups) -> list:

@@ -145,14 +145,28 @@ def _quality_lines(run: CalibrationRun) -> list:
     if noise is not None:
         s = noise.sigma_um
         out += [f"Spot noise, measured on the images ({noise.source}): near {s[0, 0]:.3f} "
-                f"(x) {s[0, 1]:.3f} (y) um, far {s[1, 0]:.3f} (x) {s[1, 1]:.3f} (y) um.", ""]
+                f"(x) {s[0, 1]:.3f} (y) um, far {s[1, 0]:.3f} (x) {s[1, 1]:.3f} (y) um."]
+        if noise.pattern_um is not None:
+            p = noise.pattern_um
+            out += [f"Of it, the camera's fixed pattern (its stated pixel response spread, "
+                    f"the same in every exposure): near {p[0, 0]:.3f} (x) {p[0, 1]:.3f} (y) um, "
+                    f"far {p[1, 0]:.3f} (x) {p[1, 1]:.3f} (y) um; spots of different "
+                    "orientations fall on the same pixels, and the covariances carry these "
+                    "correlations."]
+        out.append("")
     rows = [[f"{m} ({part})", *[f"{x:.4f}" for x in nine.printed(f.diagnostics[key])]]
             for m, f in run.calibration.fits.items()
             for part, key in (("spot noise", "sigma_spot_noise"), ("apparatus", "sigma_apparatus"),
-                              ("placements", "sigma_placement"))
+                              ("placements", "sigma_placement"),
+                              ("fixed pattern, its whole share", "sigma_fixed_pattern"))
             if key in f.diagnostics]
     if rows:
-        out += _md_table("Each method's sigma, by source", ["method", *nine.LABELS], rows)
+        out += _md_table("Each method's sigma, by source", ["method", *nine.LABELS], rows,
+                         "The fixed pattern's row is its whole share; the covariance adds "
+                         "only its correlations between spots, as the spot noise row holds "
+                         "each spot's own share." if any(
+                             "sigma_fixed_pattern" in f.diagnostics
+                             for f in run.calibration.fits.values()) else "")
     return out
 
 

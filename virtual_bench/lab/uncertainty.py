@@ -32,6 +32,7 @@ from solvers.projection import project, to_internal
 from solvers.result import FitResult
 
 from .fit import run_method
+from .fixed_pattern import correlated_part
 from .plan import Shot
 
 #: The tracks whose residuals are the spot noise: (step, orientation) -> range.
@@ -43,23 +44,32 @@ MC_DRAWS = 64  # apparatus draws per method: a sigma known to ~9 %
 @dataclass(frozen=True)
 class SpotNoise:
     """The images' spot noise: sigma_um (2, 2) [range near/far, axis x/y] 1-sigma per
-    coordinate, its degrees of freedom per range (2,), and what it was measured from."""
+    coordinate, its degrees of freedom per range (2,), and what it was measured from;
+    pattern_um (2, 2): the share of sigma_um that the camera's fixed pattern holds (the
+    same in every exposure of a spot: averaging images leaves it; `lab.fixed_pattern`),
+    None where no pattern was stated."""
 
     sigma_um: np.ndarray
     dof: np.ndarray
     source: str
+    pattern_um: np.ndarray | None = None
 
     def per_number(self) -> np.ndarray:
         """(2, 4, 4, 2) um: each of the 64 numbers' sigma."""
         return np.broadcast_to(self.sigma_um[:, None, None, :], (2, 4, 4, 2)).copy()
 
     def to_json(self) -> dict:
-        return {"sigma_um": np.asarray(self.sigma_um).tolist(),
-                "dof": np.asarray(self.dof).tolist(), "source": self.source}
+        out = {"sigma_um": np.asarray(self.sigma_um).tolist(),
+               "dof": np.asarray(self.dof).tolist(), "source": self.source}
+        if self.pattern_um is not None:
+            out["pattern_um"] = np.asarray(self.pattern_um).tolist()
+        return out
 
     @classmethod
     def from_json(cls, d: dict) -> "SpotNoise":
-        return cls(np.array(d["sigma_um"], float), np.array(d["dof"], float), d["source"])
+        pattern = d.get("pattern_um")
+        return cls(np.array(d["sigma_um"], float), np.array(d["dof"], float), d["source"],
+                   None if pattern is None else np.array(pattern, float))
 
 
 def measured_spot_noise(spots: dict, plan: list[Shot]) -> SpotNoise | None:
@@ -193,7 +203,8 @@ def spot_covariance(f: FitResult, noise: SpotNoise, rotation: tuple | None) -> n
 def assign(fits: dict[str, FitResult], noise: SpotNoise, cov_app: np.ndarray, *,
            residual_model: np.ndarray, apparatus: Apparatus, measurements: Measurements,
            spec: ApparatusSpec, rng: np.random.Generator, rotation: dict | None = None,
-           draws: int = MC_DRAWS, cov_placement: np.ndarray | None = None) -> None:
+           draws: int = MC_DRAWS, cov_placement: np.ndarray | None = None,
+           cov_pattern: np.ndarray | None = None) -> None:
     """Give every fit its covariance (in place): the spot noise (`spot_covariance`, with
     the measured rotation's terms rotation[method] when given), plus the apparatus's part:
     for the joint fit with the apparatus as nuisances its own posterior's, for the others
@@ -202,13 +213,17 @@ def assign(fits: dict[str, FitResult], noise: SpotNoise, cov_app: np.ndarray, *,
     noise used. Then for every fit the residual rms that spot noise and apparatus (cov_app,
     first order) leave through its residual model (residual_model (64, 64): the plain joint
     fit's, the least-squares residual of the nine-constant model, for the methods that
-    have none of their own), with its ratio to the measured one."""
+    have none of their own), with its ratio to the measured one. cov_pattern (64, 64): the
+    camera's fixed pattern (`lab.fixed_pattern`), of which the measured spot noise holds
+    each number's own share: its correlations are added, through the fit's Jacobian."""
     cov_numbers = linear.diagonal(noise.per_number())
     C_p = np.zeros((64, 64)) if cov_placement is None else cov_placement
+    C_f = np.zeros((64, 64)) if cov_pattern is None else correlated_part(cov_pattern)
     for m, f in fits.items():
         own = "nuisance" in f.diagnostics
         R = f.residual_jacobian if own else residual_model
-        expected = linear.expected_residual_rms(R, cov_numbers + cov_app + C_p, linear.used(f))
+        expected = linear.expected_residual_rms(R, cov_numbers + cov_app + C_p + C_f,
+                                                linear.used(f))
         f.diagnostics["residual_rms_expected_um"] = expected
         f.diagnostics["residual_ratio"] = f.rms_residual_um / expected if expected else None
         f.diagnostics["spot_noise"] = noise.to_json()
@@ -227,7 +242,8 @@ def assign(fits: dict[str, FitResult], noise: SpotNoise, cov_app: np.ndarray, *,
         rot = (rotation or {}).get(m)
         J_p = J if rot is None else J + rot[0]
         C_place = J_p @ C_p @ J_p.T
-        f.covariance = C_spot + C_app + C_place
+        C_pattern = J_p @ C_f @ J_p.T
+        f.covariance = C_spot + C_app + C_place + C_pattern
         f.sigma = np.sqrt(np.clip(np.diag(f.covariance), 0.0, None))
         f.spot_sigma_um = float(np.sqrt(np.mean(noise.sigma_um ** 2)))  # the noise part only
         f.diagnostics["sigma_kind"] = (
@@ -236,6 +252,9 @@ def assign(fits: dict[str, FitResult], noise: SpotNoise, cov_app: np.ndarray, *,
         f.diagnostics["sigma_spot_noise"] = np.sqrt(np.clip(np.diag(C_spot), 0, None)).tolist()
         f.diagnostics["sigma_apparatus"] = np.sqrt(np.clip(np.diag(C_app), 0, None)).tolist()
         f.diagnostics["sigma_placement"] = np.sqrt(np.clip(np.diag(C_place), 0, None)).tolist()
+        if cov_pattern is not None:  # the pattern's whole share, its diagonal's included
+            f.diagnostics["sigma_fixed_pattern"] = np.sqrt(np.clip(np.diag(
+                J_p @ cov_pattern @ J_p.T), 0, None)).tolist()
 
 
 def apparatus_sigma(method: str, apparatus: Apparatus, measurements: Measurements,
