@@ -12,7 +12,9 @@ each calibration. The baseline is a
 fixed numpy workload (500 least-squares solutions of 64 x 11 and 500 2 x 2 solves), so
 that a loaded machine shows in both: compare ratios, not milliseconds, across runs. The
 field's own calibrator (Pascal, seven constants) was measured at 3.6 ms on this machine
-(issue 13): the target is every method within 2x of 4 ms.
+(issue 13): the target is every method within 2x of 4 ms. Everything is timed with BLAS on
+one thread (`lab.parallel.one_blas_thread`), as `bcam-lab` and Dask's workers run the fits;
+--blas-threads default leaves the library's own thread count (the machine's cores).
 """
 import argparse
 import os
@@ -34,6 +36,7 @@ from virtual_bench.core.apparatus_errors import ApparatusSpec  # noqa: E402
 from virtual_bench.core.database import calibration_text  # noqa: E402
 from virtual_bench.core.note_bench import note_apparatus  # noqa: E402
 from virtual_bench.core.synthetic import synthetic_measurements  # noqa: E402
+from virtual_bench.lab.parallel import one_blas_thread  # noqa: E402
 
 
 def baseline() -> None:
@@ -60,14 +63,25 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--n", type=int, default=200)
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--blas-threads", choices=("one", "default"), default="one")
     a = ap.parse_args()
+    if a.blas_threads == "one":
+        with one_blas_thread():
+            run(a)
+    else:
+        run(a)
+
+
+def run(a) -> None:
     rng = np.random.default_rng(a.seed)
     app = note_apparatus()
     data = [synthetic_measurements(table5_like_camera(rng), app, seed=int(rng.integers(2**31)),
                                    spot_sigma_um=0.3, block_offset_sigma_mm=0.5)[0]
             for _ in range(a.n)]
     print(f"seed {a.seed}, {a.n} calibrations, 0.3 um spot noise, {os.cpu_count()} cores, "
-          f"load average {os.getloadavg()[0]:.2f}")
+          f"load average {os.getloadavg()[0]:.2f}, BLAS threads: {a.blas_threads}")
+    for _ in range(20):  # warm: the first second of a run here is up to 1.6x slower
+        baseline()
     base = median_ms(lambda _: baseline(), range(20))
     print(f"{'numpy baseline':32s} median {base:7.2f} ms")
     spec = ApparatusSpec(rotation_mrad=0.05)
@@ -88,6 +102,9 @@ def main():
         ms = median_ms(f, data)
         print(f"{name:32s} median {ms:7.2f} ms over {a.n}  ({ms / base:.2f} x the baseline; "
               f"{ms / 4.0:.2f} x 4 ms)")
+    again = median_ms(lambda _: baseline(), range(20))
+    print(f"{'numpy baseline, again':32s} median {again:7.2f} ms (a machine that changed "
+          "speed during the run shows here)")
     with tempfile.TemporaryDirectory() as d:
         p = os.path.join(d, "cal.txt")
         with open(p, "w") as f:

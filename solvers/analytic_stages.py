@@ -66,6 +66,23 @@ class Geometry:
         self.z = self.s_mount[..., 2].mean(axis=-1)  # (2, 4) mount z of each range
 
 
+_GEOMETRIES: list = []  # (apparatus, sensor code, Geometry) of the last few solutions
+_KEEP = 4
+
+
+def geometry(apparatus: Apparatus, sensor_code: int) -> Geometry:
+    """`Geometry(apparatus, sensor_code)`, built once for the same apparatus object (a
+    fit's solution and its Jacobian's batch share it; the last _KEEP are kept). It does
+    not notice an apparatus's arrays changed in place after its first use."""
+    for app, code, geo in _GEOMETRIES:
+        if app is apparatus and code == sensor_code:
+            return geo
+    geo = Geometry(apparatus, sensor_code)
+    _GEOMETRIES.insert(0, (apparatus, sensor_code, geo))
+    del _GEOMETRIES[_KEEP:]
+    return geo
+
+
 def e_to_D(e: np.ndarray) -> np.ndarray:
     """D (B, 2) from the scale-free anisotropy e (B, 2) = E / (1 + h) of K = (1 + h) I + E
     (the expanding solution, Dx >= 0)."""
@@ -285,28 +302,31 @@ def longitudinal_from_ranges(geo: Geometry, spots_um: np.ndarray, D: np.ndarray,
 
 
 def _flip_solution(c: np.ndarray, rhs: np.ndarray, Rt: np.ndarray) -> np.ndarray:
-    """The least-squares (a_x, a_y, P_x, P_y, delta_x, delta_y) (B, 6) of one flip pair:
-    per spot the rows [I, c I, -c Rt_k] (2, 6) against rhs (2,), with c (B, 2 ranges,
-    2 orientations, 4 sources) and Rt (2, 2, 2) the two orientations' R_k^T x-y blocks.
-    The normal equations are summed in closed form (they hold only sums of c and c^2 per
-    orientation) and solved with the columns scaled to the same size."""
+    """The least-squares (a_x, a_y, P_x, P_y, delta_x, delta_y) (B, 6) of one flip pair per
+    batch element: per spot the rows [I, c I, -c Rt_k] (2, 6) against rhs (2,), with c (B, 2
+    ranges, 2 orientations, 4 sources), rhs (B, 2, 2, 4, 2) and Rt (B, 2, 2, 2) the element's
+    two orientations' R_k^T x-y blocks. The normal equations are summed in closed form
+    (they hold only sums of c and c^2 per orientation) and solved with the columns scaled
+    to the same size."""
     n = c.shape[1] * c.shape[3]  # spots per orientation
     S1, S2 = c.sum(axis=(1, 3)), (c * c).sum(axis=(1, 3))  # (B, 2) per orientation
     b0 = rhs.sum(axis=(1, 2, 3))  # (B, 2)
     cb = (c[..., None] * rhs).sum(axis=(1, 3))  # (B, 2 orientations, 2)
-    I2 = np.eye(2)
-    N = np.zeros((len(c), 6, 6))
-    N[:, 0:2, 0:2] = 2 * n * I2
-    N[:, 0:2, 2:4] = S1.sum(axis=1)[:, None, None] * I2
-    N[:, 0:2, 4:6] = -np.einsum("bk,kij->bij", S1, Rt)
-    N[:, 2:4, 2:4] = S2.sum(axis=1)[:, None, None] * I2
-    N[:, 2:4, 4:6] = -np.einsum("bk,kij->bij", S2, Rt)
-    N[:, 4:6, 4:6] = np.einsum("bk,kji,kjl->bil", S2, Rt, Rt)
+    N = np.zeros((len(c), 6, 6))  # the upper triangle, then mirrored
+    N[:, 0, 0] = N[:, 1, 1] = 2 * n
+    N[:, 0, 2] = N[:, 1, 3] = S1.sum(axis=1)
+    N[:, 0:2, 4:6] = -np.einsum("bk,bkij->bij", S1, Rt)
+    N[:, 2, 2] = N[:, 3, 3] = S2.sum(axis=1)
+    N[:, 2:4, 4:6] = -np.einsum("bk,bkij->bij", S2, Rt)
+    N[:, 4:6, 4:6] = np.einsum("bk,bkji,bkjl->bil", S2, Rt, Rt)
     N = np.triu(N) + np.swapaxes(np.triu(N, 1), -1, -2)
-    rhs_n = np.concatenate([b0, cb.sum(axis=1), -np.einsum("kji,bkj->bi", Rt, cb)], axis=1)
+    rhs_n = np.concatenate([b0, cb.sum(axis=1), -np.einsum("bkji,bkj->bi", Rt, cb)], axis=1)
     scale = np.sqrt(np.diagonal(N, axis1=1, axis2=2))  # (B, 6)
     y = np.linalg.solve(N / scale[:, :, None] / scale[:, None, :], (rhs_n / scale)[..., None])
     return y[..., 0] / scale
+
+
+FLIP_ORDER = [0, 2, 1, 3]  # the flip pairs' orientations, side by side: (0, 180), (90, 270)
 
 
 def transverse_from_flips(geo: Geometry, spots_um: np.ndarray, D: np.ndarray,
@@ -316,30 +336,31 @@ def transverse_from_flips(geo: Geometry, spots_um: np.ndarray, D: np.ndarray,
 
     Per spot, d / F = a_xy - a_z (s_xy + (R_k^T delta)_xy - P_xy) / u_z is linear in
     (a_xy, P_xy, delta) once F, Pz, psi and D are known; the 0/180 ("vertical") and
-    90/270 ("horizontal") pairs are solved separately (`_flip_solution`) and averaged."""
+    90/270 ("horizontal") pairs are solved separately (`_flip_solution`, the two as one
+    batch of 2 B) and averaged."""
     M = rotations(psi_mrad, geo.front)  # (B, 2, 2)
-    s = geo.s_mount  # (2, 4, 4, 3)
+    nb = len(spots_um)
     q = undistort_batch((spots_um - geo.centre_um) / 1000.0, D)
     d = q @ M[:, None, None]  # M^T q, (B, 2, 4, 4, 2)
     sgn = 1.0 if geo.front else -1.0
-    nb = len(spots_um)
-    sols = []
-    for pair in ((0, 2), (1, 3)):
-        kk = list(pair)
-        az = np.full(nb, sgn)
-        c = sgn / (s[:, kk][..., 2][None] - Pz[:, None, None, None])  # (B, 2, 2, 4)
-        rhs0 = d[:, :, kk] / F[:, None, None, None, None]  # (B, 2, 2, 4, 2)
-        for _ in range(2):  # a_z depends weakly on a_xy: its second value is final
-            rhs = rhs0 + c[..., None] * s[:, kk, :, :2][None]
-            x = _flip_solution(c, rhs, geo.Rt[kk])
-            az_new = sgn * np.sqrt(np.clip(1 - x[:, 0] ** 2 - x[:, 1] ** 2, 0.0, None))
-            c, az = c * (az_new / az)[:, None, None, None], az_new
-        sols.append(x)
-    v, hz = sols
+    s = geo.s_mount[:, FLIP_ORDER].reshape(2, 2, 2, 4, 3).transpose(1, 0, 2, 3, 4)
+    # s: (pair, range, orientation, source, 3); below, pair-major batches of 2 B
+    d = d[:, :, FLIP_ORDER].reshape(nb, 2, 2, 2, 4, 2).transpose(2, 0, 1, 3, 4, 5)
+    c = sgn / (s[..., 2][:, None] - Pz[None, :, None, None, None])  # (pair, B, 2, 2, 4)
+    c = c.reshape((2 * nb,) + c.shape[2:])
+    rhs0 = (d / F[None, :, None, None, None, None]).reshape((2 * nb,) + d.shape[2:])
+    s_xy = np.repeat(s[..., :2], nb, axis=0)  # (2 B, 2, 2, 4, 2)
+    Rt = np.repeat(geo.Rt[FLIP_ORDER].reshape(2, 2, 2, 2), nb, axis=0)  # (2 B, 2, 2, 2)
+    az = np.full(2 * nb, sgn)
+    for _ in range(2):  # a_z depends weakly on a_xy: its second value is final
+        x = _flip_solution(c, rhs0 + c[..., None] * s_xy, Rt)
+        az_new = sgn * np.sqrt(np.clip(1 - x[:, 0] ** 2 - x[:, 1] ** 2, 0.0, None))
+        c, az = c * (az_new / az)[:, None, None, None], az_new
+    v, hz = x[:nb], x[nb:]
     mean = (v + hz) / 2
     return {"axis_mrad": mean[:, :2] * 1e3, "pivot_xy_mm": mean[:, 2:4],
             "offset_xy_mm": mean[:, 4:6], "axis_se_mrad": np.abs(v[:, :2] - hz[:, :2]) / 2 * 1e3,
-            "pivot_xy_se_mm": np.abs(v[:, 2:4] - hz[:, 2:4]) / 2, "axis_z": az}
+            "pivot_xy_se_mm": np.abs(v[:, 2:4] - hz[:, 2:4]) / 2, "axis_z": az[nb:]}
 
 
 def solve_stages(apparatus: Apparatus, spots_um: np.ndarray, sensor_code: int, *,
@@ -353,7 +374,7 @@ def solve_stages(apparatus: Apparatus, spots_um: np.ndarray, sensor_code: int, *
     moved by a small step): stage 1 then takes one Newton step from its solution;
     hold_first_pass (with near) takes the first pass's pivot, psi and a_z from near
     instead of computing them (they enter only the second pass's perspective terms)."""
-    geo = Geometry(apparatus, sensor_code)
+    geo = geometry(apparatus, sensor_code)
     d_infos = []
 
     def stage1(pivot, psi):

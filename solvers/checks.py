@@ -98,18 +98,21 @@ def _check_spots(spots: np.ndarray, method: str) -> None:
         raise FitRefusedError(f"{method}: spot number {bad[0] + 1} of 64 is {float(flat[bad[0]]):g}: "
                               f"expected a finite image position within {SPOT_LIMIT_UM:g} um "
                               "(NaN: left out)")
-    for r, rname in enumerate(("near", "far")):
-        for k, deg in enumerate((0, 90, 180, 270)):
-            s = spots[r, k][np.isfinite(spots[r, k]).all(axis=1)]
-            if len(s) == 0:
-                raise FitRefusedError(f"{method}: no spot measured at the {rname} range in "
-                                      f"orientation {deg}")
-            spread = float(np.sqrt(np.mean(np.sum((s - s.mean(axis=0)) ** 2, axis=1))))
-            if len(s) > 1 and spread < MIN_SPOT_SPREAD_UM:
-                raise FitRefusedError(f"{method}: the {len(s)} spots at the {rname} range in "
-                                      f"orientation {deg} lie within {spread:.3g} um of their "
-                                      f"mean: expected the block's sources apart (at least "
-                                      f"{MIN_SPOT_SPREAD_UM:g} um rms)")
+    lit = np.isfinite(spots).all(axis=-1)  # (2, 4, 4): all poses at once
+    n = lit.sum(axis=-1)  # (2, 4)
+    s = np.where(lit[..., None], spots, 0.0)
+    mean = s.sum(axis=2) / np.maximum(n, 1)[..., None]  # (2, 4, 2)
+    d2 = np.where(lit, np.sum((s - mean[:, :, None]) ** 2, axis=-1), 0.0)
+    spread = np.sqrt(d2.sum(axis=-1) / np.maximum(n, 1))  # (2, 4) rms distance from the mean
+    for r, k in zip(*np.nonzero((n == 0) | ((n > 1) & (spread < MIN_SPOT_SPREAD_UM)))):
+        rname, deg = ("near", "far")[r], (0, 90, 180, 270)[k]  # the first, in pose order
+        if n[r, k] == 0:
+            raise FitRefusedError(f"{method}: no spot measured at the {rname} range in "
+                                  f"orientation {deg}")
+        raise FitRefusedError(f"{method}: the {n[r, k]} spots at the {rname} range in "
+                              f"orientation {deg} lie within {spread[r, k]:.3g} um of their "
+                              f"mean: expected the block's sources apart (at least "
+                              f"{MIN_SPOT_SPREAD_UM:g} um rms)")
 
 
 def condition_number(result: FitResult, apparatus: Apparatus) -> float:

@@ -24,7 +24,7 @@ from virtual_bench.core.sensors import sensor_for_code
 
 from .analytic import start_camera
 from .checks import check_data, check_result
-from .fitting import minimise, observability_report, reject_worst, spot_name
+from .fitting import minimise, normal_inverse, observability_report, reject_worst, spot_name
 from .nuisance import apparatus_nuisance
 from .projection import INTERNAL, constants_jacobian, from_internal, project, to_internal
 from .result import FitResult
@@ -89,7 +89,7 @@ def fit_joint_apparatus(apparatus: Apparatus, measurements: Measurements, *,
 def _result(prob: _Problem, x, use, rejected, sensor_code, device_id) -> FitResult:
     J = prob.jacobian(x, use)  # whitened, (2 n + priors, 9 + nn)
     n_data = 2 * int(use.sum())
-    cov = np.linalg.pinv(J.T @ J)  # the posterior covariance of every parameter
+    cov = normal_inverse(J.T @ J)  # the posterior covariance of every parameter
     cols = np.flatnonzero(np.repeat(use, 2))
     w = 1.0 / prob.sigma.reshape(-1)[cols]
     dx_ds = cov @ J[:n_data].T * w  # d parameters / d the used numbers (um)

@@ -29,9 +29,11 @@ def _small_rotations(angles_rad: np.ndarray) -> np.ndarray:
     """(k, 3, 3) `core.frames.small_rotation` of each row (rx, ry, rz) of angles_rad
     (k, 3), all at once (its closed form: the same rotation to rounding)."""
     (cx, cy, cz), (sx, sy, sz) = np.cos(angles_rad).T, np.sin(angles_rad).T
-    return np.stack([np.stack([cz * cy, cz * sy * sx - sz * cx, cz * sy * cx + sz * sx], -1),
-                     np.stack([sz * cy, sz * sy * sx + cz * cx, sz * sy * cx - cz * sx], -1),
-                     np.stack([-sy, cy * sx, cy * cx], -1)], -2)
+    R = np.empty((len(angles_rad), 3, 3))  # written out entry by entry
+    R[:, 0, 0], R[:, 0, 1], R[:, 0, 2] = cz * cy, cz * sy * sx - sz * cx, cz * sy * cx + sz * sx
+    R[:, 1, 0], R[:, 1, 1], R[:, 1, 2] = sz * cy, sz * sy * sx + cz * cx, sz * sy * cx - cz * sx
+    R[:, 2, 0], R[:, 2, 1], R[:, 2, 2] = -sy, cy * sx, cy * cx
+    return R
 
 
 def _rotvec_mrad(R: np.ndarray) -> np.ndarray:
@@ -68,6 +70,7 @@ class ApparatusNuisance:
         self.app = apparatus
         self.c_xy = apparatus.sources_xy_mm.mean(axis=0)
         self.Rt = np.stack([apparatus.T_global_mount(k).R.T for k in range(4)])  # (4, 3, 3)
+        self.Rt_T = np.ascontiguousarray(np.swapaxes(self.Rt, -1, -2))  # R_k, (4, 3, 3)
         self.cone = np.stack([apparatus.T_global_mount(k).t for k in range(4)])  # (4, 3)
         blocks = [("block_offset_mm", 2, np.inf), ("block_rotation_mrad", 1, spec.rotation_mrad),
                   ("block_scale", 1, spec.block_scale),
@@ -117,11 +120,12 @@ class ApparatusNuisance:
         cmm = self._get(nu, "cmm_offset_mm", 3)
         # in each mount frame k: R_k^T (g - cone_k), the true cone ball at the measured one
         # moved by the CMM's offset (as core.apparatus_errors.perturbed moves it)
-        origin = np.einsum("kij,kj->ki", self.Rt, self.cone + cmm)  # (4, 3)
-        s_meas = np.einsum("kij,rnj->rkni", self.Rt, g) - origin[None, :, None]  # (2, 4, 4, 3)
+        origin = (self.Rt @ (self.cone + cmm)[:, :, None])[..., 0]  # (4, 3)
+        s_meas = (g.reshape(1, 8, 3) @ self.Rt_T).reshape(4, 2, 4, 3).transpose(1, 0, 2, 3) \
+            - origin[None, :, None]  # (2, 4, 4, 3): rows (R_k^T g)^T
         w = self._get(nu, "mount_frame", 24).reshape(4, 6)
         R = _small_rotations(w[:, :3] * 1e-3)  # (4, 3, 3)
-        out = np.einsum("rkni,kij->rknj", s_meas - w[None, :, None, 3:], R)  # R^T (s - t)
+        out = (s_meas - w[None, :, None, 3:]) @ R[None]  # rows (R^T (s - t))^T
         return out.reshape(-1, 3)
 
     def _jacobian(self) -> np.ndarray:

@@ -14,9 +14,11 @@ Internal parameter vector (INTERNAL): Px Py Pz (mm), ax ay (rad), G g1 g2 (mm), 
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
-from virtual_bench.core.camera import Camera, ccd_rotation_matrix
+from virtual_bench.core.camera import Camera
 
 INTERNAL = ("Px", "Py", "Pz", "ax", "ay", "G", "g1", "g2", "psi")
 
@@ -83,39 +85,45 @@ def project(theta: np.ndarray, s_mount: np.ndarray, *, front: bool, centre_um,
     """Image points of sources s_mount: (N, 3) mm under internal parameters theta[:9].
 
     Returns (pred (N, 2) um, J_theta (N, 2, 9) um per internal unit, J_s (N, 2, 3) um/mm)
-    or (pred, None, None) without the Jacobian. Same model as Camera.image_of.
+    or (pred, None, None) without the Jacobian. Same model as Camera.image_of. Written
+    out in scalars and (N,) columns: the fits call it for a few dozen points at a time,
+    where numpy's per-call cost, not the arithmetic, is the time.
     """
-    Px, Py, Pz, ax, ay, G, g1, g2, psi = theta[:9]
+    Px, Py, Pz, ax, ay, G, g1, g2, psi = (float(v) for v in theta[:9])
     sgn = 1.0 if front else -1.0
-    az = sgn * np.sqrt(1.0 - ax * ax - ay * ay)
-    P = np.array([Px, Py, Pz])
-    u = s_mount - P  # (N, 3)
-    uz = u[:, 2]
-    w = np.array([ax, ay]) - az * u[:, :2] / uz[:, None]  # (N, 2)
-    M = ccd_rotation_matrix(psi, front)
-    A = np.array([[G + g1, g2], [g2, G - g1]])
-    y = w @ M.T  # M w, (N, 2)
-    pred = 1000.0 * (y @ A.T) + np.asarray(centre_um)
+    az = sgn * math.sqrt(1.0 - ax * ax - ay * ay)
+    s_mount = np.asarray(s_mount, float)
+    ux, uy, uz = s_mount[:, 0] - Px, s_mount[:, 1] - Py, s_mount[:, 2] - Pz  # (N,)
+    r = az / uz
+    wx, wy = ax - r * ux, ay - r * uy  # w = a_xy - a_z u_xy / u_z
+    c, s = math.cos(psi), math.sin(psi)
+    m00, m01, m10, m11 = (c, s, -s, c) if front else (-c, s, s, c)  # ccd_rotation_matrix
+    yx, yy = m00 * wx + m01 * wy, m10 * wx + m11 * wy  # y = M w
+    a00, a01, a11 = G + g1, g2, G - g1  # A, symmetric
+    cx, cy = (float(v) for v in np.asarray(centre_um, float))
+    pred = np.empty((len(s_mount), 2))
+    pred[:, 0] = 1000.0 * (a00 * yx + a01 * yy) + cx
+    pred[:, 1] = 1000.0 * (a01 * yx + a11 * yy) + cy
     if not want_jacobian:
         return pred, None, None
-    AM = A @ M
-    N = len(s_mount)
-    dw = np.zeros((N, 2, 6))  # dw / d(Px, Py, Pz, ax, ay, s...) first 5 columns; s below
-    dw[:, 0, 0] = az / uz
-    dw[:, 1, 1] = az / uz
-    dw[:, :, 2] = -az * u[:, :2] / uz[:, None] ** 2
-    daz_dax, daz_day = -ax / az, -ay / az
-    dw[:, :, 3] = -daz_dax * u[:, :2] / uz[:, None]
-    dw[:, 0, 3] += 1.0
-    dw[:, :, 4] = -daz_day * u[:, :2] / uz[:, None]
-    dw[:, 1, 4] += 1.0
-    J = np.empty((N, 2, 9))
-    J[:, :, :5] = 1000.0 * np.einsum("ij,njk->nik", AM, dw[:, :, :5])
-    J[:, :, 5] = 1000.0 * y
-    J[:, :, 6] = 1000.0 * np.stack([y[:, 0], -y[:, 1]], axis=1)
-    J[:, :, 7] = 1000.0 * np.stack([y[:, 1], y[:, 0]], axis=1)
-    c, s = np.cos(psi), np.sin(psi)
-    dM = np.array([[-s, c], [-c, -s]]) if front else np.array([[s, c], [c, -s]])
-    J[:, :, 8] = 1000.0 * w @ (A @ dM).T
-    J_s = -J[:, :, :3]  # w depends on s - P only
-    return pred, J, J_s
+    k00, k01 = 1000.0 * (a00 * m00 + a01 * m10), 1000.0 * (a00 * m01 + a01 * m11)  # 1000 A M
+    k10, k11 = 1000.0 * (a01 * m00 + a11 * m10), 1000.0 * (a01 * m01 + a11 * m11)
+    J = np.empty((len(s_mount), 2, 9))
+    J[:, 0, 0], J[:, 0, 1] = k00 * r, k01 * r  # d w / d(Px, Py) = a_z / u_z I
+    J[:, 1, 0], J[:, 1, 1] = k10 * r, k11 * r
+    qx, qy = ux / uz, uy / uz
+    dx, dy = -r * qx, -r * qy  # d w / d Pz
+    J[:, 0, 2], J[:, 1, 2] = k00 * dx + k01 * dy, k10 * dx + k11 * dy
+    bx, by = ax / az, ay / az  # -d a_z / d(ax, ay)
+    dx, dy = bx * qx + 1.0, bx * qy  # d w / d ax
+    J[:, 0, 3], J[:, 1, 3] = k00 * dx + k01 * dy, k10 * dx + k11 * dy
+    dx, dy = by * qx, by * qy + 1.0  # d w / d ay
+    J[:, 0, 4], J[:, 1, 4] = k00 * dx + k01 * dy, k10 * dx + k11 * dy
+    J[:, 0, 5], J[:, 1, 5] = 1000.0 * yx, 1000.0 * yy  # d / d G
+    J[:, 0, 6], J[:, 1, 6] = 1000.0 * yx, -1000.0 * yy  # d / d g1
+    J[:, 0, 7], J[:, 1, 7] = 1000.0 * yy, 1000.0 * yx  # d / d g2
+    d00, d01, d10, d11 = (-s, c, -c, -s) if front else (s, c, c, -s)  # dM / dpsi
+    e00, e01 = 1000.0 * (a00 * d00 + a01 * d10), 1000.0 * (a00 * d01 + a01 * d11)
+    e10, e11 = 1000.0 * (a01 * d00 + a11 * d10), 1000.0 * (a01 * d01 + a11 * d11)
+    J[:, 0, 8], J[:, 1, 8] = e00 * wx + e01 * wy, e10 * wx + e11 * wy
+    return pred, J, -J[:, :, :3]

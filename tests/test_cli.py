@@ -333,3 +333,33 @@ def test_camera_takes_the_json_files_the_lab_writes(capsys, tmp_path, rng):
     assert np.allclose(image(f"{tmp_path / 'constants.json'}#analytic"), want[0], atol=0.05)
     code, _, err = run(capsys, "image", str(tmp_path / "list.json"), *p)
     assert code == 2 and "B1, B2" in err
+
+
+def test_commands_run_with_one_blas_thread(monkeypatch):
+    """`bcam-lab` runs each command with this process's BLAS on one thread (as Dask's
+    workers have it), and gives the threads back after."""
+    from threadpoolctl import threadpool_info
+
+    from virtual_bench.lab import cli
+
+    def blas_threads():
+        return [i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"]
+
+    seen = []
+
+    class Args:
+        @staticmethod
+        def run(_args):
+            seen.append(blas_threads())
+            return 0
+
+    class Parser:
+        @staticmethod
+        def parse_args(_argv):
+            return Args()
+
+    monkeypatch.setattr(cli, "build_parser", Parser)
+    before = blas_threads()
+    assert cli.main(["anything"]) == 0
+    assert seen and seen[0] and all(n == 1 for n in seen[0])
+    assert blas_threads() == before

@@ -260,3 +260,17 @@ def test_an_apparatus_nuisance_is_built_once_per_apparatus_and_spec():
     fresh = ApparatusNuisance(note_apparatus(), spec)
     assert a.names == fresh.names and np.array_equal(a.jacobian, fresh.jacobian)
     assert np.array_equal(a.L, fresh.L)
+
+
+def test_normal_inverse_is_the_inverse_and_the_pseudo_inverse_where_singular():
+    """A positive definite normal matrix: its inverse (Cholesky) to rounding; a singular
+    one (a column nothing determines): numpy's pseudo-inverse."""
+    from solvers.fitting import normal_inverse
+    rng = np.random.default_rng(4)
+    J = rng.normal(size=(80, 12)) * np.logspace(0, 4, 12)
+    A = J.T @ J
+    np.testing.assert_allclose(normal_inverse(A) @ A, np.eye(12), atol=1e-8)
+    assert np.array_equal(normal_inverse(A), normal_inverse(A).T)
+    J[:, 3] = 0.0
+    B = J.T @ J
+    np.testing.assert_array_equal(normal_inverse(B), np.linalg.pinv(B))

@@ -30,6 +30,7 @@ from .fit_command import cmd_compare, cmd_fit
 from .flow_arguments import add_block_parser, add_flow_options
 from .inputs import integer, real
 from .outdir import check_out
+from .parallel import one_blas_thread
 from .studies.arguments import add_study_parsers, add_sweep_parser
 from .version import package_version as _version
 
@@ -545,7 +546,8 @@ def main(argv: list[str] | None = None) -> int:
     with guarded():
         try:
             args = build_parser().parse_args(argv)
-            return args.run(args)
+            with one_blas_thread():  # small matrices: a second BLAS thread only waits
+                return args.run(args)
         except BaseException as e:  # the one place where a command ends (module docstring)
             code, line = outcome(e)
             line = resume_hint(line, argv) if code == EXIT["interrupted"] else line

@@ -5,7 +5,9 @@ scheduler whose workers have the lab installed) -> `client.submit(...)`; the res
 not depend on which worker ran what (every task is seeded by its own arguments). Local
 workers are processes with one thread each, and Dr.Jit's own thread pool set to one
 thread in them, so that N workers use N cores; a local cluster's scheduler, workers and
-dashboard (a free port) listen on 127.0.0.1 only. This module runs no lab code itself.
+dashboard (a free port) listen on 127.0.0.1 only. `with one_blas_thread():` gives this
+process's BLAS one thread too (`bcam-lab` runs every command so). This module runs no lab
+code itself.
 """
 from __future__ import annotations
 
@@ -21,6 +23,18 @@ def _one_thread() -> None:
         dr.set_thread_count(1)
     except ImportError:  # the numpy tracer needs no Dr.Jit
         pass
+
+
+@contextlib.contextmanager
+def one_blas_thread():
+    """BLAS (numpy's and scipy's linear algebra) on one thread in this process, as Dask's
+    workers run it (distributed's pre-spawn environment sets OPENBLAS_NUM_THREADS=1): the
+    lab's matrices are at most about 120 x 50, where a second thread only adds its
+    hand-over, and while the workers hold the cores it waits for one (the lab's joint fit
+    took 14 ms with one thread and 48 ms with two, the cores busy rendering)."""
+    from threadpoolctl import threadpool_limits
+    with threadpool_limits(limits=1, user_api="blas"):
+        yield
 
 
 def default_workers() -> int:
