@@ -156,6 +156,14 @@ def _distinct(pairs) -> tuple[list, np.ndarray]:
     return pts, np.array(rows)
 
 
+def _holes(renderer: BenchRenderer, points, pivot_mount_mm) -> list:
+    """The Freiburg sources at points (3,) mm from the pivot, each a hole of the block's
+    size facing the camera (block x, y along the mount's)."""
+    R_mount_block = np.diag([1.0, 1.0, -1.0])
+    return [Hole.for_source(renderer.optics, np.asarray(pivot_mount_mm) + np.asarray(p, float),
+                            R_mount_block, renderer.hole_radius_mm) for p in points]
+
+
 def observe_source(renderer: BenchRenderer, index: int, point, *, pivot_mount_mm, spp: int,
                    seed: int, noisy: bool, images: int = 1) -> tuple[np.ndarray, np.ndarray]:
     """(spot (2,) um, light centroid (2,) um) of one Freiburg source, point (3,) mm from
@@ -172,9 +180,7 @@ def observe_sources(renderer: BenchRenderer, indices, points, *, pivot_mount_mm,
                     seed: int, noisy: bool, images: int = 1) -> list:
     """`observe_source` of each (index, point), their rays traced in one call (the same
     answers: `BenchRenderer.trace_bundles`) and each one's exposures drawn together."""
-    R_mount_block = np.diag([1.0, 1.0, -1.0])  # face towards the camera, block x, y = mount's
-    holes = [Hole.for_source(renderer.optics, np.asarray(pivot_mount_mm) + np.asarray(p, float),
-                             R_mount_block, renderer.hole_radius_mm) for p in points]
+    holes = _holes(renderer, points, pivot_mount_mm)
     sps = renderer.spots_of_holes(holes, n_rays=renderer.rays_for_holes(holes, spp),
                                   seeds=[seed + i for i in indices], pixels=noisy)
     out = []
@@ -210,9 +216,7 @@ def render_noise_um(renderer: BenchRenderer, points, *, pivot_mount_mm, spp: int
     independent rays would overstate it many times over, so it is measured."""
     pts = list(points)
     pick = pts[::max(len(pts) // RENDER_NOISE_SOURCES, 1)][:RENDER_NOISE_SOURCES]
-    R_mount_block = np.diag([1.0, 1.0, -1.0])
-    holes = [Hole.for_source(renderer.optics, np.asarray(pivot_mount_mm) + np.asarray(p, float),
-                             R_mount_block, renderer.hole_radius_mm) for p in pick]
+    holes = _holes(renderer, pick, pivot_mount_mm)
     n = renderer.rays_for_holes(holes, spp)
     seeds = [int(np.random.SeedSequence([seed, 6000, k]).generate_state(1)[0] & 0x7FFFFFFF)
              for k in range(RENDER_NOISE_SEEDS)]
