@@ -21,6 +21,8 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 
+import numpy as np
+
 from virtual_bench.core.apparatus import Apparatus
 from virtual_bench.core.apparatus_errors import ApparatusSpec
 from virtual_bench.core.sensors import sensor_by_name
@@ -44,6 +46,18 @@ def images_sensor(session: Session, plan) -> str:
     if img.sensor is None:
         raise ValueError(f"session image {shot.name}: no known sensor for its size")
     return img.sensor
+
+
+def session_pattern(session: Session, plan, source_ids, *, sigma_response: float,
+                    threshold: str, excluded) -> np.ndarray | None:
+    """(64, 64) um^2 the camera's fixed pattern's errors of the data spots of the
+    session's images (`lab.fixed_pattern`), those in excluded left out; None where no
+    pattern is stated (sigma_response 0)."""
+    if not sigma_response > 0:
+        return None
+    return pattern_covariance(lambda name: session.load(name)[0], plan, source_ids,
+                              sigma_response=sigma_response, threshold=threshold,
+                              left_out=set(excluded))
 
 
 def procedure_plan(source_ids, *, stage_centres_mm: dict | None = None,
@@ -95,12 +109,9 @@ def calibrate_with_camera(camera, session: Session, apparatus_cmm: Apparatus, *,
     t0 = time.perf_counter()
     measured, excluded = measure(session, plan, source=spot_source, threshold=threshold)
     spots = for_fits(measured, excluded)  # NaN where left out
-    cov_pattern = None
-    if pixel_response_sigma > 0 and spot_source == "field":
-        cov_pattern = pattern_covariance(lambda name: session.load(name)[0], plan,
-                                         apparatus_cmm.source_ids,
-                                         sigma_response=pixel_response_sigma,
-                                         threshold=threshold, left_out=set(excluded))
+    cov_pattern = session_pattern(session, plan, apparatus_cmm.source_ids,
+                                  sigma_response=pixel_response_sigma, threshold=threshold,
+                                  excluded=excluded) if spot_source == "field" else None
     timings["spot_analysis_s"] = time.perf_counter() - t0
     sensor = images_sensor(session, plan)
     code = sensor_code_of(sensor) if sensor_code_of else sensor_by_name(sensor).code

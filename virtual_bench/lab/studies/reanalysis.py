@@ -12,7 +12,8 @@ Order of calls: `reanalyse(session_dir, analysis)` -> `results.Calibration`:
 3. the analysis (`lab.analysis.analyse`) with the run's own settings (the error model's
    apparatus spec, placement sigmas, seed, solver options, a given block where the run
    was given one): "field" and "light" with the CMM's measured balls, as the run had
-   them; "model" with the true apparatus (the bench's balls).
+   them; "model" with the true apparatus (the bench's balls); "field" with the camera's
+   fixed pattern's correlations from the images, as the run had them.
 So field minus light is what the spot analysis does to the constants, light minus model
 what the optics beyond nine constants and the apparatus's measurement do.
 `spot_differences(session_dir)` gives the per-spot field-minus-light statistics.
@@ -33,8 +34,9 @@ from virtual_bench.core.error_model import ErrorModel
 from virtual_bench.core.placements import placement_sigmas
 
 from ..analysis import analyse
-from ..calibration import apparatus_spec
+from ..calibration import apparatus_spec, stated_prnu
 from ..measure import for_fits, measure
+from ..procedure import session_pattern
 from ..results import Calibration, CalibrationRun, load_run
 from ..session import HEADER, Session
 from .spec import ANALYSES
@@ -71,8 +73,12 @@ def reanalyse(session_dir: str, analysis: str, *, run: CalibrationRun | None = N
     session = Session(session_dir)
     code = next(iter(cal.fits.values())).camera.sensor_code
     true_app = bench.apparatus()
+    cov_pattern = None
     if analysis == "field":
         measured, excluded = measure(session, plan, threshold=cal.threshold, source="field")
+        cov_pattern = session_pattern(session, plan, true_app.source_ids,
+                                      sigma_response=stated_prnu(bench, model),
+                                      threshold=cal.threshold, excluded=excluded)
     elif analysis == "light":
         measured, excluded = measure(session, plan, source="render")
     else:
@@ -93,7 +99,7 @@ def reanalyse(session_dir: str, analysis: str, *, run: CalibrationRun | None = N
                    nominal_xy_mm=bench["source_block"]["sources_xy_global_mm"],
                    spec=apparatus_spec(model), placement_sigmas=placement_sigmas(model),
                    seed=run.seed, method_options=options, measured=measured,
-                   taken=cal.taken, threshold=cal.threshold, **kept)
+                   taken=cal.taken, threshold=cal.threshold, cov_pattern=cov_pattern, **kept)
 
 
 def run_spot_source(session_dir: str) -> str:
