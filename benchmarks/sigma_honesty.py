@@ -10,7 +10,10 @@ the fits. The seeds run on a Dask LocalCluster of --jobs worker processes. Print
 error setting, method and constant: mean z (with its standard error), std z, max |z|;
 for D, whose truth is 0 and whose solution is folded (Dx >= 0), z is not Gaussian: the
 test is instead the mean of the quadratic form D^T C_D^-1 D, which is chi-square with 2
-degrees of freedom (mean 2, standard error 2 / sqrt(n)). Then the Freiburg figures: the
+degrees of freedom (mean 2, standard error 2 / sqrt(n)). F = G - |g| in the fits' linear
+parameters (solvers.projection) inherits that fold: with a true D of 0, |g| = F |D| / 2 is
+biased up, and F down by about sigma_g sqrt(pi / 2); the G row gives G = F (1 + |D| / 2)
+in F's sigma, F without the fold. Then the Freiburg figures: the
 RMS over seeds of each measured figure against the RMS of its prediction. Targets
 (issue 13): std z in 0.8-1.25, |mean z| < 3 standard errors, Freiburg predicted/measured
 in 0.67-1.5. Asserts nothing.
@@ -52,6 +55,11 @@ def one_run(setting: str, seed: int, spp: int) -> dict:
         out["z"][m] = ((f.constants() - truth) / f.sigma).tolist()
         bias = np.array(f.diagnostics.get("apparatus_bias", np.zeros(9)))
         out["z_bias"][m] = ((f.constants() - bias - truth) / f.sigma).tolist()
+        # F = G - |g| (solvers.projection) inherits D's fold: at a true D of 0, |D| is
+        # biased up and F down; G = F (1 + |D| / 2), the fits' own linear parameter, is not
+        v, t = f.constants(), truth
+        G_fit, G_true = v[5] * (1 + np.hypot(*v[7:9]) / 2), t[5] * (1 + np.hypot(*t[7:9]) / 2)
+        out.setdefault("z_G", {})[m] = float((G_fit - G_true) / f.sigma[5])
         D, C = f.constants()[7:9], f.covariance[7:9, 7:9]
         out["d_chi2"][m] = float(D @ np.linalg.solve(C, D))
         out.setdefault("d_zero", {})[m] = bool(np.all(D == 0))
@@ -82,6 +90,12 @@ def report(results: list[dict]) -> None:
                 print(f"{m:9s} {name:5s} {mean:+8.2f} {se:6.2f} {std:7.2f} "
                       f"{np.abs(z[:, k]).max():7.2f}  {'ok ' if ok else 'OUT'}      "
                       f"{zb[:, k].mean():+.2f}")
+            g = np.array([r["z_G"][m] for r in rows])
+            mean, std = g.mean(), g.std(ddof=1)
+            ok = 0.8 <= std <= 1.25 and abs(mean) < 3 * max(std / np.sqrt(n), 1 / np.sqrt(n))
+            print(f"{m:9s} {'G':5s} {mean:+8.2f} {std / np.sqrt(n):6.2f} {std:7.2f} "
+                  f"{np.abs(g).max():7.2f}  {'ok ' if ok else 'OUT'}      (G = F (1 + |D|/2) in "
+                  "F's sigma: F without D's fold, which at a true D of 0 biases F by -|g|)")
             q = np.array([r["d_chi2"][m] for r in rows])
             ok = abs(q.mean() - 2) < 3 * 2 / np.sqrt(n)
             zero = sum(r.get("d_zero", {}).get(m, False) for r in rows)
