@@ -1,10 +1,11 @@
 """The camera's fixed pattern (its pixels' response, PRNU) as a covariance of the 64 numbers.
 
 A pixel whose response is off by a fraction e moves the centroid of every spot that
-lights it, by the same amount in every exposure. The roll cage's four orientations turn
-the source block (near square, centred near the camera's axis) onto itself, so each
-range's sixteen data spots fall on only four places of the CCD, four spots on the same
-pixels: their pattern errors are nearly equal, and they do not average out over the
+lights it, by the same amount in every exposure. The roll cage's orientations turn the
+source block (near square, centred near the camera's axis) onto itself, so the 0 and 180
+degree spots of the block's sources, and the 90 and 270 degree ones, fall within a pixel
+or two of each other (on the ideal bench: each range's sixteen spots on eight places, two
+by two): their pattern errors are nearly equal, and they do not average out over the
 orientations as independent noise would. The straight tracks (or the residuals) measure
 each spot's own share of the pattern as noise, but not these correlations, which move
 the constants (Py, Pz, ty and F by 1.4x the spot-noise sigma on the ideal bench;
@@ -29,10 +30,10 @@ from collections.abc import Callable
 
 import numpy as np
 
-from virtual_bench.core.apparatus import ORIENTATIONS_DEG, RANGE_NAMES
 from virtual_bench.core.images import Image
 from virtual_bench.core.spots import find_spots, parse_threshold
 
+from .measure import data_index
 from .plan import Shot
 
 
@@ -68,13 +69,6 @@ def centroid_gradient(image: Image, *, threshold: str) -> tuple[np.ndarray, np.n
     return (rows * image.pixels.shape[1] + cols)[on], g[on]
 
 
-def _number(shot: Shot, source_ids) -> int:
-    """The index of a data shot's x number among the 64 ((2, 4, 4, 2) flattened)."""
-    k = (RANGE_NAMES.index(shot.range_name) * 4 + ORIENTATIONS_DEG.index(shot.orientation_deg)
-         ) * 4 + [int(i) for i in source_ids].index(shot.source_id)
-    return 2 * k
-
-
 def pattern_covariance(load: Callable[[str], Image], plan: list[Shot], source_ids, *,
                        sigma_response: float, threshold: str,
                        left_out=frozenset()) -> np.ndarray:
@@ -92,7 +86,8 @@ def pattern_covariance(load: Callable[[str], Image], plan: list[Shot], source_id
             continue
         found = centroid_gradient(load(shot.name), threshold=threshold)
         if found is not None:
-            rows.append(_number(shot, source_ids))
+            rows.append(2 * int(np.ravel_multi_index(data_index(shot, source_ids),
+                                                     (2, 4, 4))))  # its x among the 64
             grads.append(found)
     if not grads:
         return np.zeros((64, 64))

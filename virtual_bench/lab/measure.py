@@ -6,7 +6,7 @@ the field's analysis (`core.spots`; the camera's threshold, default `THRESHOLD`)
 measures it again -> ({shot name: (x_um, y_um)}, {shot name: why it is left out});
 `for_fits(spots, excluded)` gives the spots the fits use (NaN where left out);
 `data_spots(spots, plan, source_ids)` picks the data step's 64 numbers out of them (NaN
-for an image without a spot); `image_warnings(session, plan)` the warnings of each image
+for an image without a spot; `data_index` places one shot among them); `image_warnings(session, plan)` the warnings of each image
 (the camera's own among them, e.g. a System Server's spot differing from the lab's).
 A spot that touches the analysis bounds is measured (and kept as measured) but left out
 of every fit: its centroid is biased. It fits nothing.
@@ -91,12 +91,16 @@ def for_fits(spots: dict, excluded: dict) -> dict:
     return {k: (np.nan, np.nan) if k in excluded else v for k, v in spots.items()}
 
 
+def data_index(shot: Shot, source_ids) -> tuple[int, int, int]:
+    """(range, orientation, source) of a data shot among the 64 numbers (2, 4, 4, 2)."""
+    return (RANGE_NAMES.index(shot.range_name), ORIENTATIONS_DEG.index(shot.orientation_deg),
+            [int(i) for i in source_ids].index(shot.source_id))
+
+
 def data_spots(spots: dict, plan: list[Shot], source_ids) -> np.ndarray:
     """The 64 numbers (2, 4, 4, 2) um of the data step, [range, orientation, source, xy]."""
-    ids = [int(i) for i in source_ids]
     out = np.full((2, 4, 4, 2), np.nan)
     for shot in plan:
         if shot.step == "data":
-            out[RANGE_NAMES.index(shot.range_name), ORIENTATIONS_DEG.index(shot.orientation_deg),
-                ids.index(shot.source_id)] = spots[shot.name]
+            out[data_index(shot, source_ids)] = spots[shot.name]
     return out
