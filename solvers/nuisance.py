@@ -23,6 +23,8 @@ from virtual_bench.core.frames import Transform, mount_frame
 STEP = 1e-6  # mm or mrad: finite-difference step of the geometry
 _BUILT: dict = {}  # apparatus_nuisance's: key -> ApparatusNuisance
 _KEEP = 8  # apparatus and spec pairs kept
+_MOUNT_COV: dict = {}  # mount_prior_covariance's: key -> (6, 6)
+_KEEP_MOUNTS = 64  # mounts' covariances kept (a budget's draws share their balls)
 
 
 def _small_rotations(angles_rad: np.ndarray) -> np.ndarray:
@@ -51,7 +53,20 @@ def frame_correction(T_meas: Transform, T_true: Transform) -> np.ndarray:
 def mount_prior_covariance(balls: np.ndarray, spec: ApparatusSpec) -> np.ndarray:
     """(6, 6) covariance of one mount's frame correction: each ball coordinate measured
     with the CMM's repeatability (9 coordinates through the frame's construction), plus the
-    camera's seating (rotation and translation, independent)."""
+    camera's seating (rotation and translation, independent). Kept for the last
+    _KEEP_MOUNTS balls and specs (the budget's draws move the block, not the balls, and
+    rebuild the nuisance each time); a copy is returned."""
+    key = (np.asarray(balls, float).tobytes(), float(spec.cmm_repeatability_mm),
+           float(spec.seating_mm), float(spec.seating_mrad))
+    if key not in _MOUNT_COV:
+        if len(_MOUNT_COV) >= _KEEP_MOUNTS:
+            _MOUNT_COV.pop(next(iter(_MOUNT_COV)))
+        _MOUNT_COV[key] = _mount_prior_covariance(np.asarray(balls, float), spec)
+    return _MOUNT_COV[key].copy()
+
+
+def _mount_prior_covariance(balls: np.ndarray, spec: ApparatusSpec) -> np.ndarray:
+    """`mount_prior_covariance`, computed."""
     T = mount_frame(*balls)
     J = np.empty((6, 9))
     for i in range(9):

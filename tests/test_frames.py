@@ -60,3 +60,26 @@ def test_small_rotation_is_the_product_of_rotations_about_the_axes(angles, expon
             @ rotation_about([1, 0, 0], a[0]))
     got = small_rotation(*a)
     assert np.array_equal(got, want) and np.array_equal(np.signbit(got), np.signbit(want))
+
+
+def test_apparatus_shares_its_balls_frames_and_they_cannot_be_changed():
+    """Apparatus of the same balls share their mount frames (core.apparatus.mount_frames,
+    kept: a budget builds many), read-only; other balls get their own, as computed."""
+    import pytest
+
+    from virtual_bench.core.apparatus import Apparatus
+    from virtual_bench.core.note_bench import note_apparatus
+    app = note_apparatus()
+    again = Apparatus(balls_global=app.balls_global.copy(), ranges_z_mm=app.ranges_z_mm,
+                      sources_xy_mm=app.sources_xy_mm + 0.1)
+    assert again.frames is app.frames
+    with pytest.raises(ValueError):
+        again.T_global_mount(0).t[0] = 1.0
+    moved = app.balls_global.copy()
+    moved[2, 1, 0] += 0.01
+    other = Apparatus(balls_global=moved, ranges_z_mm=app.ranges_z_mm,
+                      sources_xy_mm=app.sources_xy_mm)
+    T = mount_frame(*moved[2])
+    assert other.frames is not app.frames
+    assert np.array_equal(other.T_global_mount(2).R, T.R)
+    assert not np.array_equal(other.T_global_mount(2).R, app.T_global_mount(2).R)

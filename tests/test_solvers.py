@@ -274,3 +274,22 @@ def test_normal_inverse_is_the_inverse_and_the_pseudo_inverse_where_singular():
     J[:, 3] = 0.0
     B = J.T @ J
     np.testing.assert_array_equal(normal_inverse(B), np.linalg.pinv(B))
+
+
+def test_mount_prior_covariance_kept_is_the_one_computed():
+    """The mount prior's covariance, kept per balls and spec (a budget rebuilds the
+    nuisance for every draw), equals the one computed afresh, and the caller's copy is
+    its own; other balls or another spec get their own."""
+    from dataclasses import replace
+
+    from solvers import nuisance
+    from virtual_bench.core.apparatus_errors import ApparatusSpec
+    balls = note_apparatus().balls_global[1]
+    spec = ApparatusSpec(seating_mm=0.0, seating_mrad=0.0)  # the CMM's part alone
+    first = nuisance.mount_prior_covariance(balls, spec)
+    assert np.array_equal(first, nuisance._mount_prior_covariance(balls, spec))
+    first[0, 0] = -1.0
+    assert nuisance.mount_prior_covariance(balls, spec)[0, 0] > 0
+    wider = replace(spec, cmm_repeatability_mm=2 * spec.cmm_repeatability_mm)
+    assert np.allclose(nuisance.mount_prior_covariance(balls, wider),
+                       4 * nuisance._mount_prior_covariance(balls, spec), rtol=1e-12, atol=0)

@@ -157,3 +157,37 @@ def test_calibrate_strict_exits_3_on_a_failing_verdict(tmp_path, capsys):
                         "--out", str(tmp_path / "r2")]) == 3
     v = json.loads(capsys.readouterr().out)["verdict"]
     assert v["pass"] is False and any(c["status"] == "FAIL" for c in v["checks"])
+
+
+def _granite_case():
+    """(spots, plan, apparatus, block xy, measurements, sensor code) of the note's camera
+    and apparatus, every shot of the plan at the model's image of its source (the
+    stage's shift included), 0.05 um of seeded noise on each."""
+    from virtual_bench.core.apparatus import ORIENTATIONS_DEG, RANGE_NAMES, Measurements
+    from virtual_bench.core.note_bench import note_apparatus, note_cameras
+    from virtual_bench.lab.measure import data_spots
+    from virtual_bench.lab.plan import acquisition_plan
+    app, camera = note_apparatus(), note_cameras()[0]
+    plan = acquisition_plan(app.source_ids)
+    rng = np.random.default_rng(3)
+    spots = {}
+    for s in plan:
+        k, r = ORIENTATIONS_DEG.index(s.orientation_deg), RANGE_NAMES.index(s.range_name)
+        g = app.sources_global()[r, list(app.source_ids).index(s.source_id)]
+        g = g + np.array([*s.stage_mm, 0.0])
+        p_mount = app.T_global_mount(k).inverse().apply(g)
+        spots[s.name] = tuple(np.asarray(camera.image_of(p_mount)) + rng.normal(0, 0.05, 2))
+    meas = Measurements(data_spots(spots, plan, app.source_ids))
+    return spots, plan, app, app.sources_xy_mm, meas, camera.sensor_code
+
+
+def test_rotation_bias_without_derivatives_is_the_same_rotation():
+    """A budget's draw asks the granite bar's rotation without its derivatives: the same
+    rho and sigma, and no derivative made up."""
+    from virtual_bench.lab.rotation import rotation_bias
+    spots, plan, app, xy, meas, code = _granite_case()
+    full = rotation_bias(spots, plan, app, xy, meas, code)
+    bare = rotation_bias(spots, plan, app, xy, meas, code, derivatives=False)
+    assert bare.rotation_mrad == full.rotation_mrad and bare.sigma_mrad == full.sigma_mrad
+    assert bare.d_rho_d_data is None and bare.d_rho_d_track is None
+    assert full.d_rho_d_data.shape == (64,)

@@ -21,6 +21,30 @@ from .frames import Transform, mount_frame, rotation_about
 ORIENTATIONS_DEG = (0, 90, 180, 270)
 RANGE_NAMES = ("near", "far")
 DEFAULT_SOURCE_IDS = (5, 6, 7, 8)
+_FRAMES: dict = {}  # mount_frames' results: balls' bytes -> four Transforms, read-only
+_KEEP_FRAMES = 64  # ball sets kept (a fit's or a budget's apparatus share their balls)
+
+
+def mount_frames(balls_global: np.ndarray) -> tuple[Transform, ...]:
+    """The four T_global_mount of balls_global (4, 3, 3) mm (`frames.mount_frame` of
+    each), kept for the last _KEEP_FRAMES ball sets: many apparatus share their balls
+    (the block moved or turned, the balls not), and each is built often. The Transforms'
+    arrays are read-only, as they are shared. Raises ValueError naming the mount."""
+    key = balls_global.tobytes()
+    if key not in _FRAMES:
+        frames = []
+        for k, deg in enumerate(ORIENTATIONS_DEG):
+            try:
+                T = mount_frame(*balls_global[k])
+            except ValueError as e:
+                raise ValueError(f"mount {deg} deg: {e}") from None
+            T.R.setflags(write=False)
+            T.t.setflags(write=False)
+            frames.append(T)
+        if len(_FRAMES) >= _KEEP_FRAMES:
+            _FRAMES.pop(next(iter(_FRAMES)))
+        _FRAMES[key] = tuple(frames)
+    return _FRAMES[key]
 
 
 @dataclass(frozen=True)
@@ -51,13 +75,7 @@ class Apparatus:
         object.__setattr__(self, "balls_global", b)
         object.__setattr__(self, "ranges_z_mm", z)
         object.__setattr__(self, "sources_xy_mm", s)
-        frames = []
-        for k, deg in enumerate(ORIENTATIONS_DEG):
-            try:
-                frames.append(mount_frame(*b[k]))
-            except ValueError as e:
-                raise ValueError(f"mount {deg} deg: {e}") from None
-        object.__setattr__(self, "frames", tuple(frames))
+        object.__setattr__(self, "frames", mount_frames(b))
 
     def T_global_mount(self, k: int) -> Transform:
         """Mount -> global transform of roll-cage orientation index k (0..3)."""

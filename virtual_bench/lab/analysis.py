@@ -65,7 +65,8 @@ def analyse(spots: dict, excluded: dict, plan, apparatus_cmm: Apparatus, *,
     meas = Measurements(data_spots(spots, plan, apparatus_cmm.source_ids))
     rb, rho, rho_sigma = None, rotation_bias_mrad, rotation_bias_sigma_mrad
     if rotation_bias_mrad is None:
-        rb = rotation_bias(spots, plan, apparatus_cmm, xy, meas, sensor_code)
+        rb = rotation_bias(spots, plan, apparatus_cmm, xy, meas, sensor_code,
+                           derivatives=uncertainty)
         rho, rho_sigma = rb.rotation_mrad, rb.sigma_mrad
     apparatus = with_sources(apparatus_cmm, xy, rho)
     # a measured rotation's uncertainty is carried from the granite spots (rotation_jacobians

@@ -347,10 +347,13 @@ def _bias_row(out: dict, against: dict) -> dict:
 
 
 def _options(model: ErrorModel, noise, spec) -> dict:
-    """The solvers' options as the calibration's own fits have them."""
-    options = {"joint": {"apparatus_prior": spec, "spot_sigma_um": noise.per_number()}}
+    """The solvers' options as the calibration's own fits have them (the same
+    constants), but for the analytic method's sigma: its stages' scatter, which costs
+    nothing, not the propagated one (a third of its time), as a draw uses no sigma."""
+    options = {"joint": {"apparatus_prior": spec, "spot_sigma_um": noise.per_number()},
+               "analytic": {"uncertainty": "scatter"}}
     if model.is_on("analytic_d_grid"):
-        options["analytic"] = {"d_method": "successive"}
+        options["analytic"]["d_method"] = "successive"
     return options
 
 
@@ -467,7 +470,7 @@ def summarise(jobs: list, results: list, clean: CleanData, model: ErrorModel, *,
             nine.difference(ref[m]["constants"], clean.truth)
             - nine.difference(flat_ref[m]["constants"], flat.truth)).tolist()}
             for m in ref if m in flat_ref and m != TABLE6}
-    if "analytic" in options and "analytic" in ref:
+    if options.get("analytic", {}).get("d_method") == "successive" and "analytic" in ref:
         plain = outcome(clean, Draw(), ("analytic",), None, kept)
         bias["analytic_d_grid"] = {"analytic": {"constants": nine.difference(
             ref["analytic"]["constants"], plain["analytic"]["constants"]).tolist()}}

@@ -35,13 +35,13 @@ class RotationBias:
     """measured_track_mrad: the granite bar's track angle; rotation_mrad: the block's
     rotation found; sigma_mrad: its 1-sigma from the track's scatter alone;
     d_rho_d_data: (64,) mrad per um of each data number; d_rho_d_track: (n, 2) mrad per um
-    of each granite spot (track_shots: their names)."""
+    of each granite spot (track_shots: their names); both None when not asked for."""
 
     measured_track_mrad: float
     rotation_mrad: float
     sigma_mrad: float
-    d_rho_d_data: np.ndarray
-    d_rho_d_track: np.ndarray
+    d_rho_d_data: np.ndarray | None
+    d_rho_d_track: np.ndarray | None
     track_shots: tuple[str, ...]
 
 
@@ -78,8 +78,10 @@ def _track_constants_jacobian(camera: Camera, apparatus: Apparatus, plan) -> np.
 
 
 def rotation_bias(spots: dict, plan: list[Shot], apparatus_cmm: Apparatus, xy,
-                  meas: Measurements, sensor_code: int) -> RotationBias:
-    """The bias method (module docstring), with rho's derivatives."""
+                  meas: Measurements, sensor_code: int, *, derivatives: bool = True
+                  ) -> RotationBias:
+    """The bias method (module docstring), with rho's derivatives unless derivatives is
+    False (a budget's draw: the same rho, a fifth of the cost)."""
     shots = [s for s in plan if s.step == "granite" and np.all(np.isfinite(spots[s.name]))]
     track = np.array([spots[s.name] for s in shots], float)  # (n, 2) um
     measured, track_sigma = bc.track_fit(track)
@@ -90,11 +92,13 @@ def rotation_bias(spots: dict, plan: list[Shot], apparatus_cmm: Apparatus, xy,
         pred.append(bc.predicted_track_mrad(fit.camera, app, plan))
         fits.append((fit, app))
     slope = pred[1] - pred[0]  # mrad of track per mrad of rho
-    fit0, app0 = fits[0]
-    d_pred = _track_constants_jacobian(fit0.camera, app0, plan) @ fit0.jacobian_spots[:9]
+    d_data = d_track = None
+    if derivatives:
+        fit0, app0 = fits[0]
+        d_pred = _track_constants_jacobian(fit0.camera, app0, plan) @ fit0.jacobian_spots[:9]
+        d_data, d_track = -d_pred / slope, _track_angle_jacobian(track) / slope
     return RotationBias(measured, (measured - pred[0]) / slope, track_sigma / abs(slope),
-                        -d_pred / slope, _track_angle_jacobian(track) / slope,
-                        tuple(s.name for s in shots))
+                        d_data, d_track, tuple(s.name for s in shots))
 
 
 def rotation_jacobians(fits: dict[str, FitResult], rb: RotationBias, apparatus: Apparatus,
