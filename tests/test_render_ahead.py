@@ -66,3 +66,23 @@ def test_a_render_ahead_camera_must_be_the_calibrations_own(tmp_path):
         run_calibration(bench, out_dir=str(tmp_path / "s"), seed=5, spp=2,
                         tracer="reference", source="uniform", ahead=other)
     assert not (tmp_path / "s").exists()
+
+
+def _environ_of_worker() -> dict:
+    import os
+    return {k: os.environ.get(k) for k in ("MALLOC_TRIM_THRESHOLD_", "OPENBLAS_NUM_THREADS")}
+
+
+def test_local_workers_keep_one_blas_thread_but_not_dasks_malloc_trim():
+    """The lab's local workers: one BLAS thread (distributed's own environment), but not
+    its MALLOC_TRIM_THRESHOLD_, under which the renders took 1.6-1.8x the CPU
+    (`lab.parallel._worker_environ`); distributed's setting itself is left as it was."""
+    import dask
+    import dask.distributed  # noqa: F401 (its configuration's defaults)
+
+    from virtual_bench.lab.parallel import dask_client
+    before = dask.config.get("distributed.nanny.pre-spawn-environ")
+    with dask_client(workers=1) as client:
+        seen = list(client.run(_environ_of_worker).values())
+    assert seen == [{"MALLOC_TRIM_THRESHOLD_": None, "OPENBLAS_NUM_THREADS": "1"}]
+    assert dask.config.get("distributed.nanny.pre-spawn-environ") == before

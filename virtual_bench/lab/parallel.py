@@ -37,6 +37,20 @@ def one_blas_thread():
         yield
 
 
+def _worker_environ() -> dict:
+    """Distributed's environment for its worker processes without its
+    MALLOC_TRIM_THRESHOLD_ (65536), which fixes glibc's thresholds: every block of more
+    than 128 kB (a spot's rays, a frame) is then mapped afresh and its pages zeroed by the
+    kernel, and the lab's renders and Freiburg sources took 1.6-1.8x the CPU of the same
+    code in a plain process (measured here: a setup's sources 2.9-3.4 s a group of six
+    against 1.6-2.2 s; in a plain process with the variable set, the same 2.6-3.6 s).
+    The workers' memory is returned as any Python process's is."""
+    import dask
+    env = dict(dask.config.get("distributed.nanny.pre-spawn-environ", default={}) or {})
+    env.pop("MALLOC_TRIM_THRESHOLD_", None)
+    return env
+
+
 def default_workers() -> int:
     """The cores this process may use."""
     try:
@@ -59,8 +73,10 @@ def dask_client(*, workers: int | None = None, address: str | None = None):
         return
     import dask
     # every task goes to a worker when submitted, so that the workers run them by their
-    # priority (Dask's queue of root tasks would let a later, lower task jump ahead)
-    with dask.config.set({"distributed.scheduler.worker-saturation": float("inf")}), \
+    # priority (Dask's queue of root tasks would let a later, lower task jump ahead); the
+    # workers' malloc as glibc has it (_worker_environ)
+    with dask.config.set({"distributed.scheduler.worker-saturation": float("inf"),
+                          "distributed.nanny.pre-spawn-environ": _worker_environ()}), \
             LocalCluster(n_workers=workers or default_workers(), threads_per_worker=1,
                          processes=True, dashboard_address="127.0.0.1:0",
                          silence_logs=logging.ERROR) as cluster, Client(cluster) as client:
