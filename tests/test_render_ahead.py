@@ -70,13 +70,17 @@ def test_a_render_ahead_camera_must_be_the_calibrations_own(tmp_path):
 
 def _environ_of_worker() -> dict:
     import os
-    return {k: os.environ.get(k) for k in ("MALLOC_TRIM_THRESHOLD_", "OPENBLAS_NUM_THREADS")}
+
+    import dask
+    return {**{k: os.environ.get(k) for k in ("MALLOC_TRIM_THRESHOLD_", "OPENBLAS_NUM_THREADS")},
+            "profile": dask.config.get("distributed.worker.profile.enabled")}
 
 
 def test_local_workers_keep_one_blas_thread_but_not_dasks_malloc_trim():
     """The lab's local workers: one BLAS thread (distributed's own environment), but not
     its MALLOC_TRIM_THRESHOLD_, under which the renders took 1.6-1.8x the CPU
-    (`lab.parallel._worker_environ`); distributed's setting itself is left as it was."""
+    (`lab.parallel._worker_environ`), and no profiler; distributed's settings here are
+    left as they were."""
     import dask
     import dask.distributed  # noqa: F401 (its configuration's defaults)
 
@@ -84,5 +88,6 @@ def test_local_workers_keep_one_blas_thread_but_not_dasks_malloc_trim():
     before = dask.config.get("distributed.nanny.pre-spawn-environ")
     with dask_client(workers=1) as client:
         seen = list(client.run(_environ_of_worker).values())
-    assert seen == [{"MALLOC_TRIM_THRESHOLD_": None, "OPENBLAS_NUM_THREADS": "1"}]
+    assert seen == [{"MALLOC_TRIM_THRESHOLD_": None, "OPENBLAS_NUM_THREADS": "1",
+                     "profile": False}]
     assert dask.config.get("distributed.nanny.pre-spawn-environ") == before

@@ -74,9 +74,11 @@ def dask_client(*, workers: int | None = None, address: str | None = None):
     import dask
     # every task goes to a worker when submitted, so that the workers run them by their
     # priority (Dask's queue of root tasks would let a later, lower task jump ahead); the
-    # workers' malloc as glibc has it (_worker_environ)
+    # workers' malloc as glibc has it (_worker_environ); no statistical profiler in the
+    # workers (it samples their stacks every 10 ms: no lab task reads it)
     with dask.config.set({"distributed.scheduler.worker-saturation": float("inf"),
-                          "distributed.nanny.pre-spawn-environ": _worker_environ()}), \
+                          "distributed.nanny.pre-spawn-environ": _worker_environ(),
+                          "distributed.worker.profile.enabled": False}), \
             LocalCluster(n_workers=workers or default_workers(), threads_per_worker=1,
                          processes=True, dashboard_address="127.0.0.1:0",
                          silence_logs=logging.ERROR) as cluster, Client(cluster) as client:
