@@ -118,13 +118,18 @@ def _input_jacobian(apparatus, spots, sensor_code, out0, d_method) -> np.ndarray
     """(11, 64) d(constants, block offset) / d(the 64 numbers): the stages on the numbers
     each moved by JACOBIAN_STEP_UM, one batch, stage 1 linearised about the solution (with
     the successive approximation, about the least-squares one: its steps have no
-    derivative), the first pass held (it moves the result by < 3e-5 of its sigma)."""
+    derivative), the first pass held (it moves the result by < 3e-5 of its sigma). Each
+    moved solution's D is taken on the solution's branch: D and -D are one distortion,
+    and the convention Dx >= 0 flips Dy's sign where Dx crosses 0, which a D near 0 does
+    within a step (the derivative was then 2 |D| / step: at a true D of 0, 3 fits in 100
+    stated a D sigma 100x the others', and a Freiburg sagitta 30x)."""
     near = out0 if d_method == "lsq" else solve_stages(apparatus, spots[None], sensor_code)
     moved = spots[None] + np.eye(64).reshape(64, 2, 4, 4, 2) * JACOBIAN_STEP_UM
     out = solve_stages(apparatus, moved, sensor_code, near=near, hold_first_pass=True)
     base = np.concatenate([near["constants"][0], near["offset_xy_mm"][0]])
-    return ((np.concatenate([out["constants"], out["offset_xy_mm"]], axis=1) - base)
-            / JACOBIAN_STEP_UM).T
+    c = out["constants"].copy()  # (64, 9)
+    c[c[:, 7:9] @ base[7:9] < 0, 7:9] *= -1  # D on the solution's branch (same_branch_D)
+    return ((np.concatenate([c, out["offset_xy_mm"]], axis=1) - base) / JACOBIAN_STEP_UM).T
 
 
 def _filled(apparatus: Apparatus, spots_um: np.ndarray) -> np.ndarray:

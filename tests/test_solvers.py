@@ -293,3 +293,34 @@ def test_mount_prior_covariance_kept_is_the_one_computed():
     wider = replace(spec, cmm_repeatability_mm=2 * spec.cmm_repeatability_mm)
     assert np.allclose(nuisance.mount_prior_covariance(balls, wider),
                        4 * nuisance._mount_prior_covariance(balls, spec), rtol=1e-12, atol=0)
+
+
+def test_analytic_sigma_of_a_d_near_zero_is_the_joint_fits_and_predicts_freiburg():
+    """A true D of 0 (the convention Dx >= 0 flips Dy's sign where Dx crosses 0): over
+    100 seeds of exact model spots with white noise, the size of the analytic method's
+    propagated D sigma stays within 1.5x of the joint fit's (it was 62-79x on 3 seeds,
+    its Jacobian taken across the flip), and its covariance predicts the 4.4 m Freiburg sagitta it measures
+    against the truth (it predicted 5x)."""
+    from solvers import linear
+    from virtual_bench.core.camera import Camera
+    from virtual_bench.lab.accuracy import _distinct, evaluate, freiburg_setups, predicted
+    app, base = note_apparatus(), note_cameras()[0]
+    c = base.constants()
+    c[7:9] = 0.0
+    truth = Camera.from_constants(c, sensor_code=base.sensor_code)
+    pts, rows = _distinct(freiburg_setups()["freiburg_4m"])
+    points = truth.pivot_mm + np.array(pts)
+    obs = {"points": points, "spots": truth.image_of(points), "pairs": rows}
+    ratio, measured, stated = [], [], []
+    for seed in range(100):
+        meas, _ = synthetic_measurements(truth, app, seed=seed, spot_sigma_um=0.065)
+        a = linear.set_covariance(fit_analytic(app, meas, sensor_code=truth.sensor_code),
+                                  linear.diagonal(0.065))
+        j = linear.set_covariance(fit_joint(app, meas, sensor_code=truth.sensor_code),
+                                  linear.diagonal(0.065))
+        ratio.append(np.hypot(*a.sigma[7:9]) / np.hypot(*j.sigma[7:9]))  # D's size
+        measured.append(evaluate(a.camera, obs).sagitta_rms_urad)
+        stated.append(predicted(a.camera, a.covariance, obs, spot_sigma_um=0.0
+                                ).sagitta_rms_urad)
+    assert max(ratio) < 1.5  # measured 1.14 at most
+    assert 0.8 < np.sqrt(np.mean(np.square(stated)) / np.mean(np.square(measured))) < 1.25

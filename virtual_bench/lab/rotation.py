@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from virtual_bench.core import constants as nine
 from virtual_bench.core.apparatus import Apparatus, Measurements
 from virtual_bench.core.camera import Camera
 
@@ -112,6 +113,7 @@ def rotation_jacobians(fits: dict[str, FitResult], rb: RotationBias, apparatus: 
     for m, f in fits.items():
         again = run_method(m, moved, meas, sensor_code=f.camera.sensor_code,
                            **options.get(m, {}))
-        d = (again.constants() - f.constants()) / D_RHO_MRAD  # (9,) per mrad of rho
+        d = nine.difference(again.constants(), f.constants()) / D_RHO_MRAD  # (9,) per
+        # mrad of rho, D on the fit's branch (D and -D are one distortion)
         out[m] = (np.outer(d, rb.d_rho_d_data), d[:, None, None] * rb.d_rho_d_track[None])
     return out

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from virtual_bench.core import constants as nine
 from virtual_bench.core.apparatus import Apparatus, Measurements, RANGE_NAMES
 from virtual_bench.core.apparatus_errors import (N_PARAMETERS, ApparatusSpec, draw_apparatus,
                                                  parameter_sigmas, perturbed)
@@ -179,9 +180,9 @@ def apparatus_monte_carlo(fit: FitResult, apparatus: Apparatus, measurements: Me
         return np.zeros(9), np.zeros((9, 9))
     kw = {"uncertainty": "scatter"} if fit.method == "analytic" else {}
     sensor = fit.camera.sensor_code
-    d = np.array([run_method(fit.method, draw_apparatus(apparatus, spec, rng), measurements,
-                             sensor_code=sensor, **kw).constants() for _ in range(n)])
-    d -= fit.constants()
+    d = np.array([nine.difference(run_method(
+        fit.method, draw_apparatus(apparatus, spec, rng), measurements, sensor_code=sensor,
+        **kw).constants(), fit.constants()) for _ in range(n)])  # D on its own branch
     return d.mean(axis=0), np.cov(d, rowvar=False)
 
 
