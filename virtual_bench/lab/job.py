@@ -124,21 +124,22 @@ def _repeat(bench: Bench, main: CalibrationRun, out_dir: str, seed: int, kw: dic
             for m in first if m in second}
 
 
-def _budget_plan(bench: Bench) -> list:
-    return acquisition_plan(bench["source_block"]["source_ids"],
-                            stage_centres_mm=stage_centres_mm(bench))
+def _budget_plan(bench: Bench, centres_mm) -> list:
+    """The budget's plan: the calibration's, with its stage centres (`lab.stage_scan`,
+    found once per job: a second of tracing each time)."""
+    return acquisition_plan(bench["source_block"]["source_ids"], stage_centres_mm=centres_mm)
 
 
-def _start_flat(client, bench: Bench, model: ErrorModel, seed: int, spp: int,
-                tracer: str, source: str):
+def _start_flat(client, bench: Bench, model: ErrorModel, seed: int, kw: dict):
     """The flat mirrors' clean data submitted when the figure is on (the mirror figure's
     bias row; its reference alone, no draws), else None: it fills the workers' time
     before the calibration's first images come."""
     if not model.is_on("mirror_figure") or bench.has_flat_mirrors():
         return None
     return client.submit(budget_clean, bench, model.switched(mirror_figure=False),
-                         _budget_plan(bench), seed=seed, spp=spp, tracer=tracer,
-                         source=source, jacobian=False, pure=False)
+                         _budget_plan(bench, kw["stage_centres_mm"]), seed=seed,
+                         spp=kw["spp"], tracer=kw["tracer"], source=kw["source"],
+                         jacobian=False, pure=False)
 
 
 def _submit_clean(client, bench: Bench, model: ErrorModel, seed: int, kw: dict, done: dict):
@@ -147,7 +148,7 @@ def _submit_clean(client, bench: Bench, model: ErrorModel, seed: int, kw: dict, 
     `lab.budget.clean_task`) when it took every shot of the budget's plan (not so with
     the block calibration off), else rendered (`lab.budget.budget_clean`). done: what
     `run_calibration` gives its `behind`."""
-    plan = _budget_plan(bench)
+    plan = _budget_plan(bench, kw["stage_centres_mm"])
     camera, session = done["camera"], done["session"]
     if not model.is_on("block_calibration") or not isinstance(camera, RenderAhead):
         return client.submit(budget_clean, bench, model, plan, seed=seed, spp=kw["spp"],
@@ -188,7 +189,7 @@ def run_job(bench: Bench, *, out_dir: str, seed: int, resume: bool = False,
           "stage_centres_mm": stage_centres_mm(bench), "device_id": resolved.device_id}
     with contextlib.ExitStack() as stack:
         client = stack.enter_context(dask_client(workers=workers))
-        flat = _start_flat(client, bench, model, seed, spp, tracer, source) if budget else None
+        flat = _start_flat(client, bench, model, seed, kw) if budget else None
         budget_tasks, ahead = {}, {}
 
         def behind(done):  # the main images taken and analysed: the repeat's images and
