@@ -56,16 +56,28 @@ def _jacobian(optics, p_src, e):
     return np.stack(cols, axis=-1), s0
 
 
+def centre_jacobian_inverse(optics: Optics, p_sources_optics: np.ndarray) -> np.ndarray:
+    """(S, 2, 2) the inverse of d(stop point)/de for each source (S, 3) at the straight
+    line to the stop's centre: the quasi-Newton matrix of `aimed_rays`, which a caller
+    aiming the same sources several times may compute once and give it (jinv)."""
+    p = np.atleast_2d(np.asarray(p_sources_optics, float))  # (S, 3)
+    k = (p[:, 2] / (p[:, 2] - optics.stop_z_mm))[:, None, None]  # (S, 1, 1)
+    c = np.asarray(optics.stop_centre_mm)[None, None]
+    Jc, _ = _jacobian(optics, p, p[:, None, :2] + (c - p[:, None, :2]) * k)
+    return np.linalg.inv(Jc[:, 0])
+
+
 def aimed_rays(optics: Optics, p_sources_optics: np.ndarray, stop_xy_mm: np.ndarray, *,
                weights: np.ndarray | None = None, source_normal=(0.0, 0.0, 1.0),
                start_e: np.ndarray | None = None, iterations: int = ITERATIONS,
-               flux: bool = True) -> dict:
+               flux: bool = True, jinv: np.ndarray | None = None) -> dict:
     """Rays from each source (S, 3), optics frame, through each stop point (K, 2).
 
     weights: (K,) quadrature weights of the stop points (default 1). start_e: (S, K, 2)
     lens-plane points to start the iteration from (default: the straight lines), e.g. the
     "e" of rays aimed at nearby targets, with fewer iterations. flux=False: "w" is 1 (the
-    Jacobian the flux needs is not computed). Returns {"o": (S*K, 3) the sources, "d":
+    Jacobian the flux needs is not computed). jinv: `centre_jacobian_inverse` of these
+    sources when known (the same rays). Returns {"o": (S*K, 3) the sources, "d":
     (S*K, 3) unit, "w": (S*K,) the flux each carries (module docstring, without Fresnel),
     "stop_xy": (S*K, 2) where each crosses the stop's plane, "e": (S, K, 2) the rays'
     lens-plane points, "miss_mm": the largest distance from its target}. Source-major
@@ -77,9 +89,7 @@ def aimed_rays(optics: Optics, p_sources_optics: np.ndarray, stop_xy_mm: np.ndar
     k = (p[:, 2] / (p[:, 2] - optics.stop_z_mm))[:, None, None]  # (S, 1, 1)
     e = p[:, None, :2] + (tgt[None] - p[:, None, :2]) * k if start_e is None \
         else np.array(start_e, float)  # (S, K, 2)
-    c = np.asarray(optics.stop_centre_mm)[None, None]
-    Jc, _ = _jacobian(optics, p, p[:, None, :2] + (c - p[:, None, :2]) * k)
-    Jinv = np.linalg.inv(Jc[:, 0])  # (S, 2, 2)
+    Jinv = centre_jacobian_inverse(optics, p) if jinv is None else jinv  # (S, 2, 2)
     for _ in range(iterations):
         s = _stop_hits(optics, p, e)
         e = e + np.einsum("sij,skj->ski", Jinv, tgt[None] - s)

@@ -40,7 +40,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.signal import fftconvolve
 
-from .aim import aimed_rays
+from .aim import aimed_rays, centre_jacobian_inverse
 from .optics import Optics
 from .rays import Hole, RadianceMap
 from .reference import trace_reference
@@ -95,7 +95,8 @@ def wavefront(optics: Optics, p_source_optics: np.ndarray, *, n: int = PUPIL_SAM
     r, b0 = optics.stop_radius_mm, np.asarray(optics.stop_centre_mm, float)
     ex, ey = optics.ccd_ex[:2], optics.ccd_ey[:2]
     p_src = np.asarray(p_source_optics, float)[None]
-    aim0 = aimed_rays(optics, p_src, b0[None])
+    jinv = centre_jacobian_inverse(optics, p_src)  # the same for every aim below
+    aim0 = aimed_rays(optics, p_src, b0[None], jinv=jinv)
     chief = trace_reference(optics, aim0, clip_stop=False)
     c = optics.unfold(chief["p_ccd"])[0]
     d_c = optics.unfold_vector(chief["d_ccd"])[0]
@@ -109,12 +110,12 @@ def wavefront(optics: Optics, p_source_optics: np.ndarray, *, n: int = PUPIL_SAM
     start = None  # the last rays' lens-plane points: where the next aim starts
     for _ in range(iterations):
         aim = aimed_rays(optics, p_src, b0 + xi @ np.array([ex, ey]), flux=False,
-                         start_e=start, **({} if start is None else WARM))
+                         start_e=start, jinv=jinv, **({} if start is None else WARM))
         res = trace_reference(optics, aim, clip_stop=False)
         s, t = _sphere_points(optics, res, e1, e2, c, d_c, radius)
         xi, start = xi + (G - s), aim["e"]
     res = trace_reference(optics, aimed_rays(optics, p_src, b0 + xi @ np.array([ex, ey]),
-                                             start_e=start,
+                                             start_e=start, jinv=jinv,
                                              **({} if start is None else WARM)),
                           clip_stop=False)
     s, t = _sphere_points(optics, res, e1, e2, c, d_c, radius)
