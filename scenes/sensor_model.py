@@ -126,14 +126,18 @@ SMALL_MEAN = 3.0  # below it the counts are found by the CDF itself, from 0 up
 
 def _step_to(k: np.ndarray, u: np.ndarray, m: np.ndarray) -> np.ndarray:
     """k moved to the smallest k' >= 0 with pdtr(k', m) >= u: up while pdtr(k) < u, then
-    down while pdtr(k - 1) >= u, each pass over the pixels not yet settled."""
+    down while pdtr(k - 1) >= u, each pass over the pixels not yet settled. A pixel that
+    went up is settled (its last step up found pdtr(k - 1) < u): only the others are
+    tried downwards."""
     k = k.copy()
     idx = np.arange(k.size)
+    went_up = np.zeros(k.size, bool)
     while idx.size:
         up = special.pdtr(k[idx], m[idx]) < u[idx]
         idx = idx[up]
         k[idx] += 1
-    idx = np.flatnonzero(k > 0)
+        went_up[idx] = True
+    idx = np.flatnonzero((k > 0) & ~went_up)
     while idx.size:
         down = special.pdtr(k[idx] - 1, m[idx]) >= u[idx]
         idx = idx[down]
