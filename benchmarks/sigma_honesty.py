@@ -6,7 +6,8 @@ Each seed is a whole virtual calibration (`virtual_bench.lab.calibration.run_cal
 Mitsuba renders, the field's spot analysis, the block calibration, the three solvers, the
 Freiburg tests) of the ideal bench (thin lens, no filter, flat mirrors), whose nine
 constants are exact (`scenes.optics.Optics.ideal_camera`): the truth is independent of
-the fits. The seeds run on a Dask LocalCluster of --jobs worker processes. Prints, per
+the fits. The seeds run on the lab's Dask cluster of --jobs worker processes
+(`lab.parallel.dask_client`: one core each, glibc's malloc). Prints, per
 error setting, method and constant: mean z (with its standard error), std z, max |z|;
 for D, whose truth is 0 and whose solution is folded (Dx >= 0), z is not Gaussian: the
 test is instead the mean of the quadratic form D^T C_D^-1 D, which is chi-square with 2
@@ -25,11 +26,11 @@ import time
 
 import drjit as dr
 import numpy as np
-from dask.distributed import Client, LocalCluster
 
 from virtual_bench.core import constants as nine
 from virtual_bench.core.bench import default_bench
 from virtual_bench.lab.calibration import run_calibration
+from virtual_bench.lab.parallel import dask_client
 from solvers import METHODS
 
 SETTINGS = ("all", "spot_noise")
@@ -131,8 +132,7 @@ def main():
         sys.exit(f"--errors {bad[0]!r}: expected a list of {', '.join(SETTINGS)}")
     seeds = range(a.first_seed, a.first_seed + a.seeds)
     t0 = time.perf_counter()
-    with LocalCluster(n_workers=a.jobs, threads_per_worker=1, processes=True,
-                      dashboard_address=None) as cluster, Client(cluster) as client:
+    with dask_client(workers=a.jobs) as client:
         futures = [client.submit(one_run, s, seed, a.spp, pure=False)
                    for s in settings for seed in seeds]
         results = client.gather(futures)

@@ -31,7 +31,7 @@ from solver_data import table5_like_camera  # noqa: E402
 from solvers.analytic import fit_analytic  # noqa: E402
 from solvers.global_fit import fit_global  # noqa: E402
 from solvers.joint import fit_joint  # noqa: E402
-from solvers.nuisance import _BUILT  # noqa: E402
+from solvers.nuisance import _BUILT, _MOUNT_COV  # noqa: E402
 from virtual_bench.core.apparatus_errors import ApparatusSpec  # noqa: E402
 from virtual_bench.core.database import calibration_text  # noqa: E402
 from virtual_bench.core.note_bench import note_apparatus  # noqa: E402
@@ -87,7 +87,8 @@ def run(a) -> None:
     spec = ApparatusSpec(rotation_mrad=0.05)
 
     def cold_eiv(m):  # its apparatus's nuisance model built again, as for a new apparatus
-        _BUILT.clear()
+        _BUILT.clear()  # (its mounts' covariances too: a new apparatus has new balls)
+        _MOUNT_COV.clear()
         return fit_joint(app, m, apparatus_prior=spec, spot_sigma_um=0.3)
 
     cases = [("analytic (sigma: propagated)", lambda m: fit_analytic(app, m)),
