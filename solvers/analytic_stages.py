@@ -266,7 +266,7 @@ def _perspective_eq1(U, s, M, pivot_xy, Pz0, half_width: float = 0.5):
         gb = f[:, 0] - f[:, 1]
         if np.all(np.abs(b - a) < 1e-10):
             break
-    return b, scales(b).mean(axis=1)
+    return b, f.mean(axis=1)  # f: the scales at the last b
 
 
 def longitudinal_from_ranges(geo: Geometry, spots_um: np.ndarray, D: np.ndarray,
