@@ -67,13 +67,25 @@ class SimulatedCamera(CameraAdapter):
                                      *(int(round(v * 1e4)) & 0xFFFFFFFF for v in stage_mm)])
         return int(ss.generate_state(1)[0] & 0x7FFFFFFF)
 
+    def shot_rays(self, *, shot: str, orientation_deg: int, range_name: str,
+                  source_ids: Sequence[int], stage_mm=(0.0, 0.0)) -> tuple[int, int]:
+        """(seed, rays per source) of the shot's image: its i-th source's rays are drawn
+        with seed + 7919 i (`scenes.render.BenchRenderer.image`). Another renderer given
+        the same rays (the same sampler's points) makes render noise that the two
+        share (`lab.budget`'s flat mirrors' reference)."""
+        ids = tuple(int(i) for i in source_ids)
+        seed = self.image_seed(shot, orientation_deg, range_name, ids,
+                               tuple(float(v) for v in stage_mm))
+        n = self.n_rays or max(self.renderer.rays_for_holes(
+            [self.renderer.hole(orientation_deg, range_name, i) for i in ids], self.spp))
+        return seed, int(n)
+
     def take_image(self, *, shot: str, orientation_deg: int, range_name: str,
                    source_ids: Sequence[int], stage_mm=(0.0, 0.0)) -> Image:
         ids = tuple(int(i) for i in source_ids)
         stage = tuple(float(v) for v in stage_mm)
-        seed = self.image_seed(shot, orientation_deg, range_name, ids, stage)
-        n = self.n_rays or max(self.renderer.rays_for_holes(
-            [self.renderer.hole(orientation_deg, range_name, i) for i in ids], self.spp))
+        seed, n = self.shot_rays(shot=shot, orientation_deg=orientation_deg,
+                                 range_name=range_name, source_ids=ids, stage_mm=stage)
         img, _ = self.renderer.image(orientation_deg, range_name, ids, n_rays=n, seed=seed,
                                      shift_global_mm=(*(np.array(stage) * self.stage_scale), 0.0))
         img.metadata.update({"camera": self.describe(), "shot_name": shot, "spp": self.spp,

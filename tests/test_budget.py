@@ -172,3 +172,34 @@ def test_each_freiburg_setup_draws_its_own_sources_size():
     del old["freiburg_sources"]["sigma_16m_mm"]
     assert FreiburgErrors.from_model(ErrorModel.from_json(old)).sources_sigma_mm(
         "freiburg_16m") == s4
+
+
+def test_the_flat_reference_traces_each_shot_with_its_images_rays():
+    """The mirror figure's flat reference takes the calibration's rays of each shot
+    (`SimulatedCamera.shot_rays`: the seed and ray count its image was rendered with, as
+    its sidecar records them), so that the two share their render noise; without them,
+    rays of its own."""
+    from hardware.simulated import SimulatedCamera
+    bench = ideal_bench()
+    cam = SimulatedCamera(bench, seed=3, spp=4, tracer="reference", source="uniform",
+                          diffraction=False)
+    shots = [s for s in acquisition_plan() if s.name in ("data_near_o090_s6",
+                                                         "stage_o000_i02")]
+    rays = {s.name: cam.shot_rays(shot=s.name, orientation_deg=s.orientation_deg,
+                                  range_name=s.range_name, source_ids=[s.source_id],
+                                  stage_mm=s.stage_mm) for s in shots}
+    for s in shots:
+        meta = cam.take_image(shot=s.name, orientation_deg=s.orientation_deg,
+                              range_name=s.range_name, source_ids=[s.source_id],
+                              stage_mm=s.stage_mm).metadata
+        assert (meta["seed"], meta["n_rays"]) == rays[s.name]
+    truth = bg.perfect_truth(cam.renderer)
+    kw = dict(sensor_code=1, seed=0, jacobian=False)
+    given = bg.clean_data(cam.renderer, shots, truth, rays=rays, **kw).spots
+    own = bg.clean_data(cam.renderer, shots, truth, **kw).spots
+    for s in shots:
+        seed, n = rays[s.name]
+        sp = cam.renderer.spot(s.orientation_deg, s.range_name, s.source_id, n_rays=n,
+                               seed=seed, pixels=False, shift_global_mm=(*s.stage_mm, 0.0))
+        assert np.array_equal(given[s.name], sp.centroid_um)
+        assert not np.array_equal(own[s.name], sp.centroid_um)

@@ -15,7 +15,9 @@ calibration's images, drawn afresh; the CMM's balls; the stage's scale; the plac
 every term at once, superposed, so the rows' quadrature sum meets it to the extent that
 the terms act independently and linearly. Bias rows (no draws): the model and method
 (reference minus truth), the mirror figure (reference minus truth, against the same
-camera with flat mirrors, when `flat` is given), the analytic fit's D grid.
+camera with flat mirrors, when `flat` is given: `clean_data` with the calibration's
+own rays of each shot, `shots_rays`, so that their render noise cancels), the analytic
+fit's D grid.
 
 What it does not do: render images (the spot noise is drawn at the measured sigma, so the
 field analysis's own bias on a spot's shape is not in any row; the main calibration
@@ -44,7 +46,7 @@ from .accuracy import (FreiburgErrors, evaluate, freiburg_setups, mechanical_mov
 from .analysis import analyse
 from .calibration import apparatus_spec, camera_truth_json
 from .fit import ALL_METHODS
-from .render_ahead import freiburg_answers, worker_renderer
+from .render_ahead import freiburg_answers, worker_camera, worker_renderer
 
 #: The random terms in the budget's order, and the bias rows.
 RANDOM = ("spot_noise", "cmm", "block_calibration", "camera_seating", "cage_placement",
@@ -111,20 +113,25 @@ def _spot_jacobian(camera: Camera, app: Apparatus, p_global, plan, step: float =
 
 
 def clean_data(renderer, plan, truth: dict, *, sensor_code: int, seed: int,
-               spp: int = 16, jacobian: bool = True) -> CleanData:
+               spp: int = 16, jacobian: bool = True, rays: dict | None = None) -> CleanData:
     """The noise-free data (module docstring) of renderer's bench, with its set-up made
     perfect (the renderer's scene and source are shared, not rebuilt). truth: the
     calibration's (`lab.calibration`): the camera's constants, its entrance pupil, the
     light's centroid offset. jacobian=False: no G (data that are only analysed as they
-    are, never drawn about: the flat mirrors' reference)."""
+    are, never drawn about: the flat mirrors' reference). rays: {shot: (seed, rays)} of
+    each shot, a calibration's images' (`SimulatedCamera.shot_rays`), so that their
+    render noise and these spots' are alike and cancel in a difference of the two
+    (default: N_RAYS rays a spot, seeds from seed)."""
     clean = renderer.with_placements(Placements.none())
     spots = {}
     for at in range(0, len(plan), TRACE_GROUP):  # a group's rays traced in one call
         shots = plan[at:at + TRACE_GROUP]
         holes = [clean.hole(s.orientation_deg, s.range_name, s.source_id,
                             shift_global_mm=(*s.stage_mm, 0.0)) for s in shots]
-        sps = clean.spots_of_holes(holes, n_rays=[N_RAYS] * len(holes),
-                                   seeds=range(seed + at, seed + at + len(holes)), pixels=False)
+        seeds, n_rays = (range(seed + at, seed + at + len(holes)), [N_RAYS] * len(holes)) \
+            if rays is None else zip(*(rays[s.name] for s in shots))
+        sps = clean.spots_of_holes(holes, n_rays=list(n_rays), seeds=list(seeds),
+                                   pixels=False)
         spots.update({s.name: np.asarray(sp.centroid_um, float) for s, sp in zip(shots, sps)})
     pupil = np.asarray(truth["entrance_pupil_mount_mm"], float)
     light = truth["light_centroid_offset_mm"]
@@ -191,17 +198,27 @@ def _clean(clean, plan, truth: dict, spots: dict, obs: dict, sensor_code: int, G
 
 
 def budget_clean(bench, model: ErrorModel, plan, *, seed: int, spp: int = 16,
-                 tracer: str = "mitsuba", source: str = "model", jacobian: bool = True
-                 ) -> CleanData:
+                 tracer: str = "mitsuba", source: str = "model", jacobian: bool = True,
+                 rays: dict | None = None) -> CleanData:
     """The clean data of the bench as the model has it (its mirrors flat when the
     mirror figure is off), from a renderer of its own with a perfect set-up: what a
-    Dask worker computes beside the calibration (jacobian: as for `clean_data`)."""
+    Dask worker computes beside the calibration (jacobian, rays: as for `clean_data`)."""
     if not model.is_on("mirror_figure"):
         bench = bench.with_flat_mirrors()
     renderer = BenchRenderer(bench, tracer=tracer, source=source)
     code = sensor_by_name(bench["camera"]["sensor"]).code
     return clean_data(renderer, plan, perfect_truth(renderer), sensor_code=code, seed=seed,
-                      spp=spp, jacobian=jacobian)
+                      spp=spp, jacobian=jacobian, rays=rays)
+
+
+def shots_rays(camera: tuple, plan) -> dict:
+    """{shot: (seed, rays)} of every shot of plan as the render-ahead camera (its (token,
+    bench, options), `lab.render_ahead`) takes it (`SimulatedCamera.shot_rays`): on a
+    Dask worker, whose camera is then built for its images too."""
+    cam = worker_camera(*camera)
+    return {s.name: cam.shot_rays(shot=s.name, orientation_deg=s.orientation_deg,
+                                  range_name=s.range_name, source_ids=[s.source_id],
+                                  stage_mm=s.stage_mm) for s in plan}
 
 
 def perfect_truth(renderer) -> dict:

@@ -39,12 +39,12 @@ from virtual_bench.core.error_model import ErrorModel
 from virtual_bench.core.placements import placement_sigmas
 from virtual_bench.core.sensors import sensor_by_name
 
-from .budget import budget_clean, clean_task, gather_budget, submit_budget
+from .budget import budget_clean, clean_task, gather_budget, shots_rays, submit_budget
 from .calibration import apparatus_spec, camera_options, run_calibration
 from .parallel import dask_client, default_workers
 from .plan import acquisition_plan
 from .procedure import calibrate_with_camera, procedure_plan
-from .render_ahead import REPEAT_PRIORITY, RenderAhead
+from .render_ahead import REPEAT_PRIORITY, RenderAhead, camera_token
 from .records import DeviceRecord, Resolved, database_text, login_name, write_database
 from .report import write_report
 from .stage_scan import stage_centres_mm
@@ -132,14 +132,20 @@ def _budget_plan(bench: Bench, centres_mm) -> list:
 
 def _start_flat(client, bench: Bench, model: ErrorModel, seed: int, kw: dict):
     """The flat mirrors' clean data submitted when the figure is on (the mirror figure's
-    bias row; its reference alone, no draws), else None: it fills the workers' time
-    before the calibration's first images come."""
+    bias row; its reference alone, no draws), else None. Each shot is traced with the
+    rays of the calibration's image of it (`lab.budget.shots_rays`, from the camera
+    `run_calibration` will take them with): the two share their render noise, which
+    cancels in the row (with rays of its own, it was the row's largest part)."""
     if not model.is_on("mirror_figure") or bench.has_flat_mirrors():
         return None
-    return client.submit(budget_clean, bench, model.switched(mirror_figure=False),
-                         _budget_plan(bench, kw["stage_centres_mm"]), seed=seed,
-                         spp=kw["spp"], tracer=kw["tracer"], source=kw["source"],
-                         jacobian=False, pure=False)
+    plan = _budget_plan(bench, kw["stage_centres_mm"])
+    bench_m, _, options = camera_options(bench, model, seed, spp=kw["spp"],
+                                         tracer=kw["tracer"], source=kw["source"])
+    rays = client.submit(shots_rays, (camera_token(bench_m, options), bench_m, options),
+                         plan, pure=False)
+    return client.submit(budget_clean, bench, model.switched(mirror_figure=False), plan,
+                         seed=seed, spp=kw["spp"], tracer=kw["tracer"],
+                         source=kw["source"], jacobian=False, rays=rays, pure=False)
 
 
 def _submit_clean(client, bench: Bench, model: ErrorModel, seed: int, kw: dict, done: dict):

@@ -71,6 +71,11 @@ def _worker_camera(token: str, bench: Bench, options: dict):
     return _cached(_CAMERAS, token, lambda: shared_camera(bench, options))
 
 
+def worker_camera(token: str, bench: Bench, options: dict):
+    """In a worker: the camera these options name (built once, shared with its images)."""
+    return _worker_camera(token, bench, options)
+
+
 def worker_renderer(token: str, bench: Bench, options: dict):
     """In a worker: the renderer of the camera these options name (built once)."""
     return _worker_camera(token, bench, options).renderer
