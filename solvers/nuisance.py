@@ -18,7 +18,7 @@ import numpy as np
 
 from virtual_bench.core.apparatus import Apparatus
 from virtual_bench.core.apparatus_errors import ApparatusSpec
-from virtual_bench.core.frames import Transform, mount_frame
+from virtual_bench.core.frames import Transform, mount_frame, mount_frames_batch
 
 STEP = 1e-6  # mm or mrad: finite-difference step of the geometry
 _BUILT: dict = {}  # apparatus_nuisance's: key -> ApparatusNuisance
@@ -68,11 +68,11 @@ def mount_prior_covariance(balls: np.ndarray, spec: ApparatusSpec) -> np.ndarray
 def _mount_prior_covariance(balls: np.ndarray, spec: ApparatusSpec) -> np.ndarray:
     """`mount_prior_covariance`, computed."""
     T = mount_frame(*balls)
+    moved = (balls.reshape(-1) + STEP * np.eye(9)).reshape(9, 3, 3)  # each coordinate moved
+    R, t = mount_frames_batch(moved[:, 0], moved[:, 1], moved[:, 2])  # their frames at once
     J = np.empty((6, 9))
     for i in range(9):
-        b = balls.reshape(-1).copy()
-        b[i] += STEP
-        J[:, i] = frame_correction(mount_frame(*b.reshape(3, 3)), T) / STEP
+        J[:, i] = frame_correction(Transform(R[i], t[i]), T) / STEP
     cov = J @ J.T * spec.cmm_repeatability_mm ** 2
     return cov + np.diag([spec.seating_mrad ** 2] * 3 + [spec.seating_mm ** 2] * 3)
 

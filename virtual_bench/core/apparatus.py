@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .camera import Camera
-from .frames import Transform, mount_frame, rotation_about
+from .frames import Transform, mount_frame, mount_frames_batch, rotation_about
 
 ORIENTATIONS_DEG = (0, 90, 180, 270)
 RANGE_NAMES = ("near", "far")
@@ -32,15 +32,18 @@ def mount_frames(balls_global: np.ndarray) -> tuple[Transform, ...]:
     arrays are read-only, as they are shared. Raises ValueError naming the mount."""
     key = balls_global.tobytes()
     if key not in _FRAMES:
-        frames = []
-        for k, deg in enumerate(ORIENTATIONS_DEG):
-            try:
-                T = mount_frame(*balls_global[k])
-            except ValueError as e:
-                raise ValueError(f"mount {deg} deg: {e}") from None
-            T.R.setflags(write=False)
-            T.t.setflags(write=False)
-            frames.append(T)
+        try:  # the four at once (the same floats as one by one)
+            R, t = mount_frames_batch(*np.moveaxis(balls_global, 1, 0))
+        except ValueError:
+            for k, deg in enumerate(ORIENTATIONS_DEG):  # which mount, and why
+                try:
+                    mount_frame(*balls_global[k])
+                except ValueError as e:
+                    raise ValueError(f"mount {deg} deg: {e}") from None
+            raise
+        R.setflags(write=False)
+        t.setflags(write=False)
+        frames = [Transform(R[k], t[k]) for k in range(len(ORIENTATIONS_DEG))]
         if len(_FRAMES) >= _KEEP_FRAMES:
             _FRAMES.pop(next(iter(_FRAMES)))
         _FRAMES[key] = tuple(frames)

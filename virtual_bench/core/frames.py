@@ -62,22 +62,30 @@ def mount_frame(cone: np.ndarray, slot: np.ndarray, flat: np.ndarray) -> Transfo
     It does not check that the balls are a plausible BCAM mount, only that they are
     not collinear.
     """
-    cone, slot, flat = (np.asarray(b, dtype=float).reshape(3) for b in (cone, slot, flat))
+    R, t = mount_frames_batch(cone, slot, flat)
+    return Transform(R[0], t[0])
+
+
+def mount_frames_batch(cone: np.ndarray, slot: np.ndarray, flat: np.ndarray
+                       ) -> tuple[np.ndarray, np.ndarray]:
+    """`mount_frame` of n ball sets at once, the same floats: cone, slot, flat (n, 3) or
+    (3,) mm; returns R (n, 3, 3) and t (n, 3) of each T_global_mount. Raises ValueError
+    where any set's balls coincide or are collinear."""
+    cone, slot, flat = (np.asarray(b, dtype=float).reshape(-1, 3) for b in (cone, slot, flat))
     for name, b in (("slot", slot), ("flat", flat)):
-        if np.linalg.norm(b - cone) < 1e-9:
+        if np.any(np.linalg.norm(b - cone, axis=-1) < 1e-9):
             raise ValueError(f"the {name} ball coincides with the cone ball: no mount frame")
     cs = unit(slot - cone)
     cf = unit(flat - cone)
     normal = np.cross(cf, cs)
-    if np.linalg.norm(normal) < 1e-9:
+    if np.any(np.linalg.norm(normal, axis=-1) < 1e-9):
         raise ValueError("the three balls are collinear: no mount frame")
     y = unit(normal)
     cs_n = unit(np.cross(cs, y))
     a = BALL_HALF_ANGLE_RAD
     z = unit(-np.cos(a) * cs - np.sin(a) * cs_n)
     x = unit(np.cross(y, z))
-    R = np.column_stack([x, y, z])
-    return Transform(R, cone.copy())
+    return np.stack([x, y, z], axis=-1), cone.copy()  # R's columns: the mount's axes
 
 
 def balls_for_frame(T_global_mount: Transform, *, ball_distance_mm: float = 40.0
