@@ -122,13 +122,14 @@ def _input_jacobian(apparatus, spots, sensor_code, out0, d_method) -> np.ndarray
     moved solution's D is taken on the solution's branch: D and -D are one distortion,
     and the convention Dx >= 0 flips Dy's sign where Dx crosses 0, which a D near 0 does
     within a step (the derivative was then 2 |D| / step: at a true D of 0, 3 fits in 100
-    stated a D sigma 100x the others', and a Freiburg sagitta 30x)."""
+    stated a D sigma 62-79x the joint fit's, and the covariance predicted 5x the 4.4 m
+    Freiburg sagitta measured; tests/test_solvers.py)."""
     near = out0 if d_method == "lsq" else solve_stages(apparatus, spots[None], sensor_code)
     moved = spots[None] + np.eye(64).reshape(64, 2, 4, 4, 2) * JACOBIAN_STEP_UM
     out = solve_stages(apparatus, moved, sensor_code, near=near, hold_first_pass=True)
     base = np.concatenate([near["constants"][0], near["offset_xy_mm"][0]])
     c = out["constants"].copy()  # (64, 9)
-    c[c[:, 7:9] @ base[7:9] < 0, 7:9] *= -1  # D on the solution's branch (same_branch_D)
+    c[c[:, 7:9] @ base[7:9] < 0, 7:9] *= -1  # each D on the solution's branch
     return ((np.concatenate([c, out["offset_xy_mm"]], axis=1) - base) / JACOBIAN_STEP_UM).T
 
 

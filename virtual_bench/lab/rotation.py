@@ -82,7 +82,7 @@ def rotation_bias(spots: dict, plan: list[Shot], apparatus_cmm: Apparatus, xy,
                   meas: Measurements, sensor_code: int, *, derivatives: bool = True
                   ) -> RotationBias:
     """The bias method (module docstring), with rho's derivatives unless derivatives is
-    False (a budget's draw: the same rho, a fifth of the cost)."""
+    False (a budget's draw: the same rho, about 40 % less work)."""
     shots = [s for s in plan if s.step == "granite" and np.all(np.isfinite(spots[s.name]))]
     track = np.array([spots[s.name] for s in shots], float)  # (n, 2) um
     measured, track_sigma = bc.track_fit(track)
