@@ -29,12 +29,11 @@ from virtual_bench.lab.uncertainty import SpotNoise
 
 
 def _row(clean, flat, options) -> np.ndarray:
-    """(methods, 9) the mirror figure's row (`lab.budget.summarise`), printed units."""
-    ref = bg.outcome(clean, bg.Draw(), ("analytic", "joint"), options)
-    fl = bg.outcome(flat, bg.Draw(), ("analytic", "joint"), options)
-    return np.array([nine.printed(nine.difference(ref[m]["constants"], clean.truth)
-                                  - nine.difference(fl[m]["constants"], flat.truth))
-                     for m in ("analytic", "joint")])
+    """(methods, 9) the mirror figure's row (`lab.budget.mirror_row`), printed units."""
+    methods = ("analytic", "joint")
+    row = bg.mirror_row(bg.outcome(clean, bg.Draw(), methods, options), clean,
+                        bg.outcome(flat, bg.Draw(), methods, options), flat)
+    return np.array([nine.printed(row[m]["constants"]) for m in methods])
 
 
 def main() -> None:
@@ -42,6 +41,8 @@ def main() -> None:
     p.add_argument("--seeds", type=int, default=3)
     p.add_argument("--spp", type=int, default=16)
     a = p.parse_args()
+    if a.seeds < 2:
+        p.error(f"--seeds {a.seeds}: expected at least 2 (the rows' spread over seeds)")
     bench = default_bench()
     model = bench.error_model()
     plan = acquisition_plan(bench["source_block"]["source_ids"],

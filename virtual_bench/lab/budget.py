@@ -483,16 +483,22 @@ def summarise(jobs: list, results: list, clean: CleanData, model: ErrorModel, *,
     if flat is not None:
         flat_ref = outcome(flat, Draw(), methods, options, kept)
         bias["model and method"] = _bias_row(flat_ref, _truths(flat_ref, flat.truth))
-        bias["mirror_figure"] = {m: {"constants": (
-            nine.difference(ref[m]["constants"], clean.truth)
-            - nine.difference(flat_ref[m]["constants"], flat.truth)).tolist()}
-            for m in ref if m in flat_ref and m != TABLE6}
+        bias["mirror_figure"] = mirror_row(ref, clean, flat_ref, flat)
     if options.get("analytic", {}).get("d_method") == "successive" and "analytic" in ref:
         plain = outcome(clean, Draw(), ("analytic",), None, kept)
         bias["analytic_d_grid"] = {"analytic": {"constants": nine.difference(
             ref["analytic"]["constants"], plain["analytic"]["constants"]).tolist()}}
     out["bias"] = bias
     return out
+
+
+def mirror_row(ref: dict, clean: CleanData, flat_ref: dict, flat: CleanData) -> dict:
+    """The mirror figure's bias row {method: {"constants": (9,)}}: the reference's error
+    (ref: `outcome` of clean) less the flat mirrors' (flat_ref: `outcome` of flat), each
+    against its own truth."""
+    return {m: {"constants": (nine.difference(ref[m]["constants"], clean.truth)
+                              - nine.difference(flat_ref[m]["constants"], flat.truth)).tolist()}
+            for m in ref if m in flat_ref and m != TABLE6}
 
 
 def _truths(out: dict, truth: np.ndarray) -> dict:

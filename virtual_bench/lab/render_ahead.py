@@ -6,7 +6,7 @@ process, where it is needed: the truth, a shot not submitted); the acquisition
 (`lab.acquire`) calls `prefetch(shots)` with the shots its session lacks, which submits
 one task per image at once, then `take_image(shot=...)` for each shot in the plan's
 order, which waits for that shot's task (a shot not submitted is rendered here). Each
-worker builds the camera once per set of options (`_worker_camera`, cached by a token of
+worker builds the camera once per set of options (`worker_camera`, cached by a token of
 them) and renders the image the camera here would: every image's seed comes from its shot
 (`SimulatedCamera.image_seed`), never from which process or thread rendered it
 (tests/test_render_ahead.py compares the pixels). `submit_freiburg(...)` observes the
@@ -66,36 +66,32 @@ def shared_camera(bench: Bench, options: dict):
     return SimulatedCamera(bench, **options, base=base)
 
 
-def _worker_camera(token: str, bench: Bench, options: dict):
-    """The camera of these options in this process, built on first use."""
-    return _cached(_CAMERAS, token, lambda: shared_camera(bench, options))
-
-
 def worker_camera(token: str, bench: Bench, options: dict):
-    """In a worker: the camera these options name (built once, shared with its images)."""
-    return _worker_camera(token, bench, options)
+    """In a worker: the camera of these options, built on first use (shared by every task
+    of the same options there: its images, Freiburg's sources, the budget's rays)."""
+    return _cached(_CAMERAS, token, lambda: shared_camera(bench, options))
 
 
 def worker_renderer(token: str, bench: Bench, options: dict):
     """In a worker: the renderer of the camera these options name (built once)."""
-    return _worker_camera(token, bench, options).renderer
+    return worker_camera(token, bench, options).renderer
 
 
 def _render(token: str, bench: Bench, options: dict, shot: dict):
     """One image on a worker (the keywords of `SimulatedCamera.take_image`)."""
-    return _worker_camera(token, bench, options).take_image(**shot)
+    return worker_camera(token, bench, options).take_image(**shot)
 
 
 def _observe(token: str, bench: Bench, options: dict, indices, points, kw: dict) -> list:
     """Freiburg sources' `observe_source` answers (spot, light centroid) on a worker, their
     rays traced together (`lab.accuracy.observe_sources`)."""
-    return observe_sources(_worker_camera(token, bench, options).renderer, indices, points,
+    return observe_sources(worker_camera(token, bench, options).renderer, indices, points,
                            **kw)
 
 
 def _render_noise(token: str, bench: Bench, options: dict, points, kw: dict) -> float:
     """A Freiburg setup's `lab.accuracy.render_noise_um` on a worker."""
-    return render_noise_um(_worker_camera(token, bench, options).renderer, points, **kw)
+    return render_noise_um(worker_camera(token, bench, options).renderer, points, **kw)
 
 
 class RenderAhead:
