@@ -31,16 +31,17 @@ GN_ITERATIONS, GN_TOL, GN_STEP = 30, 1e-10, 1e-7  # e: rounding floor ~1e-11 rel
 
 def pair_vectors(p: np.ndarray) -> np.ndarray:
     """(..., 6, 2) vectors p[j] - p[i] over the six pairs of p: (..., 4, 2)."""
-    return p[..., _J, :] - p[..., _I, :]
+    return np.take(p, _J, axis=-2) - np.take(p, _I, axis=-2)  # take: 2-5x indexing's speed
 
 
 def undistort_batch(V: np.ndarray, D: np.ndarray) -> np.ndarray:
     """`core.camera.undistort` with one D per batch element: V (B, ..., 2), D (B, 2)."""
     n = np.hypot(D[:, 0], D[:, 1])  # (B,)
     d_hat = np.where(n[:, None] > 0, D / np.where(n > 0, n, 1.0)[:, None], 0.0)  # (B, 2)
-    shape = (len(D),) + (1,) * (V.ndim - 2) + (2,)
-    d_hat, n = d_hat.reshape(shape), n.reshape(shape[:-1])
-    return V - (n * np.sum(V * d_hat, axis=-1) / (1 + n))[..., None] * d_hat
+    w = d_hat * (n / (1 + n))[:, None]  # (B, 2)
+    shape = (len(D),) + (1,) * (V.ndim - 2)
+    proj = V[..., 0] * d_hat[:, 0].reshape(shape) + V[..., 1] * d_hat[:, 1].reshape(shape)
+    return V - proj[..., None] * w.reshape(shape + (2,))  # written out: 2x np.sum's speed
 
 
 def rotations(psi_mrad: np.ndarray, front: bool) -> np.ndarray:
@@ -93,9 +94,9 @@ def e_to_D(e: np.ndarray) -> np.ndarray:
 
 
 def _K(e: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(B, 1, 2, 2) K = I + [[e1, e2], [e2, -e1]] and its inverse."""
-    a, b = e[:, 0, None], e[:, 1, None]  # (B, 1)
-    K = np.empty((len(e), 1, 2, 2))  # written out entry by entry
+    """(..., B, 1, 2, 2) K = I + [[e1, e2], [e2, -e1]] and its inverse, for e (..., B, 2)."""
+    a, b = e[..., 0, None], e[..., 1, None]  # (..., B, 1)
+    K = np.empty(e.shape[:-1] + (1, 2, 2))  # written out entry by entry
     K[..., 0, 0], K[..., 0, 1], K[..., 1, 0], K[..., 1, 1] = 1 + a, b, b, 1 - a
     Kinv = np.empty_like(K)
     Kinv[..., 0, 0], Kinv[..., 0, 1], Kinv[..., 1, 0], Kinv[..., 1, 1] = 1 - a, -b, -b, 1 + a
@@ -147,27 +148,30 @@ class RollResiduals:
             self.MdT2 = np.sum(self.MdT * self.MdT, axis=(-1, -2))
 
     def __call__(self, e: np.ndarray) -> np.ndarray:
+        """r (..., B, 48) um for e (..., B, 2): leading axes evaluate several e at once."""
         K, Kinv = _K(e)  # both symmetric: each is its own transpose
         T1 = self.V @ Kinv  # undistorted, up to scale
-        pred = T1 @ self.Bt @ K  # (B, 4, 6, 2): K B_k T1
+        pred = T1 @ self.Bt @ K  # (..., B, 4, 6, 2): K B_k T1
         if self.extra is not None:
             kappa = np.sum(T1 * self.MdT, axis=(-1, -2)) / self.MdT2
             pred = pred + kappa[..., None, None] * (self.MN @ K)
         obs = self.obs
         s = np.sum(pred * obs, axis=(-1, -2)) / np.sum(pred * pred, axis=(-1, -2))
-        return ((s[..., None, None] * pred - obs) * 1000.0).reshape(len(e), -1)
+        return ((s[..., None, None] * pred - obs) * 1000.0).reshape(e.shape[:-1] + (-1,))
 
 
-def _jacobian_e(fun, e: np.ndarray, r: np.ndarray | None = None) -> np.ndarray:
-    """(B, n, 2) forward differences of fun (B, 2) -> (B, n) over e (r = fun(e) if known).
-    Their ~1e-4 relative error only slows the chord steps, whose fixed point is fun's."""
-    r = fun(e) if r is None else r
-    return np.stack([(fun(e + d) - r) / GN_STEP for d in np.eye(2) * GN_STEP], axis=-1)
+def _jacobian_e(fun, e: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(B, n, 2) forward differences of fun (B, 2) -> (B, n) over e, and fun(e) (B, n): the
+    three evaluations as one call. Their ~1e-7 relative error only slows the chord steps,
+    whose fixed point is fun's."""
+    r = fun(np.stack([e, e + [GN_STEP, 0.0], e + [0.0, GN_STEP]]))  # (3, B, n)
+    return np.stack([(r[1] - r[0]) / GN_STEP, (r[2] - r[0]) / GN_STEP], axis=-1), r[0]
 
 
-def gauss_newton_e(fun, n_batch: int, *, start=None, steps: int = 1
-                   ) -> tuple[np.ndarray, np.ndarray]:
-    """The least-squares anisotropy e (B, 2) of fun and fun's Jacobian there (B, n, 2).
+def gauss_newton_e(fun, n_batch: int, *, start=None, steps: int = 1):
+    """The least-squares anisotropy e (B, 2) of fun, fun's Jacobian there (B, n, 2) and
+    fun(e) (B, n), or None for these two where they were not evaluated at e (one step
+    from a start).
 
     The problem is nearly linear in e: Gauss-Newton steps with the Jacobian of the start
     (a chord method) converge to rounding in three or four. Without start they begin at
@@ -177,7 +181,7 @@ def gauss_newton_e(fun, n_batch: int, *, start=None, steps: int = 1
     to second order in a small move."""
     if start is None:
         e = np.zeros((n_batch, 2))
-        J, steps = _jacobian_e(fun, e), GN_ITERATIONS
+        J, steps = _jacobian_e(fun, e)[0], GN_ITERATIONS
     else:
         e, J = np.broadcast_to(start[0], (n_batch, 2)), start[1]
     Jt = np.swapaxes(J, -1, -2)
@@ -188,12 +192,14 @@ def gauss_newton_e(fun, n_batch: int, *, start=None, steps: int = 1
         if np.max(np.abs(step)) <= GN_TOL * max(float(np.max(np.abs(e))), 1e-3):
             break
     if start is None or steps > 1:
-        J = _jacobian_e(fun, e)
-    return e, np.broadcast_to(J, (n_batch,) + J.shape[1:])
+        J, r = _jacobian_e(fun, e)
+        return e, J, r
+    return e, np.broadcast_to(J, (n_batch,) + J.shape[1:]), None
 
 
 def distortion_from_rolls(geo: Geometry, spots_um: np.ndarray, *, pivot_mm=None,
-                          psi_mrad=None, start=None, steps: int = 1) -> tuple[np.ndarray, dict]:
+                          psi_mrad=None, start=None, steps: int = 1,
+                          residuals: bool = True) -> tuple[np.ndarray, dict]:
     """Stage 1: D (B, 2) from the near-range 90-degree pairs of spots_um (B, 2, 4, 4, 2).
 
     Each pair k -> k+1 of orientations gives six vectors V1, V2; the model is
@@ -203,16 +209,20 @@ def distortion_from_rolls(geo: Geometry, spots_um: np.ndarray, *, pivot_mm=None,
     solution with Dx > 0 is returned. With pivot_mm (B, 3) and psi_mrad (B,) (the second
     pass), B_k is taken from the perspective tangents of the sources, and their small
     departure from a linear map is added back, which removes the tilt-squared floor.
-    start, steps: see `gauss_newton_e`. info: the anisotropy e, the Jacobian and residuals there
-    (for the stage's scatter) and the residual function."""
+    start, steps: see `gauss_newton_e`. info: the anisotropy e, the Jacobian and residuals
+    there (for the stage's scatter; residuals=False leaves them out where the Jacobian was
+    not evaluated at e) and the residual function."""
     V = pair_vectors(spots_um[:, 0]) / 1000.0  # (B, 4, 6, 2) mm
     B, extra = geo.roll, None
     if pivot_mm is not None:
         B, MdT, MN = perspective_roll_maps(geo, pivot_mm, psi_mrad)
         extra = (MdT, MN)
     fun = RollResiduals(V, B, extra)
-    e, J = gauss_newton_e(fun, len(V), start=start, steps=steps)
-    return e_to_D(e), {"e": e, "jacobian": J, "residuals": fun(e), "fun": fun}
+    e, J, r = gauss_newton_e(fun, len(V), start=start, steps=steps)
+    info = {"e": e, "jacobian": J, "fun": fun}
+    if r is not None or residuals:
+        info["residuals"] = fun(e) if r is None else r
+    return e_to_D(e), info
 
 
 def source_tangents(geo: Geometry, pivot_mm=None) -> np.ndarray:
@@ -225,12 +235,19 @@ def source_tangents(geo: Geometry, pivot_mm=None) -> np.ndarray:
     return u[..., :2] / np.abs(u[..., 2:3])
 
 
+def corrected_pairs(spots_um: np.ndarray, D: np.ndarray) -> np.ndarray:
+    """(B, 2, 4, 6, 2) mm: the image pair vectors of spots_um (B, 2, 4, 4, 2), each batch
+    element's distortion D (B, 2) removed (stages 2 and 3 both use them)."""
+    return undistort_batch(pair_vectors(spots_um) / 1000.0, D)
+
+
 def rotation_from_pairs(geo: Geometry, spots_um: np.ndarray, D: np.ndarray, *,
-                        pivot_mm=None) -> tuple[np.ndarray, np.ndarray]:
+                        pivot_mm=None, U=None) -> tuple[np.ndarray, np.ndarray]:
     """Stage 2: psi (B,) mrad and its standard error (B,) from all 48 source-pair angles:
     each distortion-corrected image vector against the block's known vector, in the mount
-    frame of its orientation (in perspective from pivot_mm (B, 3) when given)."""
-    U = undistort_batch(pair_vectors(spots_um) / 1000.0, D)  # (B, 2, 4, 6, 2)
+    frame of its orientation (in perspective from pivot_mm (B, 3) when given). U: the
+    `corrected_pairs` of spots_um and D, if the caller has them."""
+    U = corrected_pairs(spots_um, D) if U is None else U  # (B, 2, 4, 6, 2)
     U0 = -pair_vectors(source_tangents(geo, pivot_mm)) @ ccd_rotation_matrix(0.0, geo.front).T
     U0 = np.broadcast_to(U0, U.shape)
     zU, zU0 = U[..., 0] + 1j * U[..., 1], U0[..., 0] + 1j * U0[..., 1]
@@ -271,16 +288,16 @@ def _perspective_eq1(U, s, M, pivot_xy, Pz0, half_width: float = 0.5):
 
 def longitudinal_from_ranges(geo: Geometry, spots_um: np.ndarray, D: np.ndarray,
                              psi_mrad: np.ndarray, *, axis_z: np.ndarray,
-                             pivot_xy_mm=None, Pz_start=None) -> dict:
+                             pivot_xy_mm=None, Pz_start=None, U=None) -> dict:
     """Stage 3: F, Pz (B,) mm by eq. 1 per orientation averaged (and their standard errors),
     and Pz from the ratio of image sizes (independent of the block calibration).
 
     With pivot_xy_mm (B, 2) (the second pass), eq. 1 is solved in perspective: the scale
     F a_z = U . (-M dt) / |dt|^2 with t = u_xy / u_z per source must agree at both ranges,
     which fixes Pz (secant iterations from the first-pass value, or from Pz_start (1, 4),
-    the per-orientation solution of a nearby calibration)."""
+    the per-orientation solution of a nearby calibration). U: as in `rotation_from_pairs`."""
     M = rotations(psi_mrad, geo.front)  # (B, 2, 2)
-    U = undistort_batch(pair_vectors(spots_um) / 1000.0, D)  # (B, 2, 4, 6, 2)
+    U = corrected_pairs(spots_um, D) if U is None else U  # (B, 2, 4, 6, 2)
     s, S, z = geo.s_mount, geo.S, geo.z
     Sp = -S[None] @ np.swapaxes(M, -1, -2)[:, None, None]  # expected direction, unit scale
     m = np.sum(U * Sp, axis=(-1, -2)) / np.sum(S * S, axis=(-1, -2))  # (B, 2, 4)
@@ -301,29 +318,52 @@ def longitudinal_from_ranges(geo: Geometry, spots_um: np.ndarray, D: np.ndarray,
             "Pz_ratio": Pz_ratio.mean(axis=1), "magnification": m, "Pz_orientations": Pz}
 
 
-def _flip_solution(c: np.ndarray, rhs: np.ndarray, Rt: np.ndarray) -> np.ndarray:
-    """The least-squares (a_x, a_y, P_x, P_y, delta_x, delta_y) (B, 6) of one flip pair per
-    batch element: per spot the rows [I, c I, -c Rt_k] (2, 6) against rhs (2,), with c (B, 2
-    ranges, 2 orientations, 4 sources), rhs (B, 2, 2, 4, 2) and Rt (B, 2, 2, 2) the element's
-    two orientations' R_k^T x-y blocks. The normal equations are summed in closed form
-    (they hold only sums of c and c^2 per orientation) and solved with the columns scaled
-    to the same size."""
+def _flip_normal(c: np.ndarray, Rt: np.ndarray) -> np.ndarray:
+    """(B, 6, 6) the normal matrix of one flip pair per batch element, for the unknowns
+    (a_x, a_y, P_x, P_y, delta_x, delta_y): per spot the rows [I, c I, -c Rt_k] (2, 6),
+    with c (B, 2 ranges, 2 orientations, 4 sources) and Rt (B, 2, 2, 2) the element's two
+    orientations' R_k^T x-y blocks. Summed in closed form: it holds only the sums of c and
+    c^2 per orientation."""
     n = c.shape[1] * c.shape[3]  # spots per orientation
     S1, S2 = c.sum(axis=(1, 3)), (c * c).sum(axis=(1, 3))  # (B, 2) per orientation
-    b0 = rhs.sum(axis=(1, 2, 3))  # (B, 2)
-    cb = (c[..., None] * rhs).sum(axis=(1, 3))  # (B, 2 orientations, 2)
-    N = np.zeros((len(c), 6, 6))  # the upper triangle, then mirrored
-    N[:, 0, 0] = N[:, 1, 1] = 2 * n
-    N[:, 0, 2] = N[:, 1, 3] = S1.sum(axis=1)
-    N[:, 0:2, 4:6] = -np.einsum("bk,bkij->bij", S1, Rt)
-    N[:, 2, 2] = N[:, 3, 3] = S2.sum(axis=1)
-    N[:, 2:4, 4:6] = -np.einsum("bk,bkij->bij", S2, Rt)
-    N[:, 4:6, 4:6] = np.einsum("bk,bkji,bkjl->bil", S2, Rt, Rt)
-    N = np.triu(N) + np.swapaxes(np.triu(N, 1), -1, -2)
-    rhs_n = np.concatenate([b0, cb.sum(axis=1), -np.einsum("bkji,bkj->bi", Rt, cb)], axis=1)
-    scale = np.sqrt(np.diagonal(N, axis1=1, axis2=2))  # (B, 6)
-    y = np.linalg.solve(N / scale[:, :, None] / scale[:, None, :], (rhs_n / scale)[..., None])
-    return y[..., 0] / scale
+    eye = np.eye(2)
+    N = np.empty((len(c), 6, 6))
+    N[:, :2, :2] = 2 * n * eye
+    N[:, :2, 2:4] = N[:, 2:4, :2] = S1.sum(axis=1)[:, None, None] * eye
+    N[:, 2:4, 2:4] = S2.sum(axis=1)[:, None, None] * eye
+    X, Y = -np.einsum("bk,bkij->bij", S1, Rt), -np.einsum("bk,bkij->bij", S2, Rt)
+    N[:, :2, 4:], N[:, 4:, :2] = X, np.swapaxes(X, 1, 2)
+    N[:, 2:4, 4:], N[:, 4:, 2:4] = Y, np.swapaxes(Y, 1, 2)
+    N[:, 4:, 4:] = np.einsum("bk,bkji,bkjl->bil", S2, Rt, Rt)
+    return N
+
+
+class _FlipSystem:
+    """The least squares of `_flip_normal` against rhs = rhs0 + c s_xy (B, 2, 2, 4, 2), for
+    c scaled by r (B,) per batch element (`solve(r)`, a_z's correction): the normal matrix
+    is then diag(1, 1, r, r, r, r) N(1) diag(1, 1, r, r, r, r), so one inverse (of N(1),
+    its columns scaled to the same size) serves every r, and the right-hand side's sums
+    are taken once."""
+
+    def __init__(self, c: np.ndarray, rhs0: np.ndarray, s_xy: np.ndarray, Rt: np.ndarray):
+        N = _flip_normal(c, Rt)
+        self.scale = np.sqrt(np.diagonal(N, axis1=1, axis2=2))  # (B, 6)
+        self.inverse = np.linalg.inv(N / self.scale[:, :, None] / self.scale[:, None, :])
+        cs = c[..., None] * s_xy
+        self.Rt = Rt
+        self.b_rhs, self.b_cs = rhs0.sum(axis=(1, 2, 3)), cs.sum(axis=(1, 2, 3))  # (B, 2)
+        # per orientation (B, 2, 2): sums of c rhs0 and of c^2 s_xy
+        self.cb_rhs, self.cb_cs = ((c[..., None] * rhs0).sum(axis=(1, 3)),
+                                   (c[..., None] * cs).sum(axis=(1, 3)))
+
+    def solve(self, r: np.ndarray) -> np.ndarray:
+        """(B, 6) the solution for c scaled by r (B,)."""
+        b0 = self.b_rhs + r[:, None] * self.b_cs  # (B, 2)
+        cb = r[:, None, None] * (self.cb_rhs + r[:, None, None] * self.cb_cs)  # (B, 2, 2)
+        rhs_n = np.concatenate([b0, cb.sum(axis=1),
+                                -np.einsum("bkji,bkj->bi", self.Rt, cb)], axis=1)
+        g = self.scale * np.concatenate([np.ones((len(r), 2)), np.repeat(r[:, None], 4, 1)], 1)
+        return (self.inverse @ (rhs_n / g)[..., None])[..., 0] / g
 
 
 FLIP_ORDER = [0, 2, 1, 3]  # the flip pairs' orientations, side by side: (0, 180), (90, 270)
@@ -336,7 +376,7 @@ def transverse_from_flips(geo: Geometry, spots_um: np.ndarray, D: np.ndarray,
 
     Per spot, d / F = a_xy - a_z (s_xy + (R_k^T delta)_xy - P_xy) / u_z is linear in
     (a_xy, P_xy, delta) once F, Pz, psi and D are known; the 0/180 ("vertical") and
-    90/270 ("horizontal") pairs are solved separately (`_flip_solution`, the two as one
+    90/270 ("horizontal") pairs are solved separately (`_FlipSystem`, the two as one
     batch of 2 B) and averaged."""
     M = rotations(psi_mrad, geo.front)  # (B, 2, 2)
     nb = len(spots_um)
@@ -351,11 +391,10 @@ def transverse_from_flips(geo: Geometry, spots_um: np.ndarray, D: np.ndarray,
     rhs0 = (d / F[None, :, None, None, None, None]).reshape((2 * nb,) + d.shape[2:])
     s_xy = np.repeat(s[..., :2], nb, axis=0)  # (2 B, 2, 2, 4, 2)
     Rt = np.repeat(geo.Rt[FLIP_ORDER].reshape(2, 2, 2, 2), nb, axis=0)  # (2 B, 2, 2, 2)
-    az = np.full(2 * nb, sgn)
+    system, az = _FlipSystem(c, rhs0, s_xy, Rt), np.full(2 * nb, sgn)
     for _ in range(2):  # a_z depends weakly on a_xy: its second value is final
-        x = _flip_solution(c, rhs0 + c[..., None] * s_xy, Rt)
-        az_new = sgn * np.sqrt(np.clip(1 - x[:, 0] ** 2 - x[:, 1] ** 2, 0.0, None))
-        c, az = c * (az_new / az)[:, None, None, None], az_new
+        x = system.solve(az / sgn)  # c scaled by a_z / a_z's start
+        az = sgn * np.sqrt(np.clip(1 - x[:, 0] ** 2 - x[:, 1] ** 2, 0.0, None))
     v, hz = x[:nb], x[nb:]
     mean = (v + hz) / 2
     return {"axis_mrad": mean[:, :2] * 1e3, "pivot_xy_mm": mean[:, 2:4],
@@ -387,7 +426,7 @@ def solve_stages(apparatus: Apparatus, spots_um: np.ndarray, sensor_code: int, *
         elif d_infos:  # the second pass starts from the first
             start, steps = (d_infos[0]["e"], d_infos[0]["jacobian"]), GN_ITERATIONS
         return distortion_from_rolls(geo, spots_um, pivot_mm=pivot, psi_mrad=psi, start=start,
-                                     steps=steps)
+                                     steps=steps, residuals=near is None)
 
     nb = len(spots_um)
     pivot, psi, axis_z = None, None, np.full(nb, 1.0 if geo.front else -1.0)
@@ -402,11 +441,12 @@ def solve_stages(apparatus: Apparatus, spots_um: np.ndarray, sensor_code: int, *
             first = [pivot, psi, axis_z]
         D, d_info = stage1(pivot, psi)
         d_infos.append(d_info)
-        psi, psi_se = rotation_from_pairs(geo, spots_um, D, pivot_mm=pivot)
+        U = corrected_pairs(spots_um, D)
+        psi, psi_se = rotation_from_pairs(geo, spots_um, D, pivot_mm=pivot, U=U)
         Pz_start = near["longitudinal"]["Pz_orientations"][:1] if hold_first_pass else None
         lon = longitudinal_from_ranges(geo, spots_um, D, psi, axis_z=axis_z,
                                        pivot_xy_mm=None if pivot is None else pivot[:, :2],
-                                       Pz_start=Pz_start)
+                                       Pz_start=Pz_start, U=U)
         tr = transverse_from_flips(geo, spots_um, D, psi, lon["F"], lon["Pz"])
         pivot = np.concatenate([tr["pivot_xy_mm"], lon["Pz"][:, None]], axis=1)
         axis_z = tr["axis_z"]
