@@ -12,7 +12,8 @@ neglects the block offset's small z component in each mount frame), below 1e-10 
 documented as 2e-5 and 1e-9. With d_method="successive" D's floor is the note's step.
 
 Uncertainty: the solution is run on the 64 numbers and on each of them moved by 0.01 um,
-as one batch, which gives its Jacobian with respect to its inputs (`jacobian_spots`); the
+as one batch, which gives its Jacobian with respect to its inputs (`jacobian_spots`; with
+d_method="successive", the least-squares solution's: the note's steps have no derivative); the
 covariance carries the spot noise through it (from the residuals unless the caller gives
 the spot covariance: `solvers.linear`). uncertainty="scatter" gives instead each stage's
 internal scatter, as the note's error lines do (from as few as two samples: indicative).
@@ -114,23 +115,32 @@ def _d_sigma(d_info) -> np.ndarray:
     return np.sqrt(np.abs(np.diag(Je @ cov_e @ Je.T)))
 
 
-def _input_jacobian(apparatus, spots, sensor_code, out0, d_method) -> np.ndarray:
-    """(11, 64) d(constants, block offset) / d(the 64 numbers): the stages on the numbers
-    each moved by JACOBIAN_STEP_UM, one batch, stage 1 linearised about the solution (with
-    the successive approximation, about the least-squares one: its steps have no
-    derivative), the first pass held (it moves the result by < 3e-5 of its sigma). Each
-    moved solution's D is taken on the solution's branch: D and -D are one distortion,
-    and the convention Dx >= 0 flips Dy's sign where Dx crosses 0, which a D near 0 does
-    within a step (the derivative was then 2 |D| / step: at a true D of 0, 3 fits in 100
-    stated a D sigma 62-79x the joint fit's, and the covariance predicted 5x the 4.4 m
-    Freiburg sagitta measured; tests/test_solvers.py)."""
-    near = out0 if d_method == "lsq" else solve_stages(apparatus, spots[None], sensor_code)
+def _solution_and_jacobian(apparatus, spots, sensor_code) -> tuple[dict, np.ndarray]:
+    """The stages' solution of the 64 numbers (`solve_stages`'s dict, batch of 1) and its
+    (11, 64) Jacobian d(constants, block offset) / d(the 64 numbers): the second pass on
+    the numbers and on each of them moved by JACOBIAN_STEP_UM, one batch of 65 that shares
+    the first pass of the unmoved numbers (it moves the result by < 3e-5 of its sigma).
+    Each moved solution's D is taken on the solution's branch: D and -D are one
+    distortion, and the convention Dx >= 0 flips Dy's sign where Dx crosses 0, which a D
+    near 0 does within a step (the derivative was then 2 |D| / step: at a true D of 0, 3
+    fits in 100 stated a D sigma 62-79x the joint fit's, and the covariance predicted 5x
+    the 4.4 m Freiburg sagitta measured; tests/test_solvers.py)."""
+    first = solve_stages(apparatus, spots[None], sensor_code, passes=1)
     moved = spots[None] + np.eye(64).reshape(64, 2, 4, 4, 2) * JACOBIAN_STEP_UM
-    out = solve_stages(apparatus, moved, sensor_code, near=near, hold_first_pass=True)
-    base = np.concatenate([near["constants"][0], near["offset_xy_mm"][0]])
-    c = out["constants"].copy()  # (64, 9)
-    c[c[:, 7:9] @ base[7:9] < 0, 7:9] *= -1  # each D on the solution's branch
-    return ((np.concatenate([c, out["offset_xy_mm"]], axis=1) - base) / JACOBIAN_STEP_UM).T
+    out = solve_stages(apparatus, np.concatenate([spots[None], moved]), sensor_code,
+                       first_pass=first)
+    values = np.concatenate([out["constants"], out["offset_xy_mm"]], axis=1)  # (65, 11)
+    flip = values[1:, 7:9] @ values[0, 7:9] < 0
+    values[1:][flip, 7:9] *= -1  # each D on the solution's branch
+    return _element(out, 0), ((values[1:] - values[0]) / JACOBIAN_STEP_UM).T
+
+
+def _element(out: dict, i: int, n: int | None = None) -> dict:
+    """`solve_stages`'s dict for batch element i alone (its arrays' leading axis kept)."""
+    n = len(out["constants"]) if n is None else n
+    return {k: _element(v, i, n) if isinstance(v, dict)
+            else v[i:i + 1] if isinstance(v, np.ndarray) and v.ndim and len(v) == n else v
+            for k, v in out.items()}
 
 
 def _filled(apparatus: Apparatus, spots_um: np.ndarray) -> np.ndarray:
@@ -184,8 +194,12 @@ def fit_analytic(apparatus: Apparatus, measurements: Measurements, *, sensor_cod
         raise MissingSpotsError(f"analytic: the note's staged solution needs all 64 numbers "
                                 f"(its flips and rolls pair every spot); missing: "
                                 f"{', '.join(measurements.missing())}")
-    stage1 = _successive_stage if d_method == "successive" else None
-    out0 = solve_stages(apparatus, spots[None], sensor_code, distortion=stage1)
+    jacobian = None
+    if uncertainty == "propagate":  # with the least-squares D: the solution comes with it
+        out0, jacobian = _solution_and_jacobian(apparatus, spots, sensor_code)
+    if d_method == "successive" or jacobian is None:
+        stage1 = _successive_stage if d_method == "successive" else None
+        out0 = solve_stages(apparatus, spots[None], sensor_code, distortion=stage1)
     c0, offset = out0["constants"][0], out0["offset_xy_mm"][0]
     camera = Camera.from_constants(c0, sensor_code=sensor_code, id=device_id)
     residuals = spots - predict_spots(camera, apparatus, offset_xy_mm=offset)
@@ -198,7 +212,7 @@ def fit_analytic(apparatus: Apparatus, measurements: Measurements, *, sensor_cod
     fit = FitResult("analytic", camera, np.zeros(9), residuals, block_offset_mm=offset.copy(),
                     diagnostics=diag)
     if uncertainty == "propagate":
-        fit.jacobian_spots = _input_jacobian(apparatus, spots, sensor_code, out0, d_method)
+        fit.jacobian_spots = jacobian  # with "successive", the least-squares solution's
         linear.set_covariance(fit, None)
     else:
         fit.sigma = np.array([*tr["pivot_xy_se_mm"][0], lon["Pz_se"][0], *tr["axis_se_mrad"][0],

@@ -161,45 +161,46 @@ class RollResiduals:
 
 
 def _jacobian_e(fun, e: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(B, n, 2) forward differences of fun (B, 2) -> (B, n) over e, and fun(e) (B, n): the
-    three evaluations as one call. Their ~1e-7 relative error only slows the chord steps,
-    whose fixed point is fun's."""
+    """(B, n, 2) forward differences of fun (B, 2) -> (B, n) over e (~1e-7 relative error),
+    and fun(e) (B, n): the three evaluations as one call."""
     r = fun(np.stack([e, e + [GN_STEP, 0.0], e + [0.0, GN_STEP]]))  # (3, B, n)
     return np.stack([(r[1] - r[0]) / GN_STEP, (r[2] - r[0]) / GN_STEP], axis=-1), r[0]
 
 
-def gauss_newton_e(fun, n_batch: int, *, start=None, steps: int = 1):
-    """The least-squares anisotropy e (B, 2) of fun, fun's Jacobian there (B, n, 2) and
-    fun(e) (B, n), or None for these two where they were not evaluated at e (one step
-    from a start).
+def _gn_step(J: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """(B, 2) the Gauss-Newton step -(J^T J)^-1 J^T r for J (B or 1, n, 2), r (B, n)."""
+    Jt = np.swapaxes(J, -1, -2)
+    return -np.linalg.solve(Jt @ J, Jt @ r[..., None])[..., 0]
 
-    The problem is nearly linear in e: Gauss-Newton steps with the Jacobian of the start
-    (a chord method) converge to rounding in three or four. Without start they begin at
-    e = 0 and run to convergence. With start = (e0 (1, 2), J0 (1, n, 2)), a solution and
-    its Jacobian for inputs close to these (the same calibration in the previous pass, or
-    its inputs moved by a small step), `steps` such steps are taken from it: one is exact
-    to second order in a small move."""
+
+def gauss_newton_e(fun, n_batch: int, *, start=None) -> tuple[np.ndarray, ...]:
+    """The least-squares anisotropy e (B, 2) of fun, and fun's Jacobian (B, n, 2) and
+    residuals (B, n) within ~1e-9 of e (where the last step began).
+
+    The problem is nearly linear in e: Gauss-Newton steps with one Jacobian, the start's
+    (a chord method), converge in three to five to their fixed point, where that
+    Jacobian's J^T r = 0. Where the residuals are not 0, that point is off fun's least
+    squares by the Jacobian's change (~1e-7 relative in e, enough to move D's derivative
+    with respect to a spot by 1e-3): one last step with fun's own Jacobian there takes e
+    to the least squares. Without start the chord starts at e = 0 with the Jacobian
+    there; start = (e0 (1 or B, 2), J0 (1 or B, n, 2)): a solution and its Jacobian for a
+    problem close to this one (the same calibration in the previous pass)."""
     if start is None:
         e = np.zeros((n_batch, 2))
-        J, steps = _jacobian_e(fun, e)[0], GN_ITERATIONS
+        J = _jacobian_e(fun, e)[0]
     else:
         e, J = np.broadcast_to(start[0], (n_batch, 2)), start[1]
-    Jt = np.swapaxes(J, -1, -2)
-    JtJ = Jt @ J
-    for _ in range(steps):
-        step = np.linalg.solve(JtJ, Jt @ fun(e)[..., None])[..., 0]
-        e = e - step
+    for _ in range(GN_ITERATIONS):
+        step = _gn_step(J, fun(e))
+        e = e + step
         if np.max(np.abs(step)) <= GN_TOL * max(float(np.max(np.abs(e))), 1e-3):
             break
-    if start is None or steps > 1:
-        J, r = _jacobian_e(fun, e)
-        return e, J, r
-    return e, np.broadcast_to(J, (n_batch,) + J.shape[1:]), None
+    J, r = _jacobian_e(fun, e)
+    return e + _gn_step(J, r), J, r
 
 
 def distortion_from_rolls(geo: Geometry, spots_um: np.ndarray, *, pivot_mm=None,
-                          psi_mrad=None, start=None, steps: int = 1,
-                          residuals: bool = True) -> tuple[np.ndarray, dict]:
+                          psi_mrad=None, start=None) -> tuple[np.ndarray, dict]:
     """Stage 1: D (B, 2) from the near-range 90-degree pairs of spots_um (B, 2, 4, 4, 2).
 
     Each pair k -> k+1 of orientations gives six vectors V1, V2; the model is
@@ -209,20 +210,16 @@ def distortion_from_rolls(geo: Geometry, spots_um: np.ndarray, *, pivot_mm=None,
     solution with Dx > 0 is returned. With pivot_mm (B, 3) and psi_mrad (B,) (the second
     pass), B_k is taken from the perspective tangents of the sources, and their small
     departure from a linear map is added back, which removes the tilt-squared floor.
-    start, steps: see `gauss_newton_e`. info: the anisotropy e, the Jacobian and residuals
-    there (for the stage's scatter; residuals=False leaves them out where the Jacobian was
-    not evaluated at e) and the residual function."""
+    start: see `gauss_newton_e`. info: the anisotropy e, the Jacobian and residuals
+    there (for the stage's scatter) and the residual function."""
     V = pair_vectors(spots_um[:, 0]) / 1000.0  # (B, 4, 6, 2) mm
     B, extra = geo.roll, None
     if pivot_mm is not None:
         B, MdT, MN = perspective_roll_maps(geo, pivot_mm, psi_mrad)
         extra = (MdT, MN)
     fun = RollResiduals(V, B, extra)
-    e, J, r = gauss_newton_e(fun, len(V), start=start, steps=steps)
-    info = {"e": e, "jacobian": J, "fun": fun}
-    if r is not None or residuals:
-        info["residuals"] = fun(e) if r is None else r
-    return e_to_D(e), info
+    e, J, r = gauss_newton_e(fun, len(V), start=start)
+    return e_to_D(e), {"e": e, "jacobian": J, "residuals": r, "fun": fun}
 
 
 def source_tangents(geo: Geometry, pivot_mm=None) -> np.ndarray:
@@ -288,14 +285,14 @@ def _perspective_eq1(U, s, M, pivot_xy, Pz0, half_width: float = 0.5):
 
 def longitudinal_from_ranges(geo: Geometry, spots_um: np.ndarray, D: np.ndarray,
                              psi_mrad: np.ndarray, *, axis_z: np.ndarray,
-                             pivot_xy_mm=None, Pz_start=None, U=None) -> dict:
+                             pivot_xy_mm=None, U=None) -> dict:
     """Stage 3: F, Pz (B,) mm by eq. 1 per orientation averaged (and their standard errors),
     and Pz from the ratio of image sizes (independent of the block calibration).
 
     With pivot_xy_mm (B, 2) (the second pass), eq. 1 is solved in perspective: the scale
     F a_z = U . (-M dt) / |dt|^2 with t = u_xy / u_z per source must agree at both ranges,
-    which fixes Pz (secant iterations from the first-pass value, or from Pz_start (1, 4),
-    the per-orientation solution of a nearby calibration). U: as in `rotation_from_pairs`."""
+    which fixes Pz (secant iterations from the first-pass value). U: as in
+    `rotation_from_pairs`."""
     M = rotations(psi_mrad, geo.front)  # (B, 2, 2)
     U = corrected_pairs(spots_um, D) if U is None else U  # (B, 2, 4, 6, 2)
     s, S, z = geo.s_mount, geo.S, geo.z
@@ -304,11 +301,7 @@ def longitudinal_from_ranges(geo: Geometry, spots_um: np.ndarray, D: np.ndarray,
     Fa = m[:, 0] * m[:, 1] * (z[1] - z[0]) / (m[:, 0] - m[:, 1])  # (B, 4) F a_z
     Pz = z[0] - Fa / m[:, 0]
     if pivot_xy_mm is not None:
-        if Pz_start is None:
-            Pz, Fa = _perspective_eq1(U, s, M, pivot_xy_mm, Pz)
-        else:
-            Pz, Fa = _perspective_eq1(U, s, M, pivot_xy_mm,
-                                      np.broadcast_to(Pz_start, Pz.shape), half_width=1e-3)
+        Pz, Fa = _perspective_eq1(U, s, M, pivot_xy_mm, Pz)
     F = Fa / axis_z[:, None]
     h = np.sqrt(np.sum(U * U, axis=(-1, -2)))  # (B, 2, 4) image sizes per range
     rho = h[:, 0] / h[:, 1]
@@ -403,55 +396,41 @@ def transverse_from_flips(geo: Geometry, spots_um: np.ndarray, D: np.ndarray,
 
 
 def solve_stages(apparatus: Apparatus, spots_um: np.ndarray, sensor_code: int, *,
-                 distortion=None, near=None, passes: int = 2,
-                 hold_first_pass: bool = False) -> dict:
+                 distortion=None, passes: int = 2, first_pass=None) -> dict:
     """All four stages, twice (passes), on spots_um (B, 2, 4, 4, 2): constants (B, 9),
     block offset (B, 2) and each stage's values (one pass: without the perspective terms,
     a start for the other solvers). distortion(geometry, spots, pivot, psi) may
-    replace stage 1 (the note's successive approximation): (D (B, 2), info). near: the
-    result of this function for one calibration close to all of the batch (its inputs
-    moved by a small step): stage 1 then takes one Newton step from its solution;
-    hold_first_pass (with near) takes the first pass's pivot, psi and a_z from near
-    instead of computing them (they enter only the second pass's perspective terms)."""
+    replace stage 1 (the note's successive approximation): (D (B, 2), info). first_pass:
+    the result of this function with passes=1 for one calibration close to all of the batch
+    (its 64 numbers, which the batch holds moved by small steps): its pivot, psi, a_z and
+    stage-1 solution stand for each element's own first pass, whose values enter only the
+    second pass's perspective terms and starts; the second pass runs to convergence for
+    every element. "state": the last pass's pivot, psi, a_z and stage-1 info."""
     geo = geometry(apparatus, sensor_code)
-    d_infos = []
 
-    def stage1(pivot, psi):
+    def stage1(state):
         if distortion is not None:
-            return distortion(geo, spots_um, pivot, psi)
-        start, steps = None, 1
-        if near is not None:  # one step from the nearby calibration's solution
-            base = near["d_infos"][len(d_infos)]
-            start = (base["e"][:1], base["jacobian"][:1])
-        elif d_infos:  # the second pass starts from the first
-            start, steps = (d_infos[0]["e"], d_infos[0]["jacobian"]), GN_ITERATIONS
-        return distortion_from_rolls(geo, spots_um, pivot_mm=pivot, psi_mrad=psi, start=start,
-                                     steps=steps, residuals=near is None)
+            return distortion(geo, spots_um, state["pivot"], state["psi"])
+        start = state["d_info"]  # the second pass starts from the first
+        return distortion_from_rolls(
+            geo, spots_um, pivot_mm=state["pivot"], psi_mrad=state["psi"],
+            start=None if start is None else (start["e"], start["jacobian"]))
 
-    nb = len(spots_um)
-    pivot, psi, axis_z = None, None, np.full(nb, 1.0 if geo.front else -1.0)
-    first = []
-    if hold_first_pass:
-        d_infos.append(near["d_infos"][0])
-        first = [near["first_pass"][k] for k in ("pivot", "psi", "axis_z")]  # (1, ...)
-        pivot, psi, axis_z = first
-        passes -= 1
+    state = {"pivot": None, "psi": None, "d_info": None,
+             "axis_z": np.full(len(spots_um), 1.0 if geo.front else -1.0)}
+    if first_pass is not None:
+        state, passes = first_pass["state"], passes - 1
     for _ in range(passes):  # the second pass: D again, in perspective
-        if len(d_infos) == 1 and not first:
-            first = [pivot, psi, axis_z]
-        D, d_info = stage1(pivot, psi)
-        d_infos.append(d_info)
+        D, d_info = stage1(state)
+        pivot = state["pivot"]
         U = corrected_pairs(spots_um, D)
         psi, psi_se = rotation_from_pairs(geo, spots_um, D, pivot_mm=pivot, U=U)
-        Pz_start = near["longitudinal"]["Pz_orientations"][:1] if hold_first_pass else None
-        lon = longitudinal_from_ranges(geo, spots_um, D, psi, axis_z=axis_z,
-                                       pivot_xy_mm=None if pivot is None else pivot[:, :2],
-                                       Pz_start=Pz_start, U=U)
+        lon = longitudinal_from_ranges(geo, spots_um, D, psi, axis_z=state["axis_z"],
+                                       pivot_xy_mm=None if pivot is None else pivot[:, :2], U=U)
         tr = transverse_from_flips(geo, spots_um, D, psi, lon["F"], lon["Pz"])
-        pivot = np.concatenate([tr["pivot_xy_mm"], lon["Pz"][:, None]], axis=1)
-        axis_z = tr["axis_z"]
-    constants = np.concatenate([pivot, tr["axis_mrad"], lon["F"][:, None], psi[:, None], D],
-                               axis=1)
+        state = {"pivot": np.concatenate([tr["pivot_xy_mm"], lon["Pz"][:, None]], axis=1),
+                 "psi": psi, "axis_z": tr["axis_z"], "d_info": d_info}
+    constants = np.concatenate([state["pivot"], tr["axis_mrad"], lon["F"][:, None],
+                                psi[:, None], D], axis=1)
     return {"constants": constants, "offset_xy_mm": tr["offset_xy_mm"], "d_info": d_info,
-            "d_infos": d_infos, "psi_se": psi_se, "longitudinal": lon, "transverse": tr,
-            "first_pass": dict(zip(("pivot", "psi", "axis_z"), first))}
+            "psi_se": psi_se, "longitudinal": lon, "transverse": tr, "state": state}
