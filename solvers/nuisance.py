@@ -18,7 +18,7 @@ import numpy as np
 
 from virtual_bench.core.apparatus import Apparatus
 from virtual_bench.core.apparatus_errors import ApparatusSpec
-from virtual_bench.core.frames import Transform, mount_frame, mount_frames_batch
+from virtual_bench.core.frames import mount_frames_batch
 
 STEP = 1e-6  # mm or mrad: finite-difference step of the geometry
 _BUILT: dict = {}  # apparatus_nuisance's: key -> ApparatusNuisance
@@ -38,42 +38,48 @@ def _small_rotations(angles_rad: np.ndarray) -> np.ndarray:
     return R
 
 
-def _rotvec_mrad(R: np.ndarray) -> np.ndarray:
-    """(3,) mrad: the small rotation R (3, 3) as a rotation vector."""
-    return np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]]) / 2 * 1e3
-
-
-def frame_correction(T_meas: Transform, T_true: Transform) -> np.ndarray:
-    """(6,) the correction C = T_meas^-1 T_true as (rotation mrad, translation mm): the
-    true mount frame seen from the measured one."""
-    C = T_meas.inverse().compose(T_true)
-    return np.concatenate([_rotvec_mrad(C.R), C.t])
-
-
 def mount_prior_covariance(balls: np.ndarray, spec: ApparatusSpec) -> np.ndarray:
     """(6, 6) covariance of one mount's frame correction: each ball coordinate measured
     with the CMM's repeatability (9 coordinates through the frame's construction), plus the
-    camera's seating (rotation and translation, independent). Kept for the last
-    _KEEP_MOUNTS balls and specs (the budget's draws move the block, not the balls, and
-    rebuild the nuisance each time); a copy is returned."""
-    key = (np.asarray(balls, float).tobytes(), float(spec.cmm_repeatability_mm),
-           float(spec.seating_mm), float(spec.seating_mrad))
-    if key not in _MOUNT_COV:
-        if len(_MOUNT_COV) >= _KEEP_MOUNTS:
-            _MOUNT_COV.pop(next(iter(_MOUNT_COV)))
-        _MOUNT_COV[key] = _mount_prior_covariance(np.asarray(balls, float), spec)
-    return _MOUNT_COV[key].copy()
+    camera's seating (rotation and translation, independent). `mount_prior_covariances`
+    for several mounts at once."""
+    return mount_prior_covariances(np.asarray(balls, float)[None], spec)[0]
 
 
-def _mount_prior_covariance(balls: np.ndarray, spec: ApparatusSpec) -> np.ndarray:
-    """`mount_prior_covariance`, computed."""
-    T = mount_frame(*balls)
-    moved = (balls.reshape(-1) + STEP * np.eye(9)).reshape(9, 3, 3)  # each coordinate moved
-    R, t = mount_frames_batch(moved[:, 0], moved[:, 1], moved[:, 2])  # their frames at once
-    J = np.empty((6, 9))
-    for i in range(9):
-        J[:, i] = frame_correction(Transform(R[i], t[i]), T) / STEP
-    cov = J @ J.T * spec.cmm_repeatability_mm ** 2
+def mount_prior_covariances(balls: np.ndarray, spec: ApparatusSpec) -> np.ndarray:
+    """(m, 6, 6) `mount_prior_covariance` of each mount's balls (m, 3, 3), those not kept
+    computed as one batch. Kept for the last _KEEP_MOUNTS balls and specs (the budget's
+    draws move the block, not the balls, and rebuild the nuisance each time); copies are
+    returned."""
+    balls = np.asarray(balls, float)
+    keys = [(b.tobytes(), float(spec.cmm_repeatability_mm), float(spec.seating_mm),
+             float(spec.seating_mrad)) for b in balls]
+    new = [i for i, key in enumerate(keys) if key not in _MOUNT_COV]
+    if new:
+        for i, cov in zip(new, _mount_prior_covariances(balls[new], spec)):
+            if len(_MOUNT_COV) >= _KEEP_MOUNTS:
+                _MOUNT_COV.pop(next(iter(_MOUNT_COV)))
+            _MOUNT_COV[keys[i]] = cov
+    return np.stack([_MOUNT_COV[key] for key in keys])
+
+
+def _mount_prior_covariances(balls: np.ndarray, spec: ApparatusSpec) -> np.ndarray:
+    """`mount_prior_covariances`, computed: the frames of the m ball sets and of each with
+    one of its 9 coordinates moved by STEP, as one batch (m + 9 m frames)."""
+    m = len(balls)
+    moved = (balls.reshape(m, 1, 9) + STEP * np.eye(9)).reshape(m * 9, 3, 3)
+    sets = np.concatenate([balls, moved])  # (10 m, 3, 3)
+    R, t = mount_frames_batch(sets[:, 0], sets[:, 1], sets[:, 2])
+    R_true, t_true = R[:m, None], t[:m, None]  # (m, 1, 3, 3), (m, 1, 3)
+    Rt_meas = np.swapaxes(R[m:].reshape(m, 9, 3, 3), -1, -2)  # (m, 9, 3, 3)
+    # each moved frame's correction C = T_meas^-1 T_true, the true frame seen from the
+    # measured one, as (rotation vector mrad, translation mm)
+    C = Rt_meas @ R_true  # (m, 9, 3, 3)
+    rot = np.stack([C[..., 2, 1] - C[..., 1, 2], C[..., 0, 2] - C[..., 2, 0],
+                    C[..., 1, 0] - C[..., 0, 1]], axis=-1) / 2 * 1e3  # (m, 9, 3) mrad
+    shift = (Rt_meas @ (t_true - t[m:].reshape(m, 9, 3))[..., None])[..., 0]  # (m, 9, 3)
+    J = np.concatenate([rot, shift], axis=-1) / STEP  # (m, 9 coordinates, 6)
+    cov = np.swapaxes(J, -1, -2) @ J * spec.cmm_repeatability_mm ** 2
     return cov + np.diag([spec.seating_mrad ** 2] * 3 + [spec.seating_mm ** 2] * 3)
 
 
@@ -91,7 +97,7 @@ class ApparatusNuisance:
                   ("block_scale", 1, spec.block_scale),
                   ("block_source_mm", 8, spec.block_position_mm),
                   ("cmm_offset_mm", 3, spec.cmm_accuracy_mm)]
-        mount_cov = [mount_prior_covariance(apparatus.balls_global[k], spec) for k in range(4)]
+        mount_cov = mount_prior_covariances(apparatus.balls_global[:4], spec)  # (4, 6, 6)
         has_mounts = any(np.any(c) for c in mount_cov)
         self.slices, names, sig, n = {}, [], [], 0
         for name, count, s in blocks + ([("mount_frame", 24, 1.0)] if has_mounts else []):
@@ -116,42 +122,44 @@ class ApparatusNuisance:
         self.jacobian = self._jacobian()
 
     def _get(self, nu: np.ndarray, name: str, count: int) -> np.ndarray:
+        """(k, count): the parameters `name` of each row of nu (k, n) (0 where not kept)."""
         sl = self.slices.get(name)
-        return np.zeros(count) if sl is None else nu[sl]
+        return np.zeros((len(nu), count)) if sl is None else nu[:, sl]
 
     def sources_mount(self, nu: np.ndarray) -> np.ndarray:
         """(32, 3) mm: the sources in the true mount frames, spots in (range, orientation,
         source) C order, for nuisance values nu (n,)."""
-        offset = self._get(nu, "block_offset_mm", 2)
-        rho = (self.app.source_rotation_mrad + self._get(nu, "block_rotation_mrad", 1)[0]) * 1e-3
-        scale = 1.0 + self._get(nu, "block_scale", 1)[0]
-        xy = self.app.sources_xy_mm + self._get(nu, "block_source_mm", 8).reshape(4, 2)
+        return self.sources_mount_batch(np.asarray(nu, float)[None])[0]
+
+    def sources_mount_batch(self, nu: np.ndarray) -> np.ndarray:
+        """(k, 32, 3) mm: `sources_mount` of each row of nu (k, n), all at once."""
+        k = len(nu)
+        offset = self._get(nu, "block_offset_mm", 2)  # (k, 2)
+        turn_mrad = self.app.source_rotation_mrad + self._get(nu, "block_rotation_mrad", 1)
+        rho = turn_mrad[:, 0] * 1e-3  # (k,)
+        scale = 1.0 + self._get(nu, "block_scale", 1)  # (k, 1)
+        xy = self.app.sources_xy_mm + self._get(nu, "block_source_mm", 8).reshape(k, 4, 2)
         c, s = np.cos(rho), np.sin(rho)
-        rel = (xy - self.c_xy) * scale
-        g_xy = self.c_xy + rel @ np.array([[c, s], [-s, c]]) + offset  # (4, 2)
-        g = np.empty((2, 4, 3))
-        g[:, :, :2] = g_xy
-        g[:, :, 2] = self.app.ranges_z_mm[:, None]
+        turn = np.stack([np.stack([c, s], -1), np.stack([-s, c], -1)], -2)  # (k, 2, 2)
+        rel = (xy - self.c_xy) * scale[:, :, None]
+        g = np.empty((k, 2, 4, 3))
+        g[..., :2] = (self.c_xy + rel @ turn + offset[:, None])[:, None]  # (k, 1, 4, 2)
+        g[..., 2] = self.app.ranges_z_mm[:, None]
         cmm = self._get(nu, "cmm_offset_mm", 3)
-        # in each mount frame k: R_k^T (g - cone_k), the true cone ball at the measured one
+        # in each mount frame m: R_m^T (g - cone_m), the true cone ball at the measured one
         # moved by the CMM's offset (as core.apparatus_errors.perturbed moves it)
-        origin = (self.Rt @ (self.cone + cmm)[:, :, None])[..., 0]  # (4, 3)
-        s_meas = (g.reshape(1, 8, 3) @ self.Rt_T).reshape(4, 2, 4, 3).transpose(1, 0, 2, 3) \
-            - origin[None, :, None]  # (2, 4, 4, 3): rows (R_k^T g)^T
-        w = self._get(nu, "mount_frame", 24).reshape(4, 6)
-        R = _small_rotations(w[:, :3] * 1e-3)  # (4, 3, 3)
-        out = (s_meas - w[None, :, None, 3:]) @ R[None]  # rows (R^T (s - t))^T
-        return out.reshape(-1, 3)
+        origin = (self.Rt @ (self.cone + cmm[:, None])[..., None])[..., 0]  # (k, 4, 3)
+        s_meas = (g.reshape(k, 1, 8, 3) @ self.Rt_T).reshape(k, 4, 2, 4, 3) \
+            .transpose(0, 2, 1, 3, 4) - origin[:, None, :, None]  # (k, 2, 4, 4, 3): (R_m^T g)^T
+        w = self._get(nu, "mount_frame", 24).reshape(k, 4, 6)
+        R = _small_rotations(w[..., :3].reshape(-1, 3) * 1e-3).reshape(k, 4, 3, 3)
+        out = (s_meas - w[:, None, :, None, 3:]) @ R[:, None]  # rows (R^T (s - t))^T
+        return out.reshape(k, -1, 3)
 
     def _jacobian(self) -> np.ndarray:
         """(32, 3, n) d sources_mount / d nu at nu = 0 (the parameters stay small)."""
-        base = self.sources_mount(np.zeros(self.n))
-        J = np.empty(base.shape + (self.n,))
-        for i in range(self.n):
-            nu = np.zeros(self.n)
-            nu[i] = STEP
-            J[..., i] = (self.sources_mount(nu) - base) / STEP
-        return J
+        s = self.sources_mount_batch(np.vstack([np.zeros(self.n), STEP * np.eye(self.n)]))
+        return np.moveaxis((s[1:] - s[0]) / STEP, 0, -1)
 
     def prior_rows(self, nu: np.ndarray) -> np.ndarray:
         """The whitened prior residuals L nu (one per parameter with a prior)."""

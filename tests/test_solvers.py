@@ -276,23 +276,48 @@ def test_normal_inverse_is_the_inverse_and_the_pseudo_inverse_where_singular():
     np.testing.assert_array_equal(normal_inverse(B), np.linalg.pinv(B))
 
 
+def _mount_covariance_by_transforms(balls, spec):
+    """The CMM's part of a mount's prior covariance, frame by frame with core.frames's
+    Transforms: C = T_moved^-1 T for each ball coordinate moved, as (rotation vector mrad,
+    translation mm), differenced (the batched code's independent check)."""
+    from solvers.nuisance import STEP
+    from virtual_bench.core.frames import mount_frame
+    T = mount_frame(*balls)
+    J = np.empty((6, 9))
+    for i in range(9):
+        moved = balls.reshape(-1).copy()
+        moved[i] += STEP
+        C = mount_frame(*moved.reshape(3, 3)).inverse().compose(T)
+        rot = np.array([C.R[2, 1] - C.R[1, 2], C.R[0, 2] - C.R[2, 0], C.R[1, 0] - C.R[0, 1]])
+        J[:, i] = np.concatenate([rot / 2 * 1e3, C.t]) / STEP
+    return J @ J.T * spec.cmm_repeatability_mm ** 2
+
+
 def test_mount_prior_covariance_kept_is_the_one_computed():
     """The mount prior's covariance, kept per balls and spec (a budget rebuilds the
     nuisance for every draw), equals the one computed afresh, and the caller's copy is
-    its own; other balls or another spec get their own."""
+    its own; other balls or another spec get their own. Computed for several mounts as one
+    batch, each equals the frame-by-frame computation with Transforms."""
     from dataclasses import replace
 
     from solvers import nuisance
     from virtual_bench.core.apparatus_errors import ApparatusSpec
-    balls = note_apparatus().balls_global[1]
+    all_balls = note_apparatus().balls_global[:4]
+    balls = all_balls[1]
     spec = ApparatusSpec(seating_mm=0.0, seating_mrad=0.0)  # the CMM's part alone
     first = nuisance.mount_prior_covariance(balls, spec)
-    assert np.array_equal(first, nuisance._mount_prior_covariance(balls, spec))
+    assert np.array_equal(first, nuisance._mount_prior_covariances(balls[None], spec)[0])
     first[0, 0] = -1.0
     assert nuisance.mount_prior_covariance(balls, spec)[0, 0] > 0
     wider = replace(spec, cmm_repeatability_mm=2 * spec.cmm_repeatability_mm)
     assert np.allclose(nuisance.mount_prior_covariance(balls, wider),
-                       4 * nuisance._mount_prior_covariance(balls, spec), rtol=1e-12, atol=0)
+                       4 * nuisance._mount_prior_covariances(balls[None], spec)[0],
+                       rtol=1e-12, atol=0)
+    batch = nuisance.mount_prior_covariances(all_balls, spec)
+    for k in range(4):
+        by_hand = _mount_covariance_by_transforms(all_balls[k], spec)
+        np.testing.assert_allclose(batch[k], by_hand, rtol=1e-6,
+                                   atol=1e-9 * np.abs(by_hand).max())
 
 
 def test_analytic_sigma_of_a_d_near_zero_is_the_joint_fits_and_predicts_freiburg():
