@@ -15,15 +15,24 @@ conditions (`fit_orientation`), which also give its derivative with respect to t
 the average's Jacobian (`jacobian_spots`, and each row's, `rows_jacobian`) carries the
 spot noise, from the pooled residual variance of the four fits unless the caller gives a
 covariance (`solvers.linear`). The note's own estimate (half of Vertical - Horizontal) is
-the `Error` row. A spot left out (NaN) is left out of its orientation's two chi-squares
-and of its range's centroid there (each orientation keeps at least 14 numbers for its 9
-constants); its residual is NaN and its column of the Jacobian zero.
+the `Error` row. The rows are averaged as the note averages them, but in the fit's internal
+parameters (G, g1, g2 = F h (cos 2 phi, sin 2 phi) for F and D, the rest linear): D and -D
+are one distortion, and the convention Dx >= 0 flips Dy's sign where Dx crosses 0, so the
+printed D's of a camera whose D lies near the y axis, or is near 0, average across the
+flip (with D = (0, 1e-3) and 0.1 um spot noise the printed average's Dy was off by
+6.8e-4 rms; g is continuous there). Where |D| is well measured the two averages agree to
+second order in the rows' spread.
+
+A spot left out (NaN) is left out of its orientation's two chi-squares and of its range's
+centroid there (each orientation keeps at least 14 numbers for its 9 constants); its
+residual is NaN and its column of the Jacobian zero.
 """
 from __future__ import annotations
 
 import numpy as np
 from scipy.optimize import least_squares
 
+from virtual_bench.core import constants as nine
 from virtual_bench.core.apparatus import Apparatus, Measurements, predict_spots
 from virtual_bench.core.camera import Camera
 from virtual_bench.core.sensors import sensor_for_code
@@ -150,18 +159,24 @@ def fit_global(apparatus: Apparatus, measurements: Measurements, *, sensor_code:
     if initial is None:
         initial = start_camera(apparatus, measurements, sensor_code=sensor_code)
     x0 = to_internal(initial)
-    rows, res, iters = [], np.empty((2, 4, 4, 2)), []
-    jac_rows = np.zeros((4, 9, 64))  # d row k's constants / d the 64 numbers
+    theta, res, iters = np.empty((4, 9)), np.empty((2, 4, 4, 2)), []
+    jac_theta = np.zeros((4, 9, 64))  # d row k's internal parameters / d the 64 numbers
     for k in range(4):
-        x, dx_ds, r, it = fit_orientation(apparatus, spots, k, x0, sensor_code=sensor_code)
-        rows.append(from_internal(x, sensor_code=sensor_code).constants())
-        jac_rows[k][:, _columns(k)] = constants_jacobian(x) @ dx_ds
-        res[:, k] = r
+        theta[k], dx_ds, res[:, k], it = fit_orientation(apparatus, spots, k, x0,
+                                                         sensor_code=sensor_code)
+        jac_theta[k][:, _columns(k)] = dx_ds
         iters.append(it)
-    rows = np.array(rows)  # (4, 9)
-    vertical, horizontal = (rows[0] + rows[2]) / 2, (rows[1] + rows[3]) / 2
-    average = (vertical + horizontal) / 2
-    error = np.abs(vertical - horizontal) / 2
+
+    def constants(t):  # (9,) the constants of internal parameters t (9,)
+        return from_internal(t, sensor_code=sensor_code).constants()
+
+    rows = np.array([constants(t) for t in theta])  # (4, 9)
+    jac_rows = np.stack([constants_jacobian(t) @ j for t, j in zip(theta, jac_theta)])
+    mean = theta.mean(axis=0)
+    vertical = constants((theta[0] + theta[2]) / 2)
+    horizontal = constants((theta[1] + theta[3]) / 2)
+    average = constants(mean)
+    error = np.abs(nine.difference(vertical, horizontal)) / 2
     camera = Camera.from_constants(average, sensor_code=sensor_code, id=device_id)
     table = {"0": rows[0], "90": rows[1], "180": rows[2], "270": rows[3],
              "Vertical": vertical, "Horizontal": horizontal, "Average": average,
@@ -171,7 +186,8 @@ def fit_global(apparatus: Apparatus, measurements: Measurements, *, sensor_code:
     L = _offset_operator(apparatus)  # (2, 8): offset from the four rows' pivot x, y
     offset = L @ (rows[:, 0:2] - rows[:, 0:2].mean(axis=0)).reshape(-1)
     d_pivots = jac_rows[:, 0:2] - jac_rows[:, 0:2].mean(axis=0)  # (4, 2, 64)
-    jac_spots = np.concatenate([jac_rows.mean(axis=0), L @ d_pivots.reshape(8, 64)])
+    jac_spots = np.concatenate([constants_jacobian(mean) @ jac_theta.mean(axis=0),
+                                L @ d_pivots.reshape(8, 64)])
     whole = spots - predict_spots(camera, apparatus, offset_xy_mm=offset)
     dof = int(np.isfinite(res).sum()) - 4 * 9  # pooled over the four orientation fits
     s2 = float(np.nansum(res**2)) / dof

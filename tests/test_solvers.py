@@ -111,6 +111,28 @@ def test_global_averages_cancel_the_block_offset(rng):
         assert np.allclose(res.block_offset_mm, offset, atol=1e-6)
 
 
+def test_global_average_of_a_d_along_y_keeps_d():
+    """A D along the y axis: noise moves each orientation's Dx across 0, where the
+    convention Dx >= 0 flips Dy's sign. The average (taken in the internal g, which has no
+    fold) keeps Dy: over 30 seeds its error is as the stated sigma says (averaging the
+    printed rows gave Dy errors of 6.8e-4 rms, std z 9)."""
+    from virtual_bench.core import constants as nine
+    from virtual_bench.core.camera import Camera
+    rng = np.random.default_rng(11)
+    app = note_apparatus()
+    z = []
+    for seed in range(30):
+        c = table5_like_camera(rng)
+        cam = Camera(c.pivot_mm, c.axis_mrad, c.ccd_to_pivot_mm, c.ccd_rotation_mrad,
+                     [0.0, 1e-3], sensor_code=c.sensor_code)
+        meas = synthetic_measurements(cam, app, seed=seed, spot_sigma_um=0.1)[0]
+        fit = fit_global(app, meas)
+        z.append(nine.difference(fit.constants(), cam.constants()) / fit.sigma)
+    z = np.array(z)  # (30, 9)
+    assert np.sqrt(np.mean(z[:, 8] ** 2)) < 1.4, z[:, 8]
+    assert np.all(np.sqrt(np.mean(z[:, :7] ** 2, axis=0)) < 1.4), z[:, :7]
+
+
 def test_joint_sigma_matches_the_scatter_over_200_trials():
     rng = np.random.default_rng(7)
     z = []
