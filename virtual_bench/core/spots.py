@@ -119,14 +119,15 @@ def find_spots(image: Image, threshold: Threshold | str, *, num_spots: int = 1,
     roi = roi_int.astype(float)
     T = threshold.level(roi_int)
     sat = saturation if saturation is not None else np.iinfo(image.pixels.dtype).max
-    lab, n = ndimage.label(roi > T, structure=EIGHT)
+    window = _window(roi > T)  # every pixel above T: labels as the whole area's, numbered alike
+    lab, n = ndimage.label(roi[window] > T, structure=EIGHT)
     warnings = _sampling_warnings(roi_int, threshold)
     if n == 0:
         warnings.append(f"no spot: no pixel above threshold {T}")
         return Analysis([], T, warnings)
     # the pixels and the net brightness of each label (integer sums: exact in any order)
     sizes = np.bincount(lab.ravel(), minlength=n + 1)[1:].astype(float)
-    net = np.bincount(lab.ravel(), weights=(roi - T).ravel(), minlength=n + 1)[1:]
+    net = np.bincount(lab.ravel(), weights=(roi[window] - T).ravel(), minlength=n + 1)[1:]
     keep = np.ones(n, bool)
     if threshold.min_pixels is not None:
         keep &= sizes >= threshold.min_pixels
@@ -137,7 +138,8 @@ def find_spots(image: Image, threshold: Threshold | str, *, num_spots: int = 1,
     for k in np.argsort(-net, kind="stable"):
         if not keep[k]:
             continue
-        sp = _measure(image, roi, lab, k + 1, boxes[k], T, sat, read_noise_counts,
+        box = tuple(slice(b.start + w.start, b.stop + w.start) for b, w in zip(boxes[k], window))
+        sp = _measure(image, roi, lab[boxes[k]], k + 1, box, T, sat, read_noise_counts,
                       gain_e_per_count)
         sp.num_pixels, sp.net_brightness = int(sizes[k]), float(net[k])
         if not _shape_ok(sp, threshold, max_ellipse_eccentricity):
@@ -147,8 +149,8 @@ def find_spots(image: Image, threshold: Threshold | str, *, num_spots: int = 1,
             break
     if len(spots) < num_spots:
         warnings.append(f"found {len(spots)} of {num_spots} spots above threshold {T}")
-    med = float(np.median(roi))
-    noise = 1.4826 * float(np.median(np.abs(roi - med)))
+    med, noise = _median_and_mad(roi_int)
+    noise *= 1.4826
     if spots and noise > 0 and spots[0].peak - med < 6 * noise:
         warnings.append(f"noise-only image? the brightest spot's peak is only "
                         f"{(spots[0].peak - med) / noise:.1f} noise sigma above the median")
@@ -177,20 +179,52 @@ def _sampling_warnings(roi: np.ndarray, threshold: Threshold) -> list[str]:
             "threshold differs from this one by a count"]
 
 
-def _measure(image, roi, lab, label, box, T, sat, read_noise, gain) -> Spot:
+def _window(mask: np.ndarray) -> tuple[slice, slice]:
+    """The smallest (rows, columns) window of mask (rows, columns) that holds every True
+    pixel (an empty one where none is): labelling it gives the whole mask's components,
+    numbered in the same (raster) order."""
+    rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
+    if rows.size == 0:
+        return slice(0, 0), slice(0, 0)
+    return slice(int(rows[0]), int(rows[-1]) + 1), slice(int(cols[0]), int(cols[-1]) + 1)
+
+
+def _median_and_mad(v: np.ndarray) -> tuple[float, float]:
+    """np.median of v (any shape) and of |v - median|, from histograms where v holds
+    unsigned integers (the same floats: each is an integer or half-integer, and the mean
+    of two middle values is exact), otherwise by np.median."""
+    if v.dtype.kind != "u" or v.size == 0:
+        f = v.astype(float)
+        med = float(np.median(f))
+        return med, float(np.median(np.abs(f - med)))
+    med2 = _twice_median(v.ravel())
+    dev2 = np.abs(2 * v.ravel().astype(np.int64) - med2)  # 2 |v - median|, integers
+    return med2 / 2, _twice_median(dev2) / 4
+
+
+def _twice_median(v: np.ndarray) -> int:
+    """2 x np.median of non-negative integers v (n,), from their histogram."""
+    cum = np.cumsum(np.bincount(v))
+    n = v.size
+    lo, hi = np.searchsorted(cum, [(n - 1) // 2, n // 2], side="right")
+    return int(lo + hi)
+
+
+def _measure(image, roi, lab_box, label, box, T, sat, read_noise, gain) -> Spot:
+    """The spot of label in box (slices of roi); lab_box: the labels over that box."""
     top, left, bottom, right = image.bounds
     sub = roi[box]
     r0, c0 = box[0].start + top, box[1].start + left
     p = image.pitch_um
     xy, s = _centroid(sub, T, r0, c0, p)
     xy_lo, _ = _centroid(sub, T - 1, r0, c0, p)
-    mine = lab[box] == label
+    mine = lab_box == label
     flags = []
     touches = box[0].start == 0 or box[1].start == 0 or box[0].stop == roi.shape[0] \
         or box[1].stop == roi.shape[1]
     if touches:
         flags.append("touches the analysis bounds: centroid biased")
-    others = (lab[box] > 0) & ~mine
+    others = (lab_box > 0) & ~mine
     if np.any(others):
         flags.append("pixels of another spot lie inside its bounding box and enter its "
                      "centroid (touching spots?)")
