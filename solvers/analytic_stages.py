@@ -255,11 +255,14 @@ def rotation_from_pairs(geo: Geometry, spots_um: np.ndarray, D: np.ndarray, *,
     return psi * 1e3, np.std(dev.reshape(len(U), -1), axis=1, ddof=1) / np.sqrt(n) * 1e3
 
 
-def _perspective_eq1(U, s, M, pivot_xy, Pz0, half_width: float = 0.5):
+EQ1_BRACKET_MM = 0.5  # eq. 1's secant starts from the first pass's Pz -+ this
+
+
+def _perspective_eq1(U, s, M, pivot_xy, Pz0):
     """Per batch element and orientation, Pz where the perspective scales of the two
     ranges agree, and that scale F a_z: (B, 4), (B, 4). U (B, 2, 4, 6, 2) mm, s (2, 4, 4, 3)
     mount mm, M (B, 2, 2), pivot_xy (B or 1, 2), Pz0 (B, 4) the start: secant iterations
-    from Pz0 -+ half_width."""
+    from Pz0 -+ EQ1_BRACKET_MM."""
     UM = -U @ M[:, None, None]  # (B, 2, 4, 6, 2): U . (-M dt) = dt . (-U M), per pair
     s_xy = s[..., :2] - pivot_xy[:, None, None, None, :]  # (B, 2, 4, 4, 2)
 
@@ -269,7 +272,7 @@ def _perspective_eq1(U, s, M, pivot_xy, Pz0, half_width: float = 0.5):
         return (np.einsum("brkn,brkn->brk", UM.reshape(dt.shape), dt)
                 / np.einsum("brkn,brkn->brk", dt, dt))
 
-    a, b = Pz0 - half_width, Pz0 + half_width
+    a, b = Pz0 - EQ1_BRACKET_MM, Pz0 + EQ1_BRACKET_MM
     fa, fb = scales(a), scales(b)
     ga, gb = fa[:, 0] - fa[:, 1], fb[:, 0] - fb[:, 1]
     for _ in range(30):
