@@ -119,8 +119,9 @@ def find_spots(image: Image, threshold: Threshold | str, *, num_spots: int = 1,
     roi = roi_int.astype(float)
     T = threshold.level(roi_int)
     sat = saturation if saturation is not None else np.iinfo(image.pixels.dtype).max
-    window = _window(roi > T)  # every pixel above T: labels as the whole area's, numbered alike
-    lab, n = ndimage.label(roi[window] > T, structure=EIGHT)
+    above = roi > T
+    window = _window(above)  # every pixel above T: labels as the whole area's, numbered alike
+    lab, n = ndimage.label(above[window], structure=EIGHT)
     warnings = _sampling_warnings(roi_int, threshold)
     if n == 0:
         warnings.append(f"no spot: no pixel above threshold {T}")
