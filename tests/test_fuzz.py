@@ -45,6 +45,7 @@ def test_every_command_given_hostile_input_ends_in_one_line(ws, name, rng):
     _check_case(ws, name, rng)
 
 
+@pytest.mark.slow  # 11 s: 25 examples, each a CLI run in a subprocess
 @settings(max_examples=25, deadline=None,
           suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
 @given(rng=st.randoms(use_true_random=False))

@@ -133,6 +133,7 @@ class Interrupt(Exception):
     pass
 
 
+@pytest.mark.slow  # 11 s: a sweep run, killed and resumed
 def test_an_interrupted_sweep_resumes_repeating_nothing_and_gives_the_same_table(
         tmp_path, monkeypatch):
     calls = []
