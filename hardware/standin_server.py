@@ -47,6 +47,7 @@ import base64
 import dataclasses
 import os
 import re
+import shutil
 import socketserver
 import tempfile
 import threading
@@ -130,8 +131,11 @@ class StandInServer:
         return self
 
     def stop(self) -> None:
+        """Stops serving and removes its temporary folder (the fetches' files, each
+        deleted already, and the folder itself)."""
         self._tcp.shutdown()
         self._tcp.server_close()
+        shutil.rmtree(self.folder, ignore_errors=True)
 
     def answer(self, line: str) -> str | None:
         """The line(s) the real server would send for one received line (None: none)."""

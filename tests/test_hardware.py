@@ -95,6 +95,15 @@ def test_acquire_through_the_server_gives_the_simulated_image(server):
     assert os.listdir(server.folder) == []  # the remote file was deleted
 
 
+
+def test_the_standin_leaves_no_folder_behind_when_stopped():
+    """Its temporary folder (where each fetch's file is made and deleted) goes with it."""
+    from hardware.standin_server import StandInServer
+    s = StandInServer(ModelCamera(note_cameras()[0], note_apparatus())).start()
+    assert os.path.isdir(s.folder)
+    s.stop()
+    assert not os.path.exists(s.folder)
+
 def test_the_urls_threshold_reaches_the_server_and_the_labs_analysis(model_server, tmp_path):
     from hardware.standin_server import StandInPositioner
     cam = LWDAQCamera.from_url(URL.format(port=model_server.port) + "&threshold=20%20%24")
