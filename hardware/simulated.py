@@ -26,8 +26,8 @@ from .adapter import CameraAdapter, check_shot
 class SimulatedCamera(CameraAdapter):
     """A virtual BCAM on the virtual bench (see the module docstring).
 
-    spp: rays per pixel of each spot's region of interest (n_rays, when given, fixes the
-    rays per source instead). tracer, source: as for scenes.render.BenchRenderer.
+    spp: rays per pixel of a spot's region of interest, the same rays for every spot of
+    a range (`range_rays`; n_rays, when given, fixes the rays per source instead). tracer, source: as for scenes.render.BenchRenderer.
     apparatus: where the roll cage's balls truly are (default: the bench's); placements:
     the set-up's errors per image set (`core.placements`, default none);
     stage_scale: the micrometer stage's true travel per nominal mm (its scale error).
@@ -41,6 +41,7 @@ class SimulatedCamera(CameraAdapter):
                  diffraction: bool = True, base: BenchRenderer | None = None):
         self.bench, self.seed, self.spp, self.n_rays = bench, int(seed), int(spp), n_rays
         self.stage_scale = float(stage_scale)  # true stage travel per nominal mm
+        self._range_rays: dict[str, int] = {}  # range_rays' answers
         if base is not None:  # its scene, source and kernels shared, with our placements
             self.renderer = base.with_placements(placements if placements is not None
                                                  else Placements.none())
@@ -76,9 +77,23 @@ class SimulatedCamera(CameraAdapter):
         ids = tuple(int(i) for i in source_ids)
         seed = self.image_seed(shot, orientation_deg, range_name, ids,
                                tuple(float(v) for v in stage_mm))
-        n = self.n_rays or max(self.renderer.rays_for_holes(
-            [self.renderer.hole(orientation_deg, range_name, i) for i in ids], self.spp))
-        return seed, int(n)
+        return seed, int(self.n_rays or self.range_rays(range_name))
+
+    def range_rays(self, range_name: str) -> int:
+        """The rays per source of every image at range_name: the upper median over the
+        block's sources at the four orientations of the power of two that gives about spp
+        rays a pixel of its region (`scenes.render.BenchRenderer.rays_for_holes`). At 16
+        rays a pixel the renders' own noise is most of a spot's noise, and it goes as
+        1 / sqrt(rays): per spot, regions a few per cent apart either side of a power of
+        two were rendered with 2x the rays of their neighbours, and the straight tracks
+        (the first source's) misstated the other spots' noise (the ideal bench's near
+        range: 3 of its 16 data spots at half the rays, 1.25x the others' scatter)."""
+        if range_name not in self._range_rays:
+            holes = [self.renderer.hole(o, range_name, int(i)) for o in (0, 90, 180, 270)
+                     for i in self.bench["source_block"]["source_ids"]]
+            ns = sorted(self.renderer.rays_for_holes(holes, self.spp))
+            self._range_rays[range_name] = int(ns[len(ns) // 2])
+        return self._range_rays[range_name]
 
     def take_image(self, *, shot: str, orientation_deg: int, range_name: str,
                    source_ids: Sequence[int], stage_mm=(0.0, 0.0)) -> Image:

@@ -311,3 +311,23 @@ def test_calibrate_command_through_the_network(server, tmp_path, capsys):
     assert main(["acquire", "--camera", url, "--positioner", "standin", "--orientation", "180",
                  "--range", "far", "--sources", "7", "--out", str(tmp_path / "one")]) == 0
     assert (tmp_path / "one" / "acquired_o180_far_s7.daq").is_file()
+
+
+def test_every_spot_of_a_range_is_rendered_with_the_same_rays(mitsuba_variant):
+    """The renders' own noise goes as 1 / sqrt(rays): the data spots and the straight
+    tracks of one range get the same rays (a power of two among those each spot's own
+    region would give), so the tracks measure the data's noise."""
+    from hardware.simulated import SimulatedCamera
+    cam = SimulatedCamera(ideal_bench(), seed=1, spp=16, source="uniform")
+    for rng in ("near", "far"):
+        shots = [(f"data_{rng}_o{o:03d}_s{s}", o, s) for o in (0, 90, 180, 270)
+                 for s in (5, 6, 7, 8)]
+        n = {cam.shot_rays(shot=name, orientation_deg=o, range_name=rng, source_ids=[s])[1]
+             for name, o, s in shots}
+        n.add(cam.shot_rays(shot="stage_o090_i03", orientation_deg=90, range_name=rng,
+                            source_ids=[5], stage_mm=(1.5, 0.0))[1])
+        own = cam.renderer.rays_for_holes([cam.renderer.hole(o, rng, s) for _, o, s in shots],
+                                          16)
+        assert len(n) == 1, (rng, n)
+        (k,) = n
+        assert k & (k - 1) == 0 and min(own) <= k <= max(own), (rng, k, own)
