@@ -19,6 +19,10 @@ def test_the_job_repeats_as_the_note_did_and_budgets_on_workers(tmp_path, mitsub
     assert again.rotation_bias_mrad == first.rotation_bias_mrad
     # ... so took no stage scan, block images or granite bar, and re-placed the set-up
     assert {s.step for s in again.plan} == {"data"}
+    # ... its spot noise the first's tracks measured (the same camera)
+    assert np.array_equal(again.spot_noise.sigma_um, first.spot_noise.sigma_um)
+    assert again.spot_noise.source == first.spot_noise.source
+    assert first.spot_noise.source.startswith("residuals of the stage scans")
     assert len(os.listdir(os.path.join(out, "repeat", "images"))) == 3 * 32  # daq, png, json
     placed = [load_run(p).truth["placements"]["cage"] for p in (out, os.path.join(out, "repeat"))]
     assert placed[0] != placed[1]

@@ -35,6 +35,21 @@ def test_spot_noise_is_measured_from_the_straight_tracks():
     assert measured_spot_noise(spots, data_only) is None
 
 
+
+def test_the_tracks_are_left_out_only_where_both_their_uses_are_given():
+    """The stage scan measures the block and the near noise, the granite bar the rotation
+    and the far noise: a given block (or rotation) alone keeps its tracks for the noise."""
+    from virtual_bench.lab.procedure import procedure_plan
+
+    def steps(**given):
+        return {s.step for s in procedure_plan((5, 6, 7, 8), **given)}
+    assert steps() == {"stage", "block", "granite", "data"}
+    assert steps(block_given=True) == {"stage", "granite", "data"}
+    assert steps(block_given=True, rotation_given=True) == {"stage", "granite", "data"}
+    assert steps(block_given=True, noise_given=True) == {"granite", "data"}
+    assert steps(rotation_given=True, noise_given=True) == {"stage", "block", "data"}
+    assert steps(block_given=True, rotation_given=True, noise_given=True) == {"data"}
+
 @pytest.mark.parametrize("method", ["analytic", "global"])
 def test_apparatus_covariance_matches_refits_with_drawn_apparatus(method):
     """The first-order apparatus covariance, carried through the fit's Jacobian, against

@@ -10,7 +10,9 @@ Order of calls: `run_calibration(bench, out_dir=..., seed=..., errors=bench.erro
 3. the procedure with the simulated camera (`lab.procedure`): acquisition, spots, the
    block calibration, the rotation bias, every solver, with the measured apparatus; or,
    as the note's repeat (`repeat_of`), the first calibration's CMM numbers, block
-   positions and rotation bias with a camera, cage and block placed again;
+   positions, rotation bias and spot noise with a camera, cage and block placed again;
+   with the block calibration off, the true block positions (the stage scan is still
+   taken: its tracks measure the spot noise);
 4. Freiburg's accuracy tests (`lab.accuracy`) of each method's camera with Freiburg's own
    errors, and their prediction.
 Returns a `results.CalibrationRun`, saved in the session (`results.save_run`). A new
@@ -233,11 +235,12 @@ def run_calibration(bench: Bench, *, out_dir: str, seed: int, errors: ErrorModel
                     ) -> CalibrationRun:
     """The whole virtual calibration (module docstring), saved in out_dir. errors: the
     error model (default: the bench's). repeat_of: the note's repeat of that calibration
-    (its CMM numbers, block positions and rotation bias kept; no stage scan, block images
-    or granite bar taken). tracer, source: as for scenes.render.BenchRenderer (reference +
-    uniform runs without Mitsuba). sensor_code: of the fits (default: the bench's
-    sensor, front-facing; a different sensor is an error); stage_centres_mm: the stage
-    scan's (default: `lab.stage_scan` from the bench's nominal geometry); device_id:
+    (its CMM numbers, block positions, rotation bias and spot noise kept; no stage scan,
+    block images or granite bar taken). tracer, source: as for
+    scenes.render.BenchRenderer (reference + uniform runs without Mitsuba). sensor_code:
+    of the fits (default: the bench's sensor, front-facing; a different sensor is an
+    error); stage_centres_mm: the stage scan's (default: `lab.stage_scan` from the
+    bench's nominal geometry); device_id:
     default the bench camera's id. image_seed: the simulated camera's seed (its rays and
     noise; default seed): another one takes new images of the same set-up (seed draws the
     set-up's errors), as a reference set measures its seed-to-seed spread. diffraction=False
@@ -286,7 +289,8 @@ def run_calibration(bench: Bench, *, out_dir: str, seed: int, errors: ErrorModel
         app_cmm = repeat_of.apparatus
         options.update(block_xy_mm=repeat_of.block_xy_mm,
                        rotation_bias_mrad=repeat_of.rotation_bias_mrad,
-                       rotation_bias_sigma_mrad=repeat_of.rotation_bias_sigma_mrad)
+                       rotation_bias_sigma_mrad=repeat_of.rotation_bias_sigma_mrad,
+                       spot_noise=repeat_of.spot_noise)
     truth["apparatus_cmm_numbers"] = app_cmm.to_numbers().tolist()  # what the fits were given
     cal = calibrate_with_camera(
         camera, session, app_cmm, nominal_xy_mm=bench["source_block"]["sources_xy_global_mm"],

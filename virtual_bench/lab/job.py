@@ -106,7 +106,8 @@ def _prefetch_repeat(client, bench: Bench, model: ErrorModel, seed: int, kw: dic
     camera = RenderAhead(client, b, options, priority=REPEAT_PRIORITY)
     camera.prefetch(procedure_plan(bench["source_block"]["source_ids"],
                                    stage_centres_mm=kw["stage_centres_mm"],
-                                   rotation_given=True, block_given=True))
+                                   rotation_given=True, block_given=True,
+                                   noise_given=True))
     return camera
 
 

@@ -2,9 +2,11 @@
 arrow kept in a `results.Calibration`.
 
 Order of calls: `calibrate_with_camera(camera, session, apparatus_cmm, nominal_xy_mm=...)`:
-1. the plan (`lab.plan`, with the stage scan's centres), without the granite bar when a
-   rotation bias is given, without the stage scan and block images when the block's
-   source positions are given;
+1. the plan (`lab.plan`, with the stage scan's centres), without the block images when
+   the block's source positions are given; the stage scan and the granite bar are also
+   the spot noise's straight tracks (`lab.uncertainty`), so they are left out only when
+   both their uses are given (block positions and the noise for the stage scan, the
+   rotation bias and the noise for the granite bar: the note's repeat);
 2. acquisition (`lab.acquire`), each image written to the session as it is taken;
 3. the spots (`lab.measure`), measured again from the session's files with the camera's
    threshold; a spot that touches the analysis bounds is left out of every fit below;
@@ -36,6 +38,7 @@ from .measure import THRESHOLD, for_fits, image_warnings, measure
 from .plan import acquisition_plan
 from .results import Calibration
 from .session import Session
+from .uncertainty import SpotNoise
 from .verdict import judge
 
 
@@ -61,16 +64,21 @@ def session_pattern(session: Session, plan, source_ids, *, sigma_response: float
 
 
 def procedure_plan(source_ids, *, stage_centres_mm: dict | None = None,
-                   rotation_given: bool = False, block_given: bool = False) -> list:
+                   rotation_given: bool = False, block_given: bool = False,
+                   noise_given: bool = False) -> list:
     """The shots the procedure takes (step 1 of the module docstring): the plan
-    (`lab.plan`) without the granite bar when the rotation bias is given, without the
-    stage scan and the block images when the block's source positions are."""
+    (`lab.plan`) without the block images when the block's source positions are given;
+    without the stage scan when they and the spot noise are; without the granite bar when
+    the rotation bias and the spot noise are. Without the noise given, the tracks are
+    taken for it: the residuals' stand-in (`lab.uncertainty.residual_spot_noise`) pools
+    one value where the ranges and axes differ by a quarter."""
     plan = acquisition_plan(source_ids, stage_centres_mm=stage_centres_mm)
-    if rotation_given:
-        plan = [s for s in plan if s.step != "granite"]
-    if block_given:
-        plan = [s for s in plan if s.step not in ("stage", "block")]
-    return plan
+    dropped = {"block"} if block_given else set()
+    if block_given and noise_given:
+        dropped.add("stage")
+    if rotation_given and noise_given:
+        dropped.add("granite")
+    return [s for s in plan if s.step not in dropped]
 
 
 def calibrate_with_camera(camera, session: Session, apparatus_cmm: Apparatus, *,
@@ -82,11 +90,13 @@ def calibrate_with_camera(camera, session: Session, apparatus_cmm: Apparatus, *,
                           seed: int = 0, stage_centres_mm: dict | None = None,
                           sensor_code_of: Callable[[str], int] | None = None,
                           timings: dict | None = None,
-                          pixel_response_sigma: float = 0.0) -> Calibration:
+                          pixel_response_sigma: float = 0.0,
+                          spot_noise: SpotNoise | None = None) -> Calibration:
     """The procedure (module docstring). block_xy_mm (4, 2) replaces the block calibration,
-    whose images are then not taken; a given rotation_bias_mrad (from an earlier
+    whose block images are then not taken; a given rotation_bias_mrad (from an earlier
     calibration, as the note applied its granite-bar result to all later ones) with its
-    sigma replaces the granite bar, which is not taken. spec: the apparatus's stated errors
+    sigma replaces the granite bar's; the stage scan and the granite bar are still taken
+    for the spot noise unless spot_noise is given (step 1). spec: the apparatus's stated errors
     (default: the note's CMM, a kinematic mount, the block calibration); the block
     rotation's uncertainty is carried from the granite bar's spots (`lab.rotation`) or,
     when given, added as stated; placement_sigmas: the set-up's stated placement errors
@@ -96,11 +106,14 @@ def calibrate_with_camera(camera, session: Session, apparatus_cmm: Apparatus, *,
     correlated errors of the data spots (`lab.fixed_pattern`) the covariances carry
     (0: none stated; spots from the renders' light, not the images, have none).
     sensor_code_of(sensor name) -> the signed sensor code of the fits (default: the
-    images' sensor, front-facing). timings (a dict) receives the seconds of each stage."""
+    images' sensor, front-facing). timings (a dict) receives the seconds of each stage.
+    spot_noise: the camera's spot noise measured earlier (the note's repeat: the first
+    calibration's tracks); with it, the tracks whose other use is given are not taken."""
     timings = {} if timings is None else timings
     plan = procedure_plan(apparatus_cmm.source_ids, stage_centres_mm=stage_centres_mm,
                           rotation_given=rotation_bias_mrad is not None,
-                          block_given=block_xy_mm is not None)
+                          block_given=block_xy_mm is not None,
+                          noise_given=spot_noise is not None)
     threshold = camera.describe().get("threshold", THRESHOLD)
     t0 = time.perf_counter()
     taken = acquire(camera, session, plan, progress=progress, positioner=positioner,
@@ -122,7 +135,7 @@ def calibrate_with_camera(camera, session: Session, apparatus_cmm: Apparatus, *,
                   rotation_bias_sigma_mrad=rotation_bias_sigma_mrad, spec=spec,
                   placement_sigmas=placement_sigmas, seed=seed,
                   method_options=method_options, measured=measured, taken=taken,
-                  threshold=threshold, cov_pattern=cov_pattern)
+                  threshold=threshold, cov_pattern=cov_pattern, spot_noise=spot_noise)
     timings["analysis_s"] = time.perf_counter() - t0
     cal.verdict = judge(cal, warnings=image_warnings(session, plan), failed=cal.refused,
                         cov_numbers=linear.diagonal(cal.spot_noise.per_number())

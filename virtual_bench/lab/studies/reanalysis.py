@@ -91,7 +91,7 @@ def reanalyse(session_dir: str, analysis: str, *, run: CalibrationRun | None = N
                     source_rotation_mrad=true_app.source_rotation_mrad,
                     source_ids=true_app.source_ids)
     kept = {}
-    if not any(s.step == "stage" for s in plan):  # the run was given the block's truth
+    if not any(s.step == "block" for s in plan):  # the run was given the block's truth
         kept["block_xy_mm"] = run.truth["sources_xy_true_mm"]
     options = ({"analytic": {"d_method": "successive"}}
                if model.is_on("analytic_d_grid") else None)
