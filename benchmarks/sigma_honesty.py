@@ -1,7 +1,10 @@
 """Are the stated sigmas honest? z = (fit - truth) / sigma over many seeds of the ideal bench.
 
 Run: .venv/bin/python benchmarks/sigma_honesty.py [--seeds 20] [--jobs 2] [--spp 16]
-         [--errors all,spot_noise] [--out runs/sigma_honesty]
+         [--errors all,spot_noise] [--out runs/sigma_honesty] [--from FILE]
+It writes results.json under --out (the settings, seeds, spp and every seed's figures);
+--from FILE [FILE ...] prints the table of earlier runs again, over all their seeds
+(renders nothing: two runs of different --first-seed make one of twice the seeds).
 Each seed is a whole virtual calibration (`virtual_bench.lab.calibration.run_calibration`:
 Mitsuba renders, the field's spot analysis, the block calibration, the three solvers, the
 Freiburg tests) of the ideal bench (thin lens, no filter, flat mirrors), whose nine
@@ -20,6 +23,8 @@ RMS over seeds of each measured figure against the RMS of its prediction. Target
 in 0.67-1.5. Asserts nothing.
 """
 import argparse
+import json
+import os
 import sys
 import tempfile
 import time
@@ -28,6 +33,7 @@ import drjit as dr
 import numpy as np
 
 from virtual_bench.core import constants as nine
+from virtual_bench.core.atomic import write_json_atomic
 from virtual_bench.core.bench import default_bench
 from virtual_bench.lab.calibration import run_calibration
 from virtual_bench.lab.parallel import dask_client
@@ -118,6 +124,25 @@ def report(results: list[dict]) -> None:
                           f"  {'ok' if 0.67 <= ratio <= 1.5 else 'OUT'}")
 
 
+def print_earlier(paths: list[str]) -> None:
+    """The table over the seeds of earlier runs' results.json files (one spp; a seed
+    given twice for a setting is an error)."""
+    results, spps, seen = [], set(), set()
+    for path in paths:
+        with open(path) as f:
+            old = json.load(f)
+        spps.add(old["spp"])
+        for r in old["results"]:
+            if (r["setting"], r["seed"]) in seen:
+                sys.exit(f"{path}: seed {r['seed']} ({r['setting']}) is in an earlier file")
+            seen.add((r["setting"], r["seed"]))
+            results.append(r)
+    if len(spps) != 1:
+        sys.exit(f"--from: the files were run at different spp ({sorted(spps)})")
+    print(f"sigma honesty (from {', '.join(paths)}): ideal bench, spp {spps.pop()}")
+    report(results)
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=20)
@@ -125,7 +150,14 @@ def main():
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--spp", type=int, default=16)
     ap.add_argument("--errors", default=",".join(SETTINGS))
+    ap.add_argument("--out", default="runs/sigma_honesty", help="where results.json goes")
+    ap.add_argument("--from", dest="from_files", nargs="+", default=None,
+                    help="print earlier results.json files' table again, over all their "
+                    "seeds (renders nothing)")
     a = ap.parse_args()
+    if a.from_files:
+        print_earlier(a.from_files)
+        return
     settings = [s for s in a.errors.split(",") if s]
     bad = [s for s in settings if s not in SETTINGS]
     if bad:
@@ -139,6 +171,11 @@ def main():
     print(f"sigma honesty: ideal bench, spp {a.spp}, seeds {seeds.start}-{seeds.stop - 1}, "
           f"{a.jobs} Dask workers, {time.perf_counter() - t0:.0f} s")
     report(results)
+    os.makedirs(a.out, exist_ok=True)
+    path = os.path.join(a.out, "results.json")
+    write_json_atomic(path, {"settings": settings, "seeds": list(seeds), "spp": a.spp,
+                             "results": results})
+    print(f"\nresults in {path}")
 
 
 if __name__ == "__main__":
