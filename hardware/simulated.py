@@ -26,14 +26,15 @@ from .adapter import CameraAdapter, check_shot
 class SimulatedCamera(CameraAdapter):
     """A virtual BCAM on the virtual bench (see the module docstring).
 
-    spp: rays per pixel of a spot's region of interest, the same rays for every spot of
-    a range (`range_rays`; n_rays, when given, fixes the rays per source instead). tracer, source: as for scenes.render.BenchRenderer.
-    apparatus: where the roll cage's balls truly are (default: the bench's); placements:
-    the set-up's errors per image set (`core.placements`, default none);
-    stage_scale: the micrometer stage's true travel per nominal mm (its scale error).
-    base: a renderer of the same bench, tracer, source, apparatus and diffraction (e.g.
-    another set-up's camera's) whose scene, source and kernels this one shares, placed
-    with placements (its own construction arguments are then not used)."""
+    spp: rays per pixel of a spot's region of interest, the same rays for every spot of a
+    range (`range_rays`; n_rays, when given, fixes the rays per source instead). tracer,
+    source: as for scenes.render.BenchRenderer. apparatus: where the roll cage's balls truly
+    are (default: the bench's); placements: the set-up's errors per image set
+    (`core.placements`, default none); stage_scale: the micrometer stage's true travel per
+    nominal mm (its scale error). base: a renderer of the same bench, tracer, source,
+    apparatus and diffraction (e.g. another set-up's camera's) whose scene, source and
+    kernels this one shares, placed with placements (its own construction arguments are then
+    not used)."""
 
     def __init__(self, bench: Bench, *, seed: int, spp: int = 64, n_rays: int | None = None,
                  tracer: str = "mitsuba", source: str = "model", variant: str | None = None,

@@ -236,21 +236,20 @@ def run_calibration(bench: Bench, *, out_dir: str, seed: int, errors: ErrorModel
     """The whole virtual calibration (module docstring), saved in out_dir. errors: the
     error model (default: the bench's). repeat_of: the note's repeat of that calibration
     (its CMM numbers, block positions, rotation bias and spot noise kept; no stage scan,
-    block images or granite bar taken). tracer, source: as for
-    scenes.render.BenchRenderer (reference + uniform runs without Mitsuba). sensor_code:
-    of the fits (default: the bench's sensor, front-facing; a different sensor is an
-    error); stage_centres_mm: the stage scan's (default: `lab.stage_scan` from the
-    bench's nominal geometry); device_id:
+    block images or granite bar taken). tracer, source: as for scenes.render.BenchRenderer
+    (reference + uniform runs without Mitsuba). sensor_code: of the fits (default: the
+    bench's sensor, front-facing; a different sensor is an error); stage_centres_mm: the
+    stage scan's (default: `lab.stage_scan` from the bench's nominal geometry); device_id:
     default the bench camera's id. image_seed: the simulated camera's seed (its rays and
     noise; default seed): another one takes new images of the same set-up (seed draws the
     set-up's errors), as a reference set measures its seed-to-seed spread. diffraction=False
     leaves the exit pupil's diffraction out of every image (ten times cheaper; a study's
-    choice, recorded in the session). client: a Dask client whose workers render the
-    images and observe Freiburg's sources ahead (`lab.render_ahead`; the same files);
-    ahead: the render-ahead camera of this calibration, made (and prefetched) earlier
-    (`camera_options`); behind: called once the images are taken and analysed (a job
-    queues its own work behind them) with {"calibration", "session", "camera", "setup",
-    "freiburg": `submit_freiburg`'s futures}."""
+    choice, recorded in the session). client: a Dask client whose workers render the images
+    and observe Freiburg's sources ahead (`lab.render_ahead`; the same files); ahead: the
+    render-ahead camera of this calibration, made (and prefetched) earlier
+    (`camera_options`); behind: called once the images are taken and analysed (a job queues
+    its own work behind them) with {"calibration", "session", "camera", "setup", "freiburg":
+    `submit_freiburg`'s futures}."""
     model = bench.error_model() if errors is None else errors
     timings = {}
     t0 = time.perf_counter()

@@ -96,8 +96,8 @@ def calibrate_with_camera(camera, session: Session, apparatus_cmm: Apparatus, *,
     whose block images are then not taken; a given rotation_bias_mrad (from an earlier
     calibration, as the note applied its granite-bar result to all later ones) with its
     sigma replaces the granite bar's; the stage scan and the granite bar are still taken
-    for the spot noise unless spot_noise is given (step 1). spec: the apparatus's stated errors
-    (default: the note's CMM, a kinematic mount, the block calibration); the block
+    for the spot noise unless spot_noise is given (step 1). spec: the apparatus's stated
+    errors (default: the note's CMM, a kinematic mount, the block calibration); the block
     rotation's uncertainty is carried from the granite bar's spots (`lab.rotation`) or,
     when given, added as stated; placement_sigmas: the set-up's stated placement errors
     (`lab.analysis`); method_options: extra solver options per method; seed: of the
