@@ -15,7 +15,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from scenes.render import BenchRenderer
-from virtual_bench.core.apparatus import RANGE_NAMES
+from virtual_bench.core.apparatus import ORIENTATIONS_DEG, RANGE_NAMES
 from virtual_bench.core.bench import Bench
 from virtual_bench.core.images import Image
 from virtual_bench.core.placements import Placements
@@ -90,7 +90,7 @@ class SimulatedCamera(CameraAdapter):
         (the first source's) misstated the other spots' noise (the ideal bench's near
         range: 3 of its 16 data spots at half the rays, 1.25x the others' scatter)."""
         if range_name not in self._range_rays:
-            holes = [self.renderer.hole(o, range_name, int(i)) for o in (0, 90, 180, 270)
+            holes = [self.renderer.hole(o, range_name, int(i)) for o in ORIENTATIONS_DEG
                      for i in self.bench["source_block"]["source_ids"]]
             ns = sorted(self.renderer.rays_for_holes(holes, self.spp))
             self._range_rays[range_name] = int(ns[len(ns) // 2])
