@@ -129,10 +129,14 @@ def print_earlier(paths: list[str]) -> None:
     given twice for a setting is an error)."""
     results, spps, seen = [], set(), set()
     for path in paths:
-        with open(path) as f:
-            old = json.load(f)
-        spps.add(old["spp"])
-        for r in old["results"]:
+        try:
+            with open(path) as f:
+                old = json.load(f)
+            spps.add(old["spp"])
+            rows = list(old["results"])
+        except (OSError, ValueError, KeyError, TypeError) as e:
+            sys.exit(f"--from {path}: not a results.json of this benchmark ({e})")
+        for r in rows:
             if (r["setting"], r["seed"]) in seen:
                 sys.exit(f"{path}: seed {r['seed']} ({r['setting']}) is in an earlier file")
             seen.add((r["setting"], r["seed"]))
