@@ -5,7 +5,7 @@ import pytest
 
 from conftest import ideal_bench
 from solver_data import table5_like_camera
-from solvers import linear
+from solvers import METHODS, linear
 from virtual_bench.core.apparatus import Measurements
 from virtual_bench.core.apparatus_errors import ApparatusSpec
 from virtual_bench.core.note_bench import note_apparatus
@@ -120,6 +120,11 @@ def test_verdict_passes_a_good_calibration_and_fails_a_mixed_or_a_wrong_one(tmp_
     kw = dict(seed=1, spp=1, tracer="reference", source="uniform")
     good = _calibrate(SimulatedCamera(ideal_bench(), **kw), tmp_path, "good")
     assert good.verdict.passed, good.verdict.to_json()
+    for m, f in good.fits.items():  # D's fold's bias of F stated: largest were D 0
+        if m in METHODS:
+            fb = f.diagnostics["fold_bias"]
+            assert fb["F_mm_at_zero_D"] <= fb["F_mm_at_fitted_D"] <= 0, (m, fb)
+            assert fb["F_mm_at_zero_D"] < -0.05 * f.sigma[5], (m, fb)
     # 3 images, then a camera with another lens position and CCD (the session)
     other = ideal_bench(camera__lens__centre_mount_mm=[10.5, 16.0, -20.0],
                         camera__fold__ccd_path_mm=160.0)

@@ -10,7 +10,8 @@ their move of the sources in each mount frame, projected by the camera);
 `apparatus_monte_carlo(fit, ...)` the same errors by refits with drawn apparatus (the
 joint fit responds to them at second order along its weak Pz-F direction, which first
 order misses); `assign(fits, ...)` gives each fit covariance = J (spot noise) J^T + the
-apparatus's Monte Carlo covariance, the parts and the apparatus's bias separately, and the
+apparatus's Monte Carlo covariance, the parts and the apparatus's bias separately, D's
+fold's bias of F (`solvers.fold`: stated, not corrected), and the
 ratio of its residual rms to the rms the error model explains. Nothing is scaled by the
 residuals: a ratio far above 1 says that the residuals hold something the error model
 does not.
@@ -29,6 +30,7 @@ from virtual_bench.core.camera import Camera
 from virtual_bench.core.placements import N_VECTOR, source_shift_mount
 
 from solvers import linear
+from solvers.fold import fold_bias
 from solvers.projection import project, to_internal
 from solvers.result import FitResult
 
@@ -246,6 +248,9 @@ def assign(fits: dict[str, FitResult], noise: SpotNoise, cov_app: np.ndarray, *,
         C_pattern = J_p @ C_f @ J_p.T
         f.covariance = C_spot + C_app + C_place + C_pattern
         f.sigma = np.sqrt(np.clip(np.diag(f.covariance), 0.0, None))
+        fold = fold_bias(f.camera, f.covariance)  # stated, not corrected (solvers.fold)
+        if fold is not None:
+            f.diagnostics["fold_bias"] = fold
         f.spot_sigma_um = float(np.sqrt(np.mean(noise.sigma_um ** 2)))  # the noise part only
         f.diagnostics["sigma_kind"] = (
             f"spot noise measured on the images ({noise.source}), carried through the fit's "
