@@ -170,6 +170,33 @@ def _quality_lines(run: CalibrationRun) -> list:
     return out
 
 
+def _bias_lines(run: CalibrationRun) -> list:
+    """The biases the lab states and does not correct: the apparatus draws' mean shift
+    and D's fold's bias of F (`solvers.fold`)."""
+    rows = []
+    for m, f in run.calibration.fits.items():
+        d = f.diagnostics
+        if "apparatus_bias" in d:
+            rows.append([f"{m} (apparatus draws' mean shift)",
+                         *[f"{x:+.4f}" for x in nine.printed(d["apparatus_bias"])]])
+        if "fold_bias" in d:
+            fb = d["fold_bias"]
+            rows.append([f"{m} (D's fold: F were D 0 / at the fitted D)", "", "", "", "", "",
+                         f"{fb['F_mm_at_zero_D']:+.4f} / {fb['F_mm_at_fitted_D']:+.4f}",
+                         "", "", ""])
+    if not rows:
+        return []
+    return _md_table("Stated biases, not corrected", ["bias", *nine.LABELS], rows,
+                     "The apparatus rows: the mean change of a method's constants over its "
+                     "refits with drawn apparatus (its bias under the apparatus's stated "
+                     "errors). D's fold: the fits are linear in G = F (1 + |D|/2) and "
+                     "g = F |D|/2 (cos 2phi, sin 2phi), and F = G - |g| inherits the fold of "
+                     "|g|, which the noise biases up where the true D is not large against its "
+                     "sigma: F is biased down by the first figure were the true D 0, by the "
+                     "second were it the fitted D, by nothing for a D far beyond its sigma. "
+                     "Neither is corrected (the true apparatus and D are unknown).")
+
+
 def _block_lines(run: CalibrationRun) -> list:
     truth_xy = run.truth.get("sources_xy_true_mm")
     if truth_xy is None:
@@ -295,7 +322,7 @@ def write_report(session_dir: str, job: Job) -> str:
               "Minus truth: D is compared up to its sign (D and -D are the same "
               "distortion).", "",
              constants_table(run), ""]
-    lines += _quality_lines(run) + _left_out_lines(run) + _block_lines(run) + _note_tables(run)
+    lines += _quality_lines(run) + _bias_lines(run) + _left_out_lines(run) + _block_lines(run) + _note_tables(run)
     lines += _freiburg_lines(run) + budget_lines(job) + _repeat_lines(job) \
         + closure_lines(job)
     lines += ["## Time per stage (s)", "", "| stage | s |", "|---|---|"]
