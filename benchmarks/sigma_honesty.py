@@ -16,8 +16,11 @@ for D, whose truth is 0 and whose solution is folded (Dx >= 0), z is not Gaussia
 test is instead the mean of the quadratic form D^T C_D^-1 D, which is chi-square with 2
 degrees of freedom (mean 2, standard error 2 / sqrt(n)). F = G - |g| in the fits' linear
 parameters (solvers.projection) inherits that fold: with a true D of 0, |g| = F |D| / 2 is
-biased up, and F down by about sigma_g sqrt(pi / 2); the G row gives G = F (1 + |D| / 2)
-in F's sigma, F without the fold. Then the Freiburg figures: the
+biased up, and F down by about sigma_g sqrt(pi / 2). The lab states that bias
+(`solvers.fold`, in each fit's diagnostics["fold_bias"]) and does not correct it; the F-fold
+row is F's z less the stated bias evaluated at the true D (the test of the statement), and
+the G row gives G = F (1 + |D| / 2) in F's sigma, F without the fold. Then the Freiburg
+figures: the
 RMS over seeds of each measured figure against the RMS of its prediction. Targets
 (issue 13): std z in 0.8-1.25, |mean z| < 3 standard errors, Freiburg predicted/measured
 in 0.67-1.5. Asserts nothing.
@@ -38,6 +41,7 @@ from virtual_bench.core.bench import default_bench
 from virtual_bench.lab.calibration import run_calibration
 from virtual_bench.lab.parallel import dask_client
 from solvers import METHODS
+from solvers.fold import f_bias_at
 
 SETTINGS = ("all", "spot_noise")
 
@@ -67,6 +71,9 @@ def one_run(setting: str, seed: int, spp: int) -> dict:
         v, t = f.constants(), truth
         G_fit, G_true = v[5] * (1 + np.hypot(*v[7:9]) / 2), t[5] * (1 + np.hypot(*t[7:9]) / 2)
         out.setdefault("z_G", {})[m] = float((G_fit - G_true) / f.sigma[5])
+        # the fold's bias of F as the lab states it (solvers.fold), at the true D
+        b = f_bias_at(t[7:9], f.camera, f.covariance)
+        out.setdefault("z_F_fold", {})[m] = float((v[5] - t[5] - b) / f.sigma[5])
         D, C = f.constants()[7:9], f.covariance[7:9, 7:9]
         out["d_chi2"][m] = float(D @ np.linalg.solve(C, D))
         out.setdefault("d_zero", {})[m] = bool(np.all(D == 0))
@@ -78,6 +85,14 @@ def one_run(setting: str, seed: int, spp: int) -> dict:
     return out
 
 
+def _row(method: str, name: str, z: np.ndarray, why: str) -> None:
+    """One row of z (n,) that the constants' loop does not hold, judged as they are."""
+    n, mean, std = len(z), z.mean(), z.std(ddof=1)
+    ok = 0.8 <= std <= 1.25 and abs(mean) < 3 * max(std / np.sqrt(n), 1 / np.sqrt(n))
+    print(f"{method:9s} {name:6s} {mean:+8.2f} {std / np.sqrt(n):6.2f} {std:7.2f} "
+          f"{np.abs(z).max():7.2f}  {'ok ' if ok else 'OUT'}      {why}")
+
+
 def report(results: list[dict]) -> None:
     for setting in SETTINGS:
         rows = [r for r in results if r["setting"] == setting]
@@ -85,7 +100,7 @@ def report(results: list[dict]) -> None:
             continue
         n = len(rows)
         print(f"\n== errors: {setting}, {n} seeds ({', '.join(str(r['seed']) for r in rows)})")
-        print(f"{'method':9s} {'const':5s} {'mean z':>8s} {'(se)':>6s} {'std z':>7s} "
+        print(f"{'method':9s} {'const':6s} {'mean z':>8s} {'(se)':>6s} {'std z':>7s} "
               f"{'max|z|':>7s}  verdict   mean z less the stated apparatus bias")
         for m in rows[0]["z"]:
             z = np.array([r["z"][m] for r in rows])  # (n, 9)
@@ -94,15 +109,14 @@ def report(results: list[dict]) -> None:
                 mean, std = z[:, k].mean(), z[:, k].std(ddof=1)
                 se = std / np.sqrt(n)
                 ok = 0.8 <= std <= 1.25 and abs(mean) < 3 * max(se, 1 / np.sqrt(n))
-                print(f"{m:9s} {name:5s} {mean:+8.2f} {se:6.2f} {std:7.2f} "
+                print(f"{m:9s} {name:6s} {mean:+8.2f} {se:6.2f} {std:7.2f} "
                       f"{np.abs(z[:, k]).max():7.2f}  {'ok ' if ok else 'OUT'}      "
                       f"{zb[:, k].mean():+.2f}")
-            g = np.array([r["z_G"][m] for r in rows])
-            mean, std = g.mean(), g.std(ddof=1)
-            ok = 0.8 <= std <= 1.25 and abs(mean) < 3 * max(std / np.sqrt(n), 1 / np.sqrt(n))
-            print(f"{m:9s} {'G':5s} {mean:+8.2f} {std / np.sqrt(n):6.2f} {std:7.2f} "
-                  f"{np.abs(g).max():7.2f}  {'ok ' if ok else 'OUT'}      (G = F (1 + |D|/2) in "
-                  "F's sigma: F without D's fold, which at a true D of 0 biases F by -|g|)")
+            _row(m, "G", np.array([r["z_G"][m] for r in rows]),
+                 "(G = F (1 + |D|/2) in F's sigma: F without D's fold)")
+            if "z_F_fold" in rows[0]:
+                _row(m, "F-fold", np.array([r["z_F_fold"][m] for r in rows]),
+                     "(F less the fold's bias the lab states, solvers.fold, at the true D)")
             q = np.array([r["d_chi2"][m] for r in rows])
             ok = abs(q.mean() - 2) < 3 * 2 / np.sqrt(n)
             zero = sum(r.get("d_zero", {}).get(m, False) for r in rows)
@@ -110,7 +124,7 @@ def report(results: list[dict]) -> None:
                    "their mean is biased away from 0)" if m == "global" else
                    f"  ({zero} of {n} D exactly 0: the note's D grid, analytic_d_grid, puts a "
                    "D below half its step at 0)" if zero else "")
-            print(f"{m:9s} {'D':5s} mean D^T C^-1 D {q.mean():.2f} (expect 2 +- "
+            print(f"{m:9s} {'D':6s} mean D^T C^-1 D {q.mean():.2f} (expect 2 +- "
                   f"{2 / np.sqrt(n):.2f})  {'ok' if ok else 'OUT'}{why}")
         print(f"\n{'method':9s} {'setup':13s} {'figure':9s} {'measured':>9s} {'predicted':>9s} "
               f"{'pred/meas':>9s}  (RMS over seeds, urad)")
