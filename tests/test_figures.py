@@ -59,3 +59,17 @@ def test_the_terminal_picture_puts_each_spot_where_it_is():
     assert len(body) == 61 and all(len(b) == 69 for b in body)
     assert body[15][20] == RAMP[-1] and body[45][60] == RAMP[round(85 / 175 * 9)]
     assert sum(c != " " for b in body for c in b) <= 6
+
+
+def test_a_cell_holding_a_pipe_stays_one_cell_in_markdown_and_html(tmp_path):
+    """|V - H| in a cell (the verdict's details, the closure's rows) must not split it:
+    every row of the tables keeps the header's cells, and the HTML cell shows the pipes."""
+    from virtual_bench.lab.report import _md_table
+    from virtual_bench.lab.report_budget import _md
+    for lines in (_md_table("t", ["a", "b"], [["|V - H| / sigma", 1]]),
+                  _md("t", ["a", "b"], [["|analytic - global|", 2]])):
+        table = [ln for ln in lines if ln.startswith("|")]
+        cells = [len(ln.replace("\\|", "").split("|")) for ln in table]
+        assert len(set(cells)) == 1, table
+    page = open(write_html(str(tmp_path), "\n".join(lines), title="t")).read()
+    assert "<td>|analytic - global|</td>" in page

@@ -82,7 +82,8 @@ def _md_table(title: str, header: list, rows: list, note: str = "") -> list:
     """A Markdown section: title, an optional sentence, a table of rows (lists of cells)."""
     out = [f"## {title}", ""] + ([note, ""] if note else [])
     out += ["| " + " | ".join(header) + " |", "|---" * len(header) + "|"]
-    out += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
+    # a cell's own "|" (|V - H|, |analytic - global|) escaped, or it would split the cell
+    out += ["| " + " | ".join(str(c).replace("|", "\\|") for c in r) + " |" for r in rows]
     return out + [""]
 
 

@@ -23,7 +23,8 @@ SETUPS = (("freiburg_4m", "4 m"), ("freiburg_16m", "16 m"))
 def _md(title: str, header: list, rows: list, note: str = "") -> list:
     out = [f"## {title}", "", "| " + " | ".join(header) + " |",
            "|" + "---|" * len(header)]
-    out += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
+    # a cell's own "|" (|V - H|, |analytic - global|) escaped, or it would split the cell
+    out += ["| " + " | ".join(str(c).replace("|", "\\|") for c in r) + " |" for r in rows]
     return out + ([""] + [note] if note else []) + [""]
 
 
@@ -107,6 +108,10 @@ def closure_lines(job: Job) -> list:
     if "global" in fits:
         rows.append(_note_row("Table 5 error: global sigma", fits["global"].sigma,
                               TABLE5_ERROR))
+        note_line = fits["global"].diagnostics.get("rows", {}).get("Error")
+        if note_line is not None:  # the note's own estimator (its Table 3's Error row)
+            rows.append(_note_row("Table 5 error as the note made it: global |V - H| / 2",
+                                  np.asarray(note_line, float), TABLE5_ERROR))
     if {"analytic", "global"} <= set(fits):
         d = np.abs(nine.difference(fits["analytic"].constants(), fits["global"].constants()))
         rows.append(_note_row("Table 6: |analytic - global| (std)", d, TABLE6_STD))
