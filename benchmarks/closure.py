@@ -7,13 +7,20 @@ block positions and rotation bias kept; camera, cage and block placed again, new
 The truth it is checked against is the note's published figures (`lab.note_figures`),
 independent of the code: Tables 4 and 5 (each constant's error), 6 (std of analytic minus
 global over 8 cameras), 7 (std of repeat minus first over 8 cameras), Freiburg's 4 m
-sagitta and absolute RMS, and its 16 m test's errors at 4 and 12 m.
+sagitta and absolute RMS, and its 16 m test's errors at 4 and 12 m. Tables 4 and 5's
+error lines are compared as the note made them: per camera, the global fit's
+|vertical - horizontal| / 2 (the note's Table 3 gives it so: its Error row is half the
+difference of its Vertical and Horizontal rows) and the analytic method's stages' internal
+scatter (`solvers.analytic`, uncertainty="scatter"; the note does not say how its
+analytic errors were made), pooled over 8 cameras as an RMS (a per-camera standard
+deviation); beside each, the band of the std of 8 seeds' fit - truth (what the line
+estimates) and the lab's stated sigma.
 
 What it prints, per figure and constant: the note's value; the lab's median, 68 % and 95 %
 bands; which band the note's value falls outside, if any. A std over 8 cameras
 is itself uncertain (~25 %): its band is that of the std of 8 seeds drawn from the seeds
-run (resampled, 4000 times). Tables 4 and 5 are compared with the stated sigma; beside
-them the std of (fit - truth) / sigma says whether the sigma is honest (1 is).
+run (resampled, 4000 times); the stated sigma's rows add the std of (fit - truth) / sigma,
+whether the sigma is honest (1 is).
 
 It writes results.json under --out (the seeds, every seed's figures, the bands) and
 nothing else; the sessions go to a temporary folder. It does not assert anything.
@@ -34,6 +41,7 @@ from virtual_bench.core import constants as nine
 from virtual_bench.core.atomic import write_json_atomic
 from virtual_bench.core.bench import default_bench
 from virtual_bench.lab.calibration import run_calibration
+from virtual_bench.lab.fit import run_method
 from virtual_bench.lab.note_figures import (FREIBURG_4M, FREIBURG_16M_BY_RANGE, TABLE4_ERROR,
                                             TABLE5_ERROR, TABLE6_STD, TABLE7_STD)
 from virtual_bench.lab.parallel import dask_client
@@ -51,11 +59,19 @@ def one_seed(seed: int, spp: int, folder: str) -> dict:
     again = run_calibration(bench, out_dir=os.path.join(folder, f"s{seed}r"), seed=seed + 1,
                             spp=spp, freiburg=False, repeat_of=main.calibration)
     truth = nine.from_json(main.truth["camera"])
-    fits, fits2 = main.calibration.fits, again.calibration.fits
+    cal = main.calibration
+    fits, fits2 = cal.fits, again.calibration.fits
     out = {"seed": seed}
     for m in ("analytic", "global"):
         out[f"{m}_sigma"] = fits[m].sigma.tolist()
         out[f"{m}_error"] = nine.difference(fits[m].constants(), truth).tolist()
+    # the note's own error lines: the global fit's |vertical - horizontal| / 2 (its Table
+    # 3), the analytic method's stages' internal scatter (the same data, its D grid)
+    out["global_note_error"] = list(fits["global"].diagnostics["rows"]["Error"])
+    grid = {"d_method": "successive"} if bench.error_model().is_on("analytic_d_grid") else {}
+    out["analytic_note_error"] = run_method(
+        "analytic", cal.apparatus, cal.measurements, uncertainty="scatter",
+        sensor_code=fits["analytic"].camera.sensor_code, **grid).sigma.tolist()
     out["analytic_minus_global"] = nine.difference(fits["analytic"].constants(),
                                                    fits["global"].constants()).tolist()
     out["repeat_minus_first"] = nine.difference(fits2["analytic"].constants(),
@@ -79,6 +95,14 @@ def std_of_8_bands(x: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     return bands(np.std(x[idx], axis=1, ddof=1))
 
 
+def rms_of_8_bands(x: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """(5, 9) the bands of the RMS of 8 seeds drawn without replacement from x (k, 9):
+    a per-camera error line pooled over the note's 8 cameras."""
+    k = len(x)
+    idx = np.array([rng.choice(k, size=min(8, k), replace=False) for _ in range(RESAMPLES)])
+    return bands(np.sqrt(np.mean(x[idx] ** 2, axis=1)))
+
+
 def _cell(b: np.ndarray, note: float, scale: float) -> str:
     """'median [68 %] {95 %}' with the note's place, printed at scale."""
     if not np.isfinite(note):
@@ -100,6 +124,10 @@ def summarise(rows: list[dict], rng: np.random.Generator) -> dict:
         out[f"{m}_sigma"] = {"note": note, "bands": bands(sig),
                              "std_z": np.nanstd(z, axis=0, ddof=1),
                              "rms_error": np.sqrt(np.mean(err ** 2, axis=0))}
+        if f"{m}_note_error" in rows[0]:  # results.json of an earlier lab lack it
+            out[f"{m}_note_error"] = {"note": note,
+                                      "bands": rms_of_8_bands(get(f"{m}_note_error"), rng),
+                                      "true_bands": std_of_8_bands(err, rng)}
     for key, note in (("analytic_minus_global", TABLE6_STD), ("repeat_minus_first", TABLE7_STD)):
         x = get(key)
         out[key] = {"note": note, "bands": std_of_8_bands(x, rng),
@@ -124,10 +152,16 @@ def _note_16m(r: float) -> float:
 def print_summary(s: dict, n: int, spp: int) -> None:
     print(f"\n{n} seeds, {spp} rays per pixel. Cells: median [68 %] {{95 %}}; where the "
           "note's value falls outside a band, which.")
-    for key, title in (("analytic_sigma", "Table 4 error (analytic stated sigma)"),
-                       ("global_sigma", "Table 5 error (global stated sigma)"),
+    for key, title in (("analytic_note_error", "Table 4 error: the analytic method's stage "
+                        "scatter, RMS of 8 (beside it: the std of 8 of fit - truth)"),
+                       ("global_note_error", "Table 5 error: the global fit's |vertical - "
+                        "horizontal| / 2, RMS of 8 (beside it: the std of 8 of fit - truth)"),
+                       ("analytic_sigma", "The lab's stated sigma, analytic (against Table 4)"),
+                       ("global_sigma", "The lab's stated sigma, global (against Table 5)"),
                        ("analytic_minus_global", "Table 6 std of analytic - global (std of 8)"),
                        ("repeat_minus_first", "Table 7 std of repeat - first (std of 8)")):
+        if key not in s:
+            continue
         e = s[key]
         print(f"\n{title}")
         for i, label in enumerate(nine.LABELS):
@@ -135,6 +169,8 @@ def print_summary(s: dict, n: int, spp: int) -> None:
             extra = ""
             if "std_z" in e:
                 extra = f"  std z {e['std_z'][i]:.2f}, rms error {e['rms_error'][i] * sc:.3g}"
+            if "true_bands" in e:
+                extra = "  true " + _cell(e["true_bands"][:, i], e["note"][i], sc)
             print(f"  {label:>5}: note {e['note'][i] * sc:.3g}  lab "
                   f"{_cell(e['bands'][:, i], e['note'][i], sc)}{extra}")
     print("\nFreiburg 4 m (joint fit), urad")
