@@ -20,8 +20,7 @@ biased up, and F down by about sigma_g sqrt(pi / 2). The lab states that bias
 (`solvers.fold`, in each fit's diagnostics["fold_bias"]) and does not correct it; the F-fold
 row is F's z less the stated bias evaluated at the true D (the test of the statement), and
 the G row gives G = F (1 + |D| / 2) in F's sigma, F without the fold. Then the Freiburg
-figures: the
-RMS over seeds of each measured figure against the RMS of its prediction. Targets
+figures: the RMS over seeds of each measured figure against the RMS of its prediction. Targets
 (issue 13): std z in 0.8-1.25, |mean z| < 3 standard errors, Freiburg predicted/measured
 in 0.67-1.5. Asserts nothing.
 """

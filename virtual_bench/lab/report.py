@@ -18,7 +18,7 @@ from .accuracy import bearing_uncertainty
 from .figures import draw_figures, truth_vector
 from .report_html import write_html
 from .fit import compare_table, result_table
-from .report_budget import budget_lines, closure_lines
+from .report_budget import budget_lines, closure_lines, md_row
 from .results import PASS, CalibrationRun, Job
 from .session import Session, SessionError
 from .note_figures import TABLE6_STD, TABLE7_STD
@@ -81,9 +81,8 @@ def truth_lines(run: CalibrationRun) -> list:
 def _md_table(title: str, header: list, rows: list, note: str = "") -> list:
     """A Markdown section: title, an optional sentence, a table of rows (lists of cells)."""
     out = [f"## {title}", ""] + ([note, ""] if note else [])
-    out += ["| " + " | ".join(header) + " |", "|---" * len(header) + "|"]
-    # a cell's own "|" (|V - H|, |analytic - global|) escaped, or it would split the cell
-    out += ["| " + " | ".join(str(c).replace("|", "\\|") for c in r) + " |" for r in rows]
+    out += [md_row(header), "|---" * len(header) + "|"]
+    out += [md_row(r) for r in rows]
     return out + [""]
 
 
@@ -323,7 +322,8 @@ def write_report(session_dir: str, job: Job) -> str:
               "Minus truth: D is compared up to its sign (D and -D are the same "
               "distortion).", "",
              constants_table(run), ""]
-    lines += _quality_lines(run) + _bias_lines(run) + _left_out_lines(run) + _block_lines(run) + _note_tables(run)
+    lines += _quality_lines(run) + _bias_lines(run) + _left_out_lines(run) \
+        + _block_lines(run) + _note_tables(run)
     lines += _freiburg_lines(run) + budget_lines(job) + _repeat_lines(job) \
         + closure_lines(job)
     lines += ["## Time per stage (s)", "", "| stage | s |", "|---|---|"]

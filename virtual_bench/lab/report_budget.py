@@ -20,11 +20,15 @@ from .results import Job
 SETUPS = (("freiburg_4m", "4 m"), ("freiburg_16m", "16 m"))
 
 
+def md_row(cells) -> str:
+    """One Markdown table row; a cell's own "|" (|V - H|, |analytic - global|) escaped,
+    or it would split the cell."""
+    return "| " + " | ".join(str(c).replace("|", "\\|") for c in cells) + " |"
+
+
 def _md(title: str, header: list, rows: list, note: str = "") -> list:
-    out = [f"## {title}", "", "| " + " | ".join(header) + " |",
-           "|" + "---|" * len(header)]
-    # a cell's own "|" (|V - H|, |analytic - global|) escaped, or it would split the cell
-    out += ["| " + " | ".join(str(c).replace("|", "\\|") for c in r) + " |" for r in rows]
+    out = [f"## {title}", "", md_row(header), "|" + "---|" * len(header)]
+    out += [md_row(r) for r in rows]
     return out + ([""] + [note] if note else []) + [""]
 
 
