@@ -72,3 +72,8 @@ def test_fold_bias_is_the_mean_shift_of_F_at_a_true_D_of_zero():
 def test_fold_bias_is_none_for_a_fit_with_d_fixed():
     C = np.diag([1e-2, 1e-2, 1.0, 1e-2, 1e-2, 1e-2, 1e-2, 0.0, 0.0])
     assert fold_bias(_camera((0.0, 0.0)), C) is None
+
+
+def test_fold_bias_is_none_for_a_covariance_that_holds_nan():
+    """A covariance with NaN (a method that stated none) gives no figure, not NaN."""
+    assert fold_bias(_camera(), np.full((9, 9), np.nan)) is None
