@@ -121,7 +121,7 @@ def fake_task(calls):
             for k, c in enumerate(nine.NAMES):
                 b = 0.1 * k * point.get(CYL, 0) + 0.01 * seed + (a == "light") * 0.5
                 r.update({c: 1.0 + b, f"sigma_{c}": 0.2, f"truth_{c}": 1.0, f"bias_{c}": b,
-                          f"z_{c}": b / 0.2})
+                          f"z_{c}": b / 0.2, f"pairs_{c}": 0.05 * (k + 1) * seed})
             r.update({"rms_residual_um": 0.1, "n_rejected": 0, "model_error_rms_um": 0.0})
             rows[a] = [r]
         return {"rows": rows, "timings_s": {"calibrate_s": 0.0, "render_s": 0.0,
@@ -188,6 +188,9 @@ def test_the_table_and_summary_have_their_columns_and_statistics(tmp_path, monke
     assert np.isclose(row.std_over_seeds, b.std(ddof=1))
     assert np.isclose(row.sem_bias, b.std(ddof=1) / np.sqrt(3))
     assert np.isclose(row.mean_sigma, 0.2)
+    p = np.array([0.05 * 6 * k for k in (1, 2, 3)])  # F is the sixth constant
+    assert np.isclose(row.rms_pairs, np.sqrt(np.mean(p ** 2)))
+    assert np.allclose(f["pairs_F"][f["seed"] == 2], 0.6)
     for name in ("bias_joint.png", "sweep.html", "summary.csv"):
         assert (tmp_path / "t" / name).stat().st_size > 1000, name
 

@@ -5,7 +5,9 @@ Order of calls: `rows_of(calibration, run, ...)` with the analysis's `results.Ca
 for the run's own analysis, its Freiburg tests) -> [row dict]. Every row holds the point's
 swept values, the seed, the analysis and method, the settings, and per constant (`NAMES`:
 Px Py Pz mm, tx ty mrad, F mm, psi mrad, Dx Dy dimensionless) the fit, its stated sigma,
-the truth, the bias (fit minus truth, `core.constants.difference`) and z (bias / sigma);
+the truth, the bias (fit minus truth, `core.constants.difference`) and z (bias / sigma),
+and pairs_c, the note's own error line (its Table 3: the global fit's |vertical -
+horizontal| / 2; NaN for the other methods, which have no orientation rows);
 the fit's rms residual, the Freiburg figures measured and predicted (the run's own
 analysis only: the others have no Freiburg images; NaN there), and the field-minus-light
 spot statistics of the session's images. Plain floats and strings only (JSON-ready).
@@ -27,6 +29,11 @@ FIGURES = ("sagitta_rms_urad", "absolute_rms_urad")
 def constant_columns() -> list[str]:
     """The per-constant columns, in NAMES order: c, sigma_c, truth_c, bias_c, z_c."""
     return [f"{p}{c}" for c in nine.NAMES for p in ("", "sigma_", "truth_", "bias_", "z_")]
+
+
+def pairs_columns() -> list[str]:
+    """pairs_c per constant, in NAMES order: the global fit's |vertical - horizontal| / 2."""
+    return [f"pairs_{c}" for c in nine.NAMES]
 
 
 def freiburg_columns() -> list[str]:
@@ -65,6 +72,7 @@ def rows_of(cal: Calibration, run: CalibrationRun, *, point_index: int, point: d
         v = f.constants()
         bias = nine.difference(v, truth)
         sigma = np.asarray(f.sigma, float)
+        pairs = f.diagnostics.get("rows", {}).get("Error")  # the global fit's Table 3 rows
         row = {"point": point_index, **{k: point[k] for k in point}, "seed": int(seed),
                "analysis": analysis, "method": method}
         for i, c in enumerate(nine.NAMES):
@@ -73,6 +81,7 @@ def rows_of(cal: Calibration, run: CalibrationRun, *, point_index: int, point: d
             row[f"truth_{c}"] = float(truth[i])
             row[f"bias_{c}"] = float(bias[i])
             row[f"z_{c}"] = float(bias[i] / sigma[i]) if sigma[i] > 0 else float("nan")
+            row[f"pairs_{c}"] = float("nan") if pairs is None else float(pairs[i])
         row["rms_residual_um"] = float(f.rms_residual_um)
         row["n_rejected"] = len(f.rejected_spots)
         row["model_error_rms_um"] = _f(model_error)

@@ -6,7 +6,9 @@ pandas DataFrame (one row per point x seed x analysis x method, its columns in a
 order; a swept value that is an array or a table is written as its JSON text); then
 `write_results(frame, out)` (results.parquet and results.csv) and `summary_frame(frame,
 swept)` (per point x analysis x method and constant: the mean bias, its standard error,
-the std over seeds, the mean stated sigma, the seeds) -> `write_summary`. The table is
+the std over seeds, the mean stated sigma, the seeds, and the RMS over seeds of the
+global fit's |vertical - horizontal| / 2, the note's own error line pooled as the closure
+pools it) -> `write_summary`. The table is
 built from the stored rows alone, so it is byte for byte the same whoever ran the tasks
 and however often the sweep was interrupted.
 """
@@ -21,7 +23,7 @@ import pandas as pd
 from virtual_bench.core import constants as nine
 from virtual_bench.core.atomic import write_bytes_atomic, write_json_atomic, write_text_atomic
 
-from .rows import constant_columns, freiburg_columns
+from .rows import constant_columns, freiburg_columns, pairs_columns
 from .spec import ANALYSES
 
 RESULTS_PARQUET, RESULTS_CSV, SUMMARY_CSV = "results.parquet", "results.csv", "summary.csv"
@@ -56,8 +58,8 @@ def _cell(v):
 def results_frame(rows: list[dict], swept: list[str]) -> pd.DataFrame:
     """The results table (module docstring); missing numbers (stored as null) are NaN."""
     head = ["point", *swept, "seed", "analysis", "method"]
-    tail = [*constant_columns(), "rms_residual_um", "n_rejected", "model_error_rms_um",
-            *freiburg_columns()]
+    tail = [*constant_columns(), *pairs_columns(), "rms_residual_um", "n_rejected",
+            "model_error_rms_um", *freiburg_columns()]
     keys = list(rows[0]) if rows else head + tail
     rest = [k for k in keys if k not in head and k not in tail]
     cols = head + tail + rest
@@ -84,7 +86,8 @@ def write_results(frame: pd.DataFrame, out: str) -> list[str]:
 def summary_frame(frame: pd.DataFrame, swept: list[str]) -> pd.DataFrame:
     """Per point x analysis x method x constant, over the seeds: n, the mean bias, its
     standard error (std / sqrt(n)), the std over seeds (ddof 1; NaN for one seed), the
-    mean stated sigma, and the mean bias over the mean sigma."""
+    mean stated sigma, the mean bias over the mean sigma, and rms_pairs (the RMS of
+    pairs_c over the seeds; NaN where a seed has none: the methods but the global fit)."""
     out = []
     keys = ["point", *swept, "analysis", "method"]
     for key, g in frame.groupby(keys, sort=False, dropna=False):
@@ -94,12 +97,15 @@ def summary_frame(frame: pd.DataFrame, swept: list[str]) -> pd.DataFrame:
             s = g[f"sigma_{c}"].to_numpy(float)
             std = float(np.std(b, ddof=1)) if n > 1 else float("nan")
             mean_sigma = float(np.mean(s))
+            p = g[f"pairs_{c}"].to_numpy(float)  # NaN but for the global fit
             out.append({**dict(zip(keys, key)), "constant": c, "n_seeds": n,
                         "mean_bias": float(np.mean(b)),
                         "sem_bias": std / np.sqrt(n) if n > 1 else float("nan"),
                         "std_over_seeds": std, "mean_sigma": mean_sigma,
                         "mean_bias_over_sigma": float(np.mean(b)) / mean_sigma
-                        if mean_sigma > 0 else float("nan")})
+                        if mean_sigma > 0 else float("nan"),
+                        "rms_pairs": float(np.sqrt(np.mean(p ** 2)))
+                        if np.isfinite(p).all() else float("nan")})
     return pd.DataFrame(out)
 
 
