@@ -105,6 +105,74 @@ def test_the_budget_is_seeded_and_its_terms_are_the_models(tiny_clean):
     assert np.all(np.abs(nine.printed(ref)) < 1e-3), ref
 
 
+def test_the_total_superposes_every_draw_of_every_term_once_per_pairing(tiny_clean):
+    from virtual_bench.lab.uncertainty import SpotNoise
+    clean, bench = tiny_clean
+    model = bench.error_model().with_switches("none,cmm,block_range,freiburg_mount")
+    noise = SpotNoise(np.full((2, 2), 0.15), np.full(2, 40.0), "test")
+    jobs = bg.budget_draws(clean, model, noise=noise, seed=4, draws=5)
+    per = {t: [d for label, d in jobs if label == t] for t in ("cmm", "block_range",
+                                                               "freiburg_mount")}
+    totals = [d for label, d in jobs if label == "total"]
+    assert len(totals) == bg.PAIRINGS * 5 and bg.PAIRINGS > 1
+    orders = bg.pairing_orders(list(per), seed=4, draws=5)
+    for p, order in enumerate(orders):
+        for t, o in order.items():
+            assert sorted(o) == list(range(5)), (p, t)  # every draw once in each pairing
+        for k, d in enumerate(totals[5 * p:5 * p + 5]):  # the pairing's superpositions
+            assert np.array_equal(d.balls, per["cmm"][order["cmm"][k]].balls)
+            assert np.array_equal(d.mount, per["freiburg_mount"][order["freiburg_mount"][k]]
+                                  .mount)
+    assert all(np.array_equal(o, np.arange(5)) for o in orders[0].values())
+    assert any(not np.array_equal(orders[1][t], orders[2][t]) for t in per)
+
+
+def test_a_draws_fits_started_at_the_reference_give_the_analytic_starts_answers(
+        tiny_clean, monkeypatch):
+    import solvers.global_fit
+    import solvers.joint
+    import solvers.joint_apparatus
+    from virtual_bench.lab.calibration import apparatus_spec
+    from virtual_bench.lab.uncertainty import SpotNoise
+    clean, bench = tiny_clean
+    model = bench.error_model()
+    noise = SpotNoise(np.full((2, 2), 0.07), np.full(2, 40.0), "test")
+    options = bg._options(model, noise, apparatus_spec(model))
+    start = bg.reference_start(clean, options)
+    jobs = [d for label, d in bg.budget_draws(clean, model, noise=noise, seed=2, draws=2)
+            if label in ("spot_noise", "cage_placement", "total")]
+    cold = [bg._fits(clean, d, bg.ALL_METHODS, options, None) for d in jobs]
+
+    def refused(*a, **k):
+        raise AssertionError("the analytic start was computed though a start was given")
+    for module in (solvers.global_fit, solvers.joint, solvers.joint_apparatus):
+        monkeypatch.setattr(module, "start_camera", refused)
+    for d, cold in zip(jobs, cold):
+        warm = bg._fits(clean, d, bg.ALL_METHODS, options, None, start)
+        for m in cold:  # to well below a thousandth of a sigma (Pz ~0.6 mm, F ~0.06)
+            diff = nine.printed(nine.difference(warm[m].constants(), cold[m].constants()))
+            assert np.all(np.abs(diff) < 1e-4), (m, diff)
+
+
+def test_the_pairings_average_the_terms_chance_correlation_down():
+    """Linear terms a_ik (independent draws): the quadrature sum over the total's RMS
+    scatters about 1 by the chance products of terms, which the pairings average."""
+    terms, n = ["spot_noise", "cmm", "cage_placement", "block_range"], 16
+    spread = {}
+    for pairings in (1, bg.PAIRINGS):
+        ratios = []
+        for seed in range(300):
+            a = np.random.default_rng([seed, 1]).normal(size=(len(terms), n))  # (terms, n)
+            orders = bg.pairing_orders(terms, seed=seed, draws=n)[:pairings]
+            total = [sum(a[i, o[t][k]] for i, t in enumerate(terms))
+                     for o in orders for k in range(n)]
+            quad = np.sqrt(np.sum(np.mean(a ** 2, axis=1)))
+            ratios.append(quad / np.sqrt(np.mean(np.square(total))))
+        spread[pairings] = np.std(ratios)
+    # chance products average as 1/sqrt(pairings): half the scatter at 4 (0.7 allows it)
+    assert spread[bg.PAIRINGS] < 0.7 * spread[1], spread
+
+
 def test_clean_data_from_a_calibrations_renders_equal_a_perfect_set_ups():
     """What `clean_from_images` takes from a calibration's images (the light centroids of
     a set-up with placements 3x the bench's and a stage scale error), moved back through

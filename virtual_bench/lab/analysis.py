@@ -23,15 +23,18 @@ import numpy as np
 
 from virtual_bench.core.apparatus import Apparatus, Measurements
 from virtual_bench.core.apparatus_errors import ApparatusSpec
+from virtual_bench.core.camera import Camera
 
 from . import block_calibration as bc
-from .fit import ALL_METHODS, run_method
+from .fit import ALL_METHODS, FIELD, run_method
 from .fixed_pattern import correlated_part, pattern_sigma_um
 from .measure import THRESHOLD, data_spots
 from .results import Calibration
 from .rotation import rotation_bias, rotation_jacobians, with_sources
 from .uncertainty import (SpotNoise, apparatus_covariance, assign, measured_spot_noise,
                           placement_covariance, residual_spot_noise)
+
+STARTED = ("joint", "global", FIELD)  # the methods that iterate from a start camera
 
 
 def analyse(spots: dict, excluded: dict, plan, apparatus_cmm: Apparatus, *,
@@ -40,8 +43,8 @@ def analyse(spots: dict, excluded: dict, plan, apparatus_cmm: Apparatus, *,
             spec: ApparatusSpec | None = None, placement_sigmas=None, seed: int = 0,
             uncertainty: bool = True, methods=ALL_METHODS, method_options: dict | None = None,
             measured: dict | None = None, taken: int = 0, threshold: str = THRESHOLD,
-            spot_noise: SpotNoise | None = None, cov_pattern: np.ndarray | None = None
-            ) -> Calibration:
+            spot_noise: SpotNoise | None = None, cov_pattern: np.ndarray | None = None,
+            start: Camera | None = None) -> Calibration:
     """The analysis (module docstring). spots: {shot name: (x_um, y_um)} with NaN where
     left out (excluded names why). block_xy_mm: (4, 2) global mm given instead of the
     block calibration; rotation_bias_mrad (with its sigma): given instead of the granite
@@ -52,7 +55,11 @@ def analyse(spots: dict, excluded: dict, plan, apparatus_cmm: Apparatus, *,
     the Calibration records as measured (default: spots) and how many images were taken.
     spot_noise: the spot noise measured another way (e.g. repeated exposures), used where
     the plan has no tracks to measure it on. cov_pattern: (64, 64) um^2 the camera's fixed
-    pattern's errors of the 64 numbers (`lab.fixed_pattern`; None: not stated)."""
+    pattern's errors of the 64 numbers (`lab.fixed_pattern`; None: not stated). start: a
+    camera near the answer (a budget's draw: the noise-free data's fit) that the iterative
+    fits (the rotation bias's, joint, global, field) start from instead of the analytic
+    start: the same answers to their tolerance, in fewer steps; the analytic method has
+    no start."""
     for m in methods:
         if m not in ALL_METHODS:
             raise ValueError(f"method {m!r}: expected one of {', '.join(ALL_METHODS)}")
@@ -66,7 +73,7 @@ def analyse(spots: dict, excluded: dict, plan, apparatus_cmm: Apparatus, *,
     rb, rho, rho_sigma = None, rotation_bias_mrad, rotation_bias_sigma_mrad
     if rotation_bias_mrad is None:
         rb = rotation_bias(spots, plan, apparatus_cmm, xy, meas, sensor_code,
-                           derivatives=uncertainty)
+                           derivatives=uncertainty, initial=start)
         rho, rho_sigma = rb.rotation_mrad, rb.sigma_mrad
     apparatus = with_sources(apparatus_cmm, xy, rho)
     # a measured rotation's uncertainty is carried from the granite spots (rotation_jacobians
@@ -74,12 +81,16 @@ def analyse(spots: dict, excluded: dict, plan, apparatus_cmm: Apparatus, *,
     spec = replace(spec if spec is not None else ApparatusSpec(),
                    rotation_mrad=0.0 if rb is not None else rho_sigma)
     options = {m: dict(o) for m, o in (method_options or {}).items()}
+    if start is not None:
+        for m in STARTED:
+            options.setdefault(m, {}).setdefault("initial", start)
     noise = measured_spot_noise(spots, plan) or spot_noise
     plain = None  # the nine-constant model with only the block's offset: the residuals'
     # model; a budget's draw (no uncertainty, its own joint options) has no use for it
     if uncertainty or noise is None or ("joint" in methods and not options.get("joint")):
         try:
-            plain = run_method("joint", apparatus, meas, sensor_code=sensor_code)
+            plain = run_method("joint", apparatus, meas, sensor_code=sensor_code,
+                               initial=start)
         except (ValueError, np.linalg.LinAlgError) as e:
             raise ValueError(f"the joint fit failed: {e}") from None
         noise = noise or residual_spot_noise(plain)

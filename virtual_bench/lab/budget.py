@@ -11,13 +11,14 @@ calibration's own renders, moved back to a perfect set-up to first order; then
 reference (the clean data as they are: the model and the method's own error) and, for
 each random term that is on, `draws` perturbed copies: the spot noise measured on the
 calibration's images, drawn afresh; the CMM's balls; the stage's scale; the placements
-(their spot shifts to first order); Freiburg's own errors. The total is the same draws of
-every term at once, superposed, so the rows' quadrature sum meets it to the extent that
-the terms act independently and linearly. Bias rows (no draws): the model and method
-(reference minus truth), the mirror figure (reference minus truth, against the same
-camera with flat mirrors, when `flat` is given: `clean_data` with the calibration's
-own rays of each shot, `shots_rays`, so that their render noise cancels), the analytic
-fit's D grid.
+(their spot shifts to first order); Freiburg's own errors. Every draw's iterative fits
+start from the reference's joint camera (`reference_start`). The total is the same
+draws of every term at once, superposed, in PAIRINGS pairings of them, so the rows'
+quadrature sum meets it to the extent that the terms act independently and linearly.
+Bias rows (no draws): the model and method (reference minus truth), the mirror figure
+(reference minus truth, against the same camera with flat mirrors, when `flat` is given:
+`clean_data` with the calibration's own rays of each shot, `shots_rays`, so that their
+render noise cancels), the analytic fit's D grid.
 
 What it does not do: render images (the spot noise is drawn at the measured sigma, so the
 field analysis's own bias on a spot's shape is not in any row; the main calibration
@@ -59,6 +60,17 @@ TABLE6 = "analytic-global"  # the note's Table 6: the two programs' difference
 N_RAYS = 1 << 15  # rays per noise-free centroid
 TRACE_GROUP = 16  # centroids traced in one call (the same as one by one: BenchRenderer)
 DRAWS_PRIORITY = 18  # Dask: the draws (a moment's work) ahead of other work queued
+#: The total superposes the terms' draws in this many pairings: the k-th draws of every
+#: term, then each term's draws in a permutation of its own. Each draw of a term enters
+#: every pairing once, so the sum of squares over the total's draws holds each term's
+#: sum of squares (what its row is the RMS of) PAIRINGS times, and in the linear case
+#: the total differs from the quadrature sum only by chance products of independent
+#: terms, which average down nearly as 1/sqrt(PAIRINGS * draws) (to a floor: the product
+#: of the terms' sample means): 16 draws in 8 pairings test additivity about as 128
+#: draws of every term would, at 1.8 times the fits (8 refitted terms), not 8 times. On
+#: the default bench (seed 3's draws, 500 random pairings each) the worst constant's
+#: sum / total lay within 1.16-1.24 at one pairing, 0.93-1.20 at 4, 0.94-1.13 at 8.
+PAIRINGS = 8
 
 
 @dataclass
@@ -294,14 +306,15 @@ def superposed(draws: list[Draw]) -> Draw:
     return out
 
 
-def _fits(clean: CleanData, d: Draw, methods, options, kept) -> dict:
+def _fits(clean: CleanData, d: Draw, methods, options, kept, start=None) -> dict:
     """{method: FitResult} of one draw's analysis."""
-    return analysis_of(clean, d, methods, options, kept).fits
+    return analysis_of(clean, d, methods, options, kept, start=start).fits
 
 
-def analysis_of(clean: CleanData, d: Draw, methods, options, kept=None):
+def analysis_of(clean: CleanData, d: Draw, methods, options, kept=None, *, start=None):
     """The `results.Calibration` of one draw's analysis (`lab.analysis`, without
-    uncertainties); kept: block_xy_mm and rotation_bias_mrad given."""
+    uncertainties); kept: block_xy_mm and rotation_bias_mrad given; start: the camera
+    its iterative fits start from (`reference_start`; None: the analytic start)."""
     spots = {s: tuple(clean.spots[s] + d.shifts.get(s, 0.0)) for s in clean.spots}
     app = clean.apparatus if d.balls is None else Apparatus(
         balls_global=d.balls, ranges_z_mm=clean.apparatus.ranges_z_mm,
@@ -310,15 +323,24 @@ def analysis_of(clean: CleanData, d: Draw, methods, options, kept=None):
         source_ids=clean.apparatus.source_ids)
     return analyse(spots, {}, clean.plan, app, sensor_code=clean.sensor_code,
                    nominal_xy_mm=clean.nominal_xy_mm, uncertainty=False, methods=methods,
-                   method_options=options, **(kept or {}))
+                   method_options=options, start=start, **(kept or {}))
 
 
-def outcome(clean: CleanData, d: Draw, methods, options, kept=None, fits=None) -> dict:
+def reference_start(clean: CleanData, options: dict, kept: dict | None = None) -> Camera:
+    """The joint fit's camera of the noise-free data (no draw): the start of every draw's
+    iterative fits, which a draw moves by a few sigma at most (their answers are the
+    analytic start's to the fits' tolerance, in about 20 % less work)."""
+    return _fits(clean, Draw(), ("joint",), options, kept)["joint"].camera
+
+
+def outcome(clean: CleanData, d: Draw, methods, options, kept=None, fits=None, *,
+            start=None) -> dict:
     """{method: {"constants": (9,), setup: {figure: (n, 2) errors urad}}} of one draw's
     analysis, and "analytic-global": {"constants": their difference} (the note's Table
     6). kept: the block positions and rotation bias given (the note's repeat); fits: the
-    analysis when it is known (a draw of Freiburg's errors only changes no fit)."""
-    fits = _fits(clean, d, methods, options, kept) if fits is None else fits
+    analysis when it is known (a draw of Freiburg's errors only changes no fit); start:
+    the fits' start (`analysis_of`)."""
+    fits = _fits(clean, d, methods, options, kept, start) if fits is None else fits
     obs = {}
     for k, o in clean.freiburg.items():
         o = {**o, "spots": o["spots"] + d.obs_noise.get(k, 0.0)}
@@ -377,8 +399,9 @@ def _options(model: ErrorModel, noise, spec) -> dict:
 def budget_draws(clean: CleanData, model: ErrorModel, *, noise, seed: int, draws: int = 16
                  ) -> list[tuple[str, Draw]]:
     """Every draw of the budget, labelled: "reference", each random term that is on
-    (`draws` each), "total" (the same draws at once). Draws of Freiburg's own terms
-    (their spots and balls unmoved) need no refit."""
+    (`draws` each), "total" (the same draws at once, in `total_pairings(draws)` pairings
+    of `pairing_orders`). Draws of Freiburg's own terms (their spots and balls unmoved)
+    need no refit."""
     terms = [t for t in RANDOM if model.is_on(t)]
     noise_um = np.asarray(noise.sigma_um, float)
     per_term = {t: [draw_term(t, clean, model, noise_um,
@@ -387,31 +410,48 @@ def budget_draws(clean: CleanData, model: ErrorModel, *, noise, seed: int, draws
     jobs = [("reference", Draw())]
     for t in terms:
         jobs += [(t, d) for d in per_term[t]]
-    if terms:
-        jobs += [("total", superposed([per_term[t][k] for t in terms])) for k in range(draws)]
+    for order in pairing_orders(terms, seed=seed, draws=draws) if terms else []:
+        jobs += [("total", superposed([per_term[t][order[t][k]] for t in terms]))
+                 for k in range(draws)]
     return jobs
 
 
+def total_pairings(draws: int) -> int:
+    """How many pairings the total has: PAIRINGS, or 1 for a single draw (one order)."""
+    return PAIRINGS if draws > 1 else 1
+
+
+def pairing_orders(terms, *, seed: int, draws: int) -> list[dict]:
+    """[{term: (draws,) the order of its draws}] of each pairing of the total: the first
+    the draws' own order, the others a seeded permutation per term."""
+    first = {t: np.arange(draws) for t in terms}
+    return [first] + [{t: np.random.default_rng([seed, 7100, p, RANDOM.index(t)])
+                       .permutation(draws) for t in terms}
+                      for p in range(1, total_pairings(draws))]
+
+
 def budget_outcomes(clean: CleanData, jobs: list, *, options: dict, methods=ALL_METHODS,
-                    kept: dict | None = None) -> list[dict]:
-    """The outcome of each (label, Draw) of jobs, in order (a chunk of `budget_draws`).
-    A draw that moves no spot and no ball reuses the reference analysis."""
+                    kept: dict | None = None, start: Camera | None = None) -> list[dict]:
+    """The outcome of each (label, Draw) of jobs, in order (a chunk of `budget_draws`),
+    every fit started from start (`reference_start`; None: the analytic start). A draw
+    that moves no spot and no ball reuses the reference analysis."""
     ref = None
     out = []
     for _, d in jobs:
         if not d.shifts and d.balls is None:
-            ref = ref or _fits(clean, Draw(), methods, options, kept)
+            ref = ref or _fits(clean, Draw(), methods, options, kept, start)
             out.append(outcome(clean, d, methods, options, kept, fits=ref))
         else:
-            out.append(outcome(clean, d, methods, options, kept))
+            out.append(outcome(clean, d, methods, options, kept, start=start))
     return out
 
 
 def chunk_outcomes(clean: CleanData, jobs: list, part: int, parts: int, *, options: dict,
-                   methods=ALL_METHODS, kept: dict | None = None) -> list[dict]:
+                   methods=ALL_METHODS, kept: dict | None = None,
+                   start: Camera | None = None) -> list[dict]:
     """`budget_outcomes` of jobs[part::parts]: one task of a budget spread over workers."""
     return budget_outcomes(clean, jobs[part::parts], options=options, methods=methods,
-                           kept=kept)
+                           kept=kept, start=start)
 
 
 def submit_budget(client, clean, model: ErrorModel, *, noise, spec, seed: int,
@@ -422,8 +462,11 @@ def submit_budget(client, clean, model: ErrorModel, *, noise, spec, seed: int,
     options = _options(model, noise, spec)
     f_jobs = client.submit(budget_draws, clean, model, noise=noise, seed=seed, draws=draws,
                            pure=False, priority=DRAWS_PRIORITY)  # a moment's work
+    f_start = client.submit(reference_start, clean, options, kept, pure=False,
+                            priority=DRAWS_PRIORITY)  # a moment's work too
     futures = [client.submit(chunk_outcomes, clean, f_jobs, i, parts, options=options,
-                             methods=methods, kept=kept, pure=False) for i in range(parts)]
+                             methods=methods, kept=kept, start=f_start, pure=False)
+               for i in range(parts)]
     return {"jobs": f_jobs, "parts": futures, "clean": clean, "options": options,
             "model": model, "methods": methods, "kept": kept, "seed": seed, "draws": draws}
 
@@ -461,7 +504,8 @@ def run_budget(clean: CleanData, model: ErrorModel, *, noise, spec, seed: int,
             draws=draws, parts=chunks, methods=methods, kept=kept), flat=flat)
     jobs = budget_draws(clean, model, noise=noise, seed=seed, draws=draws)
     options = _options(model, noise, spec)
-    results = budget_outcomes(clean, jobs, options=options, methods=methods, kept=kept)
+    results = budget_outcomes(clean, jobs, options=options, methods=methods, kept=kept,
+                              start=reference_start(clean, options, kept))
     return summarise(jobs, results, clean, model, options=options, methods=methods,
                      flat=flat, kept=kept, seed=seed, draws=draws)
 
@@ -476,7 +520,8 @@ def summarise(jobs: list, results: list, clean: CleanData, model: ErrorModel, *,
     for (label, _), r in zip(jobs[1:], results[1:]):
         by.setdefault(label, []).append(r)
     rows = {t: _rms_row(by[t], ref) for t in terms}
-    out = {"seed": seed, "draws": draws, "terms": terms, "rows": rows,
+    out = {"seed": seed, "draws": draws, "pairings": total_pairings(draws) if terms else 0,
+           "terms": terms, "rows": rows,
            "total": _rms_row(by["total"], ref) if terms else None,
            "quadrature": _quadrature(rows, ref) if terms else None}
     bias = {"model and method": _bias_row(ref, _truths(ref, clean.truth))}

@@ -52,7 +52,9 @@ def budget_lines(job: Job, method: str = "joint") -> list:
             for t in b["terms"]]
     q, tot = b["quadrature"][method], b["total"][method]
     rows.append(["quadrature sum"] + _row_cells(q))
-    rows.append(["total (all at once)"] + _row_cells(tot))
+    pairings = b.get("pairings", 1)  # a budget saved before the pairings had one
+    rows.append([f"total (all at once, {pairings * b['draws']} superpositions)"]
+                + _row_cells(tot))
     with np.errstate(divide="ignore", invalid="ignore"):
         ratio = np.array(q["constants"]) / np.array(tot["constants"])
     rows.append(["sum / total"] + [f"{r:.2f}" if np.isfinite(r) else "" for r in ratio]
@@ -78,9 +80,11 @@ def budget_lines(job: Job, method: str = "joint") -> list:
               "Freiburg figures in urad (the RMS change of the bearing errors). Origin: "
               "the note's text (note), inferred from its published figures (inferred), or "
               "the lab's assumption (assumed), as core/error_model.py states each. The "
-              "total is the same draws at once: the sum in quadrature meets it when the "
-              "terms act independently and linearly (with few draws, two large terms' "
-              "chance correlation moves it by ~1/sqrt(draws) of their product). The "
+              "total is the same draws at once, superposed in "
+              f"{pairings} pairings (each term's draws in an order of its own in each): "
+              "the sum in quadrature meets it when the terms act independently and "
+              "linearly (two large terms' chance correlation moves it by "
+              "~1/sqrt(pairings x draws) of their product). The "
               "stated sigma is the calibration's own (`lab.uncertainty`: spot noise, the "
               "apparatus's Monte Carlo, the placements to first order) and the Freiburg "
               "predictions beside it: computed independently of the budget, so sum / stated "

@@ -79,17 +79,19 @@ def _track_constants_jacobian(camera: Camera, apparatus: Apparatus, plan) -> np.
 
 
 def rotation_bias(spots: dict, plan: list[Shot], apparatus_cmm: Apparatus, xy,
-                  meas: Measurements, sensor_code: int, *, derivatives: bool = True
-                  ) -> RotationBias:
+                  meas: Measurements, sensor_code: int, *, derivatives: bool = True,
+                  initial: Camera | None = None) -> RotationBias:
     """The bias method (module docstring), with rho's derivatives unless derivatives is
-    False (a budget's draw: the same rho, about 40 % less work)."""
+    False (a budget's draw: the same rho, about 40 % less work). initial: a camera near
+    the answer that both joint fits start from (the same rho to the fits' tolerance);
+    None: the analytic start."""
     shots = [s for s in plan if s.step == "granite" and np.all(np.isfinite(spots[s.name]))]
     track = np.array([spots[s.name] for s in shots], float)  # (n, 2) um
     measured, track_sigma = bc.track_fit(track)
     pred, fits = [], []
     for rho in (0.0, 1.0):
         app = with_sources(apparatus_cmm, xy, rho)
-        fit = run_method("joint", app, meas, sensor_code=sensor_code)
+        fit = run_method("joint", app, meas, sensor_code=sensor_code, initial=initial)
         pred.append(bc.predicted_track_mrad(fit.camera, app, plan))
         fits.append((fit, app))
     slope = pred[1] - pred[0]  # mrad of track per mrad of rho
