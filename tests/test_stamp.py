@@ -34,12 +34,15 @@ def test_stamps_decide_exact_or_statistical():
     here = render_stamp(variant="llvm_ad_mono", tracer="mitsuba")
     assert tolerance_mode(here, copy.deepcopy(here)) == "exact"
     other = copy.deepcopy(here)
-    other["jit_target"] = dict(other["jit_target"] or {}, cpu="skylake-avx512", vector_width=16)
+    jit = here["jit_target"] or {}
+    width = 4 if jit.get("vector_width") == 16 else 16  # not here's (an AVX-512 CPU has 16)
+    cpu = "haswell" if jit.get("cpu") == "skylake-avx512" else "skylake-avx512"
+    other["jit_target"] = dict(jit, cpu=cpu, vector_width=width)
     other["machine"]["cpu_model"] = "another CPU"
     lines = differences(other, here)
     assert tolerance_mode(other, here) == "statistical"
-    assert any(line.startswith("JIT target cpu: skylake-avx512 there") for line in lines)
-    assert any(line.startswith("JIT vector width: 16 there") for line in lines)
+    assert any(line.startswith(f"JIT target cpu: {cpu} there") for line in lines)
+    assert any(line.startswith(f"JIT vector width: {width} there") for line in lines)
     assert not any("cpu_model" in line for line in lines)  # recorded, not deciding
     newer = copy.deepcopy(here)
     newer["versions"]["mitsuba"] = "9.9.9"
