@@ -169,7 +169,8 @@ def test_the_pairings_average_the_terms_chance_correlation_down():
             quad = np.sqrt(np.sum(np.mean(a ** 2, axis=1)))
             ratios.append(quad / np.sqrt(np.mean(np.square(total))))
         spread[pairings] = np.std(ratios)
-    # chance products average as 1/sqrt(pairings): half the scatter at 4 (0.7 allows it)
+    # chance products average as 1/sqrt(pairings), to the floor of the terms' sample
+    # means' products: 0.169 at one pairing, 0.079 at 4, 0.063 at 8 (0.7 allows for it)
     assert spread[bg.PAIRINGS] < 0.7 * spread[1], spread
 
 

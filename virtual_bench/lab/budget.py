@@ -329,7 +329,7 @@ def analysis_of(clean: CleanData, d: Draw, methods, options, kept=None, *, start
 def reference_start(clean: CleanData, options: dict, kept: dict | None = None) -> Camera:
     """The joint fit's camera of the noise-free data (no draw): the start of every draw's
     iterative fits, which a draw moves by a few sigma at most (their answers are the
-    analytic start's to the fits' tolerance, in about 20 % less work)."""
+    analytic start's to the fits' tolerance, in about 15 % less work)."""
     return _fits(clean, Draw(), ("joint",), options, kept)["joint"].camera
 
 
