@@ -44,8 +44,18 @@ def test_a_term_off_has_size_zero_and_the_bench_file_sets_sizes():
 
 @pytest.mark.parametrize("toml,needle", [
     ("[errors.block_range]\nsigma_mm = -1\n", "errors.block_range.sigma_mm = -1.0: expected a "
-                                              "number >= 0"),
-    ("[errors.freiburg_spot_noise]\nimages_averaged = 0\n", ">= 1"),
+                                              "number from 0 to 10"),
+    ("[errors.freiburg_spot_noise]\nimages_averaged = 0\n", "from 1 to 100"),
+    # past a term's limit: refused when read, not after the images are rendered
+    ("[errors.block_rotation]\nsigma_mrad = 1e5\n", "sigma_mrad = 100000.0: expected a "
+                                                     "number from 0 to 10"),
+    ("[errors.cmm]\naccuracy_mm = 0.5\n", "accuracy_mm = 0.5: expected a number from 0 to 0.1"),
+    ("[errors.freiburg_spot_noise]\nimages_averaged = 100000\n", "from 1 to 100"),
+    # TOML's integers have no bound, and its arrays nest as deep as one writes them
+    ("[errors.cmm]\naccuracy_mm = 1180591620717411303424\n", "accuracy_mm = "
+     "1180591620717411303424: expected a finite number"),
+    ("[errors.cmm]\naccuracy_mm = " + "1" + "0" * 400 + "\n", "expected a finite number"),
+    ("[errors.cmm]\naccuracy_mm = " + "[" * 2000 + "]" * 2000 + "\n", "nested too deeply"),
     ("[errors.freiburg_spot_noise]\nimages_averaged = 2.5\n", "expected an integer"),
     ("[errors.block_range]\nsigma = 1\n", "unknown field 'sigma'; expected one of on, sigma_mm"),
     ("[errors.cage]\non = true\n", "unknown field 'cage'"),
@@ -54,6 +64,16 @@ def test_bad_error_tables_are_named(toml, needle):
     with pytest.raises(BenchError, match="b.toml: .*" + needle.replace("(", r"\(")
                        .replace(")", r"\)").replace(".", r"\.")):
         bench_from_toml(toml, source="b.toml")
+
+
+def test_every_limit_names_a_size_and_holds_the_default():
+    """SIZE_LIMITS names only sizes that TERMS has, and the default bench's sizes lie
+    within them (the default never meets its own limit)."""
+    from virtual_bench.core.error_model import BY_NAME, SIZE_LIMITS
+    sizes = default_bench().error_model().sizes
+    for (name, size), high in SIZE_LIMITS.items():
+        assert size in BY_NAME[name].sizes
+        assert 0 <= sizes[name][size] < high
 
 
 def test_switching_a_term_leaves_the_others_draws():

@@ -80,6 +80,10 @@ def test_set_values_are_typed_as_the_field():
     (["--set", f"{CYL}=0,1", "--errors", "all,-nonsense"], "--errors"),
     (["--set", f"{CYL}=0,1", "--errors", "none,spot_noise"], "mirror_figure"),
     (["--analyses", "field,pixels"], "--analyses"),
+    (["--set", "errors.cmm={on = false}"], "e.g. errors."),  # [errors] holds only tables
+    (["--set", "errors.cmm.accuracy_mm=" + "[" * 1000 + "]" * 1000], "nested too deeply"),
+    (["--set", "errors.cmm.accuracy_mm=0.0076,1180591620717411303424"], "finite number"),
+    (["--set", "errors.block_rotation.sigma_mrad=0.1,1e5"], "from 0 to 10"),
     (["--jobs", "0"], "--jobs"),
     (["--jobs", "2", "--scheduler", "tcp://x:1"], "--scheduler"),
 ])

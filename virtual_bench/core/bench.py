@@ -23,7 +23,7 @@ import numpy as np
 
 from .apparatus import Apparatus
 from .database import check_word
-from .error_model import ErrorModel, schema as error_schema
+from .error_model import SIZE_LIMITS, ErrorModel, schema as error_schema
 from .height_map import HeightMapError, check_covers, read_height_map
 from .note_bench import note_apparatus
 from .sensors import sensor_by_name
@@ -245,6 +245,8 @@ def bench_from_toml(text: str, *, source: str, base_dir: str | None = None) -> B
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise BenchError(f"{source}: not valid TOML: {e}") from None
+    except RecursionError:  # tomllib parses nested arrays and tables recursively
+        raise BenchError(f"{source}: not a bench: arrays or tables nested too deeply") from None
     return bench_from_dict(data, source=source, base_dir=base_dir)
 
 
@@ -252,6 +254,13 @@ def bench_from_dict(data: dict, *, source: str, base_dir: str | None = None) -> 
     """Validate a nested dict against SCHEMA (missing fields: the default's). File names
     are made absolute (from base_dir, default the current folder) and the files read and
     checked, so that a bad file is named when the bench is loaded, not when it renders."""
+    try:
+        return _bench_from_dict(data, source=source, base_dir=base_dir)
+    except RecursionError:  # a value nested past Python's stack (numpy's checks recurse)
+        raise BenchError(f"{source}: not a bench: arrays or tables nested too deeply") from None
+
+
+def _bench_from_dict(data: dict, *, source: str, base_dir: str | None) -> Bench:
     defaults = None if source == "default_bench.toml" else default_bench().data
     out: dict = {}
     for table, fields in SCHEMA.items():
@@ -299,9 +308,18 @@ def _in_range(value, where: str, source: str) -> None:
     """BenchError naming the field for a number that is not finite or outside its range
     (RANGES, else +-GENERIC_LIMIT)."""
     lo, hi = RANGES.get(where, (-GENERIC_LIMIT, GENERIC_LIMIT))
-    if not (np.isfinite(value) and lo <= value <= hi):
+    if not (_finite(value) and lo <= value <= hi):
         raise BenchError(f"{source}: {where} = {value!r}: expected a finite number from {lo:g} "
                          f"to {hi:g}")
+
+
+def _finite(value) -> bool:
+    """Whether a number is finite; TOML's integers have no bound, and one past a float's
+    range (or numpy's int64) is not finite here, rather than an error of numpy's."""
+    try:
+        return bool(np.isfinite(float(value)))
+    except OverflowError:
+        return False
 
 
 def _check(value, kind, shape, where, source):
@@ -355,7 +373,7 @@ def _check_zernike(value, where: str, source: str) -> dict:
         m = re.fullmatch(r"Z([0-9]+)", str(key))
         if not m or not 1 <= int(m.group(1)) <= ZERNIKE_MAX_J:
             raise BenchError(f"{source}: {where}.{key}: not a Zernike term: {expect}")
-        if not isinstance(v, (int, float)) or isinstance(v, bool) or not np.isfinite(v):
+        if not isinstance(v, (int, float)) or isinstance(v, bool) or not _finite(v):
             raise BenchError(f"{source}: {where}.{key} = {v!r}: expected a number (waves)")
         _in_range(v, f"{where}.{key}", source)
         out[int(m.group(1))] = float(v)
@@ -378,15 +396,17 @@ def _check_height_maps(d, source):
 
 
 def _check_errors(d, source):
-    """Every error size >= 0, and at least one image averaged."""
+    """Every error size from 0 (at least one image averaged) to its term's limit
+    (`core.error_model.SIZE_LIMITS`)."""
     for name, table in d["errors"].items():
         for key, v in table.items():
             if key == "on":
                 continue
             low = 1 if key == "images_averaged" else 0
-            if v < low:
+            high = SIZE_LIMITS.get((name, key), GENERIC_LIMIT)
+            if not low <= v <= high:
                 raise BenchError(f"{source}: errors.{name}.{key} = {v!r}: expected a number "
-                                 f">= {low}")
+                                 f"from {low} to {high:g}")
 
 
 def _check_relations(d, source):

@@ -105,6 +105,22 @@ NAMES: tuple[str, ...] = tuple(t.name for t in TERMS)
 BY_NAME: dict[str, ErrorTerm] = {t.name: t for t in TERMS}
 #: The integer sizes (counts); the others are floats >= 0.
 INTEGER_SIZES = {("freiburg_spot_noise", "images_averaged")}
+#: The largest size the bench file may give each term (its unit as TERMS has it): ten or
+#: more times the default and past anything a bench of the note's kind has, while a
+#: 5-sigma draw still leaves the sources in the camera's view and a Freiburg task in
+#: memory (a size beyond them failed only after the images were rendered). The CMM's
+#: 0.1 mm is 13 times its stated accuracy; the block's transverse 1 mm moves a spot
+#: 0.13 mm a sigma; images_averaged as the CLI's --exposures (lab.plan.MAX_EXPOSURES).
+SIZE_LIMITS: dict[tuple[str, str], float] = {
+    ("cmm", "accuracy_mm"): 0.1, ("cmm", "repeatability_mm"): 0.1,
+    ("block_calibration", "stage_scale"): 0.01,
+    ("camera_seating", "translation_mm"): 1.0, ("camera_seating", "rotation_mrad"): 10.0,
+    ("cage_placement", "translation_mm"): 1.0, ("cage_placement", "rotation_mrad"): 10.0,
+    ("block_range", "sigma_mm"): 10.0, ("block_rotation", "sigma_mrad"): 10.0,
+    ("block_transverse", "sigma_mm"): 1.0,
+    ("freiburg_sources", "sigma_mm"): 1.0, ("freiburg_sources", "sigma_16m_mm"): 1.0,
+    ("freiburg_mount", "sigma_mm"): 0.1, ("freiburg_spot_noise", "images_averaged"): 100,
+}
 
 
 def schema() -> dict[str, dict[str, tuple]]:

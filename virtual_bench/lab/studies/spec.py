@@ -61,9 +61,13 @@ def field_kind(path: str):
     """(kind, shape) of a bench field by its dotted path, or SweepError naming it."""
     table, _, key = path.rpartition(".")
     if not key or table not in SCHEMA or key not in SCHEMA[table]:
-        if table in SCHEMA:
+        if table in SCHEMA and SCHEMA[table]:
             raise SweepError(f"--set {path}: unknown field; [{table or 'top level'}] has "
                              + ", ".join(sorted(SCHEMA[table])))
+        if table in SCHEMA:  # a table of tables ([errors]): its own tables' fields
+            subs = sorted(t for t in SCHEMA if t.startswith(f"{table}.") and SCHEMA[t])
+            raise SweepError(f"--set {path}: not a field: [{table}] holds tables; expected "
+                             f"one of their fields, e.g. {subs[0]}.{next(iter(SCHEMA[subs[0]]))}")
         raise SweepError(f"--set {path}: unknown field: expected TABLE.KEY of the bench "
                          "file, e.g. camera.mirror1.sag_cylindrical_waves")
     return SCHEMA[table][key]
@@ -77,6 +81,9 @@ def _value(path: str, text: str, kind, shape):
         return text
     try:
         return tomllib.loads(f"v = {text}")["v"]
+    except RecursionError:  # tomllib parses nested arrays and tables recursively
+        raise SweepError(f"--set {path}: value {text[:40]!r}...: arrays or tables nested "
+                         "too deeply") from None
     except tomllib.TOMLDecodeError:
         what = {float: "a number", int: "an integer", bool: "true or false",
                 ZERNIKE: "a table like {Z6 = 0.5}"}.get(kind, "a TOML value")
