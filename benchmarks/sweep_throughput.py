@@ -24,7 +24,7 @@ import time
 from dask.distributed import Client, LocalCluster
 
 from virtual_bench.core.bench import default_bench
-from virtual_bench.lab.parallel import _one_thread
+from virtual_bench.lab.parallel import _worker_setup
 from virtual_bench.lab.studies.reanalysis import reanalyse
 from virtual_bench.lab.studies.runner import run_task, session_dir
 from virtual_bench.lab.studies.spec import ANALYSES, SweepSpec
@@ -60,7 +60,7 @@ def throughput(a, workers: int, via_address: bool) -> float:
             LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                          dashboard_address=":0") as cluster, \
             Client(cluster.scheduler_address if via_address else cluster) as client:
-        client.run(_one_thread)
+        client.run(_worker_setup)
         plan = prepare(spec, tmp)
         t0 = time.perf_counter()
         execute(plan, client=client, progress=False)

@@ -55,6 +55,10 @@ ROI_MARGIN_PX = 3
 MAX_RAYS_PER_CALL = 1 << 21  # rays of one tracer call (`trace_bundles`), about 0.5 GB
 
 
+class OutOfView(ValueError):
+    """No light of a source reaches the CCD (a ValueError: the bench's input put it there)."""
+
+
 @dataclass
 class SpotRender:
     """One source's light on the CCD. roi: (top, left, bottom, right) inclusive pixels;
@@ -365,8 +369,14 @@ class BenchRenderer:
         return [self._rays[k] for k in keys]
 
     def _bin(self, out) -> tuple[tuple[int, int, int, int], np.ndarray]:
+        """(roi (top, left, bottom, right), the rays' light binned on it); OutOfView when
+        no ray reaches the CCD."""
         sensor = self.optics.sensor
         ok = out["ok"]
+        if not np.any(ok):
+            raise OutOfView("a source's light misses the CCD: the bench's placements or error "
+                            "sizes have moved it out of the camera's view (the images taken "
+                            "before it are kept)")
         ij = np.floor(out["image_um"][ok] / sensor.pitch_um).astype(int)  # (n, 2) column, row
         lo, hi = ij.min(axis=0) - ROI_MARGIN_PX, ij.max(axis=0) + ROI_MARGIN_PX
         left, top = max(lo[0], 0), max(lo[1], 1)

@@ -86,6 +86,9 @@ def outcome(e: BaseException) -> tuple[int, str | None]:
         return EXIT["fault"], (f"this command renders, and the render extra is missing (no "
                                f"Python module {e.name!r}): pip install 'bcam-lab[render]', "
                                "or run scripts/setup.sh")
+    if type(e).__name__ == "KilledWorker" and type(e).__module__.startswith("distributed"):
+        return EXIT["fault"], ("a Dask worker died while it ran the command's tasks (out of "
+                               "memory?): " + one_line(e)[:200])
     if isinstance(e, MemoryError):
         return EXIT["fault"], "out of memory (the input asks for more than this machine has)"
     if isinstance(e, OSError):

@@ -16,8 +16,18 @@ import logging
 import os
 
 
-def _one_thread() -> None:
-    """In a worker: Dr.Jit's LLVM thread pool to one thread (if Dr.Jit is there)."""
+def _worker_setup() -> None:
+    """In a worker: Dr.Jit's LLVM thread pool to one thread (if Dr.Jit is there), and the
+    warnings as `bcam-lab` has them (`lab.exits.guarded`): numpy's floating-point ones
+    silenced (results are checked instead), any other one line on stderr."""
+    import warnings
+
+    import numpy as np
+
+    from .exits import _show_warning
+    np.seterr(all="ignore")
+    warnings.simplefilter("ignore", RuntimeWarning)
+    warnings.showwarning = _show_warning
     try:
         import drjit as dr
         dr.set_thread_count(1)
@@ -75,12 +85,14 @@ def dask_client(*, workers: int | None = None, address: str | None = None):
     # every task goes to a worker when submitted, so that the workers run them by their
     # priority (Dask's queue of root tasks would let a later, lower task jump ahead); the
     # workers' malloc as glibc has it (_worker_environ); no statistical profiler in the
-    # workers (it samples their stacks every 10 ms: no lab task reads it)
+    # workers (it samples their stacks every 10 ms: no lab task reads it); Dask's own
+    # logs below CRITICAL silenced: a task's error reaches this process as its exception
+    # and ends the command in one line (`lab.exits`), not as the workers' tracebacks
     with dask.config.set({"distributed.scheduler.worker-saturation": float("inf"),
                           "distributed.nanny.pre-spawn-environ": _worker_environ(),
                           "distributed.worker.profile.enabled": False}), \
             LocalCluster(n_workers=workers or default_workers(), threads_per_worker=1,
                          processes=True, dashboard_address="127.0.0.1:0",
-                         silence_logs=logging.ERROR) as cluster, Client(cluster) as client:
-        client.run(_one_thread)
+                         silence_logs=logging.CRITICAL) as cluster, Client(cluster) as client:
+        client.run(_worker_setup)
         yield client

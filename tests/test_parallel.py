@@ -1,0 +1,40 @@
+"""The lab's local Dask workers end a failing task as this process's exception, not as
+their own tracebacks and log records on stderr, and they warn as `bcam-lab` does."""
+import pytest
+
+
+def _warns_and_fails() -> None:
+    import warnings
+
+    import numpy as np
+    np.log(np.zeros(1))  # numpy's RuntimeWarning: silenced, as in the CLI
+    warnings.warn("a lab warning", UserWarning)
+    raise ValueError("the task's own message")
+
+
+def test_a_workers_failing_task_is_its_exception_here_and_its_warnings_one_line(capfd):
+    from virtual_bench.lab.parallel import dask_client
+    with dask_client(workers=1) as client:
+        with pytest.raises(ValueError, match="the task's own message"):
+            client.submit(_warns_and_fails, pure=False).result()
+    err = capfd.readouterr().err
+    assert "Traceback" not in err and "Compute Failed" not in err, err
+    assert "RuntimeWarning" not in err and "divide by zero" not in err, err
+    lines = [line for line in err.splitlines() if "a lab warning" in line]
+    assert lines == ["bcam-lab: warning: UserWarning: a lab warning"], err
+
+
+def test_a_source_out_of_view_is_named():
+    """No light on the CCD: OutOfView (a ValueError, the CLI's exit 2), not numpy's
+    reduction of an empty array."""
+    import numpy as np
+
+    from conftest import ideal_bench
+    from scenes.rays import Hole
+    from scenes.render import BenchRenderer, OutOfView
+    R = BenchRenderer(ideal_bench(), tracer="reference", source="uniform")
+    near = R.hole(0, "near", 5)
+    away = Hole(near.centre + np.array([400.0, 0.0, 0.0]), near.ex, near.ey, near.n,
+                near.radius_mm)
+    with pytest.raises(OutOfView, match="misses the CCD"):
+        R.spot_of_hole(away, n_rays=4096, seed=1)
