@@ -74,7 +74,7 @@ def check_data(apparatus: Apparatus, measurements: Measurements, *, method: str 
     bad = np.flatnonzero(~np.isfinite(numbers) | (np.abs(numbers) > LENGTH_LIMIT_MM))
     if bad.size:
         raise FitRefusedError(f"{method}: apparatus number {bad[0] + 1} is "
-                              f"{numbers[bad[0]]!r}: expected a finite number within "
+                              f"{float(numbers[bad[0]])!r}: expected a finite number within "
                               f"{LENGTH_LIMIT_MM:g} mm")
     near, far = apparatus.ranges_z_mm
     if not far - near >= MIN_RANGE_GAP_MM:

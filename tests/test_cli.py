@@ -195,6 +195,15 @@ def test_image_and_bearing_agree_with_the_library(capsys, tmp_path, calfile):
     (["calibrate", "--errors", "all,-cmmm", "--out", "{out}"],
      "error term 'cmmm': expected one of all, none, spot_noise"),
     (["calibrate", "--jobs", "0", "--out", "{out}"], "--jobs 0: expected"),
+    (["calibrate", "--errors=,", "--out", "{out}"], "expected a comma list"),
+    # every path checks them, though only the virtual bench's uses them
+    (["calibrate", "--camera", "replay:{dir}", "--errors", "bogus", "--out", "{out}"],
+     "--errors bogus: switches the virtual bench's error model"),
+    (["calibrate-block", "--camera", "replay:{dir}", "--errors", "all", "--out", "{out}"],
+     "the camera replay:"),
+    (["calibrate", "--camera", "replay:{dir}", "--budget-draws", "0", "--out", "{out}"],
+     "--budget-draws 0: expected"),
+    (["calibrate", "--apparatus", "{cal}", "--jobs", "0", "--out", "{out}"], "--jobs 0"),
 ])
 def test_bad_input_exits_2_with_one_line(capsys, tmp_path, calfile, argv, needle):
     argv = [a.replace("{cal}", str(calfile[0])).replace("{out}", str(tmp_path / "o"))

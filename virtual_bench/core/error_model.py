@@ -181,7 +181,11 @@ class ErrorModel:
         (off), read left to right from the bench's own switches, e.g. "none,spot_noise",
         "all,-cmm", "-mirror_figure"."""
         on = set(self.on)
-        for word in [w.strip() for w in text.split(",") if w.strip()]:
+        words = [w.strip() for w in text.split(",") if w.strip()]
+        if not words:
+            raise ErrorModelError(f"{text!r}: expected a comma list of all, none, names and "
+                                  "-names, e.g. all,-cmm")
+        for word in words:
             if word in ("all", "none"):
                 on = set(NAMES) if word == "all" else set()
                 continue

@@ -92,11 +92,15 @@ def _record(a):
 
 
 def _errors(a, bench):
-    """The bench's error model with --errors applied (UsageError naming the term)."""
+    """The bench's error model with --errors applied (UsageError naming the term); a
+    camera other than the simulated one has no error model to switch."""
     from virtual_bench.core.error_model import ErrorModelError
     model = bench.error_model()
-    if not a.errors:
+    if a.errors is None:
         return model
+    if getattr(a, "camera", "simulated") != "simulated":
+        raise UsageError(f"--errors {a.errors}: switches the virtual bench's error model; "
+                         f"the camera {a.camera} has its own errors (leave --errors out)")
     try:
         return model.with_switches(a.errors)
     except ErrorModelError as e:
@@ -109,6 +113,10 @@ def cmd_calibrate(a) -> int:
     from .job import job_json, run_job
     bench = _bench(a)
     inputs.seed(a.seed)
+    if a.jobs is not None:  # checked on every path, though only the virtual bench's uses them
+        inputs.bounded(a.jobs, "--jobs", 1, 256)
+    inputs.bounded(a.budget_draws, "--budget-draws", 2, 100000)
+    _errors(a, bench)
     record = _record(a)
     _out(a.out, "session", resume=a.resume)
     if a.apparatus is not None or a.one_source_at_a_time or a.exposures != 1:
@@ -121,9 +129,6 @@ def cmd_calibrate(a) -> int:
     except ValueError as e:
         raise UsageError(str(e)) from None
     errors = _errors(a, bench)
-    if a.jobs is not None:
-        inputs.bounded(a.jobs, "--jobs", 1, 256)
-    inputs.bounded(a.budget_draws, "--budget-draws", 2, 100000)
     from .progress import ImageProgress
     bar = ImageProgress(enabled=not a.json)
     try:
@@ -462,7 +467,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the calibration and its Freiburg tests only (no repeat, no budget)")
     v.add_argument("--errors", help="switch the bench's error terms: a comma list of all, "
                    "none, NAME (on) and -NAME (off), left to right, e.g. all,-cmm or "
-                   "none,spot_noise (the names: README, Error model)")
+                   "none,spot_noise (the names: README, Error model; a list that starts "
+                   "with -NAME is given as --errors=-NAME)")
     v.add_argument("--budget-draws", type=integer, default=16,
                    help="draws per error term of the budget (default 16)")
     v.add_argument("--jobs", type=integer,

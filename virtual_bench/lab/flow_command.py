@@ -78,7 +78,8 @@ def calibrate_with_apparatus(a, bench: Bench, record: DeviceRecord, errors_of) -
     app_file = _usage(read_apparatus_file, a.apparatus, calibration_type=a.calibration_type,
                       source_ids=ids)
     _usage(check_type, record, app_file)
-    errors = errors_of(a, bench) if a.camera == "simulated" else None
+    errors = errors_of(a, bench)  # refuses --errors for a camera not simulated
+    errors = errors if a.camera == "simulated" else None
     if a.camera == "simulated":
         _usage(check_type(record, app_file).type_and_code, bench["camera"]["sensor"])
     camera, kind, positioner = _camera(a, bench)
@@ -119,7 +120,8 @@ def calibrate_block(a, bench: Bench, record: DeviceRecord, errors_of) -> int:
     camera's verdict FAILs."""
     inputs.seed(a.seed)
     _usage(check_out, a.out, "session", resume=a.resume)
-    errors = errors_of(a, bench) if a.camera == "simulated" else None
+    errors = errors_of(a, bench)  # refuses --errors for a camera not simulated
+    errors = errors if a.camera == "simulated" else None
     if a.camera == "simulated":
         _usage(record.type_and_code, bench["camera"]["sensor"])
     apparatus = _cmm(a, bench)
