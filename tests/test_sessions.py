@@ -202,7 +202,7 @@ def test_resume_cleans_leftovers_and_checks_every_image_and_setting(tmp_path):
     s = Session.open(root, {"seed": 1, "spp": 4}, resume=True)
     assert not [n for n in os.listdir(s.images) + os.listdir(root) if n.startswith(".tmp-")]
     s.close()
-    with pytest.raises(SessionError, match="another spp"):
+    with pytest.raises(SessionError, match="another --spp"):
         Session.open(root, {"seed": 1, "spp": 8}, resume=True)
     daq = os.path.join(s.images, PLAN[1].name + ".daq")
     data = bytearray(open(daq, "rb").read())
@@ -364,3 +364,27 @@ def test_plot_redraws_a_sweep_only_when_no_sweep_works_in_it(tmp_path, monkeypat
     assert main(["plot", str(out)]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "not a sweep's manifest" in err and "internal" not in err
+
+
+def test_a_job_resumed_with_other_settings_is_refused_before_its_workers_start(tmp_path,
+                                                                               monkeypatch):
+    """run_job --resume on a session of another seed or error model: refused by the
+    setting's name (the error model before the bench it changes), and no Dask cluster is
+    started for it."""
+    import virtual_bench.lab.job as job
+    from virtual_bench.core.bench import default_bench
+    from virtual_bench.lab.calibration import session_header
+    bench = default_bench()
+    model = bench.error_model()
+    root = str(tmp_path / "s")
+    kw = {"spp": 4, "tracer": "reference", "source": "uniform"}
+    Session.open(root, session_header(bench, model, seed=1, **kw), resume=False).close()
+
+    def no_cluster(**_):
+        raise AssertionError("a cluster was started")
+    monkeypatch.setattr(job, "dask_client", no_cluster)
+    with pytest.raises(SessionError, match="another --seed"):
+        job.run_job(bench, out_dir=root, seed=2, resume=True, **kw)
+    with pytest.raises(SessionError, match=r"another error model \(--errors"):
+        job.run_job(bench, out_dir=root, seed=1, resume=True,
+                    errors=model.with_switches("all,-cmm"), **kw)

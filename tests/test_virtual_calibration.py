@@ -68,7 +68,7 @@ def test_resume_loses_nothing_and_repeats_nothing(tmp_path, mitsuba_variant):
     assert r.calibration.taken == len(r.calibration.plan) - 10  # the ten are not taken again
     assert all(os.stat(os.path.join(out, "images", n + ".json")).st_mtime_ns == t
                for n, t in first.items())
-    with pytest.raises(SessionError, match="another seed"):
+    with pytest.raises(SessionError, match="another --seed"):
         run_calibration(bench, out_dir=out, seed=3, spp=SPP, resume=True,
                         errors=bench.error_model().only(None))
 

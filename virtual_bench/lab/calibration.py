@@ -82,6 +82,22 @@ def draw_setup(bench: Bench, model: ErrorModel, seed: int) -> Setup:
     return Setup(app, placements, cmm, eps)
 
 
+def session_header(bench: Bench, model: ErrorModel, *, seed: int, spp: int, tracer: str,
+                   source: str, diffraction: bool = True, image_seed: int | None = None,
+                   repeat: bool = False) -> dict:
+    """The header of a calibration's session (`lab.session`): the settings a resumed run
+    must give again (the bench as the error model has it, the model, seed, rays, tracer,
+    source, whether it is a repeat). It draws and renders nothing."""
+    b = bench if model.is_on("mirror_figure") else bench.with_flat_mirrors()
+    header = {"bench": b.to_dict(), "seed": seed, "camera_kind": "simulated",
+              "errors": model.to_json(), "spp": spp, "tracer": tracer, "source": source,
+              **({} if diffraction else {"diffraction": False}),
+              "repeat_of": "the first calibration" if repeat else None}
+    if image_seed is not None:
+        header["image_seed"] = image_seed
+    return header
+
+
 def camera_options(bench: Bench, model: ErrorModel, seed: int, *, spp: int, tracer: str,
                    source: str, diffraction: bool = True, image_seed: int | None = None
                    ) -> tuple[Bench, Setup, dict]:
@@ -253,6 +269,9 @@ def run_calibration(bench: Bench, *, out_dir: str, seed: int, errors: ErrorModel
     model = bench.error_model() if errors is None else errors
     timings = {}
     t0 = time.perf_counter()
+    header = session_header(bench, model, seed=seed, spp=spp, tracer=tracer, source=source,
+                            diffraction=diffraction, image_seed=image_seed,
+                            repeat=repeat_of is not None)
     bench, setup, options = camera_options(bench, model, seed, spp=spp, tracer=tracer,
                                            source=source, diffraction=diffraction,
                                            image_seed=image_seed)
@@ -270,12 +289,6 @@ def run_calibration(bench: Bench, *, out_dir: str, seed: int, errors: ErrorModel
         if freiburg else {}
     render_noise = submit_render_noise(camera, truth, seed=seed, spp=spp) if freiburg else {}
     timings["setup_s"] = time.perf_counter() - t0
-    header = {"bench": bench.to_dict(), "seed": seed, "camera_kind": "simulated",
-              "errors": model.to_json(), "spp": spp, "tracer": tracer, "source": source,
-              **({} if diffraction else {"diffraction": False}),
-              "repeat_of": None if repeat_of is None else "the first calibration"}
-    if image_seed is not None:
-        header["image_seed"] = image_seed
     session = Session.open(out_dir, header, resume=resume)
     if stage_centres_mm is None:
         stage_centres_mm = stage_scan.stage_centres_mm(bench)

@@ -40,7 +40,7 @@ from virtual_bench.core.placements import placement_sigmas
 from virtual_bench.core.sensors import sensor_by_name
 
 from .budget import budget_clean, clean_task, gather_budget, shots_rays, submit_budget
-from .calibration import apparatus_spec, camera_options, run_calibration
+from .calibration import apparatus_spec, camera_options, run_calibration, session_header
 from .parallel import dask_client, default_workers
 from .plan import acquisition_plan
 from .procedure import calibrate_with_camera, procedure_plan
@@ -194,6 +194,9 @@ def run_job(bench: Bench, *, out_dir: str, seed: int, resume: bool = False,
     kw = {"spp": spp, "progress": progress, "tracer": tracer, "source": source,
           "resume": resume, "sensor_code": resolved.sensor_code, "errors": model,
           "stage_centres_mm": stage_centres_mm(bench), "device_id": resolved.device_id}
+    if resume:  # refused before the workers start, not after
+        Session.check_resumable(out_dir, session_header(bench, model, seed=seed, spp=spp,
+                                                        tracer=tracer, source=source))
     with contextlib.ExitStack() as stack:
         client = stack.enter_context(dask_client(workers=workers))
         flat = _start_flat(client, bench, model, seed, kw) if budget else None

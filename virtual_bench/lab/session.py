@@ -27,6 +27,10 @@ HEADER = SESSION_HEADER
 #: Header keys that may differ in a resumed session: the camera's description (a server's
 #: address, what a replay holds) and the start time (kept from the first).
 FREE_KEYS = ("camera", "started_unix_s")
+#: How a header's key is named in a refusal (the flag that sets it).
+HEADER_NAMES = {"errors": "error model (--errors or the bench's [errors])", "seed": "--seed",
+                "spp": "--spp", "tracer": "--tracer", "source": "--source",
+                "bench": "bench (--bench)"}
 
 
 def write_image_files(image: Image, folder: str, stem: str, *, overwrite: bool = True,
@@ -107,10 +111,20 @@ class Session:
                 raise ValueError("not a JSON object")
         except (OSError, ValueError, RecursionError) as e:
             raise SessionError(f"{path}: unreadable session header: {e}") from None
-        for key in sorted(set(old) | set(header)):
+        # the bench last: an --errors or a mirror_figure switched also changes the bench
+        for key in sorted(set(old) | set(header), key=lambda k: (k == "bench", k)):
             if key not in FREE_KEYS and old.get(key) != header.get(key):
                 raise SessionError(f"{path}: the session was started with another "
-                                   f"{key}; resume it with the same settings")
+                                   f"{HEADER_NAMES.get(key, key)}; resume it with the same "
+                                   "settings")
+
+    @classmethod
+    def check_resumable(cls, root: str, header: dict) -> None:
+        """SessionError when root holds a session started with another header (checked
+        before a job starts its workers; `open` checks again under the session's lock)."""
+        path = os.path.join(root, HEADER)
+        if os.path.exists(path):
+            cls(root)._check_header(path, header)
 
     def close(self) -> None:
         """Drop the session's lock (it is dropped when the process ends anyway)."""
