@@ -32,6 +32,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import sys
 import tempfile
 import time
 
@@ -149,6 +150,11 @@ def _note_16m(r: float) -> float:
     return FREIBURG_16M_BY_RANGE[near] if abs(near - r) < 0.5 else np.nan
 
 
+def _note_text(note: float, scale: float) -> str:
+    """The note's figure at scale, or '-' where the note gives none (its Table 4 has no D)."""
+    return f"{note * scale:.3g}" if np.isfinite(note) else "-"
+
+
 def print_summary(s: dict, n: int, spp: int) -> None:
     print(f"\n{n} seeds, {spp} rays per pixel. Cells: median [68 %] {{95 %}}; where the "
           "note's value falls outside a band, which.")
@@ -171,7 +177,7 @@ def print_summary(s: dict, n: int, spp: int) -> None:
                 extra = f"  std z {e['std_z'][i]:.2f}, rms error {e['rms_error'][i] * sc:.3g}"
             if "true_bands" in e:
                 extra = "  true " + _cell(e["true_bands"][:, i], e["note"][i], sc)
-            print(f"  {label:>5}: note {e['note'][i] * sc:.3g}  lab "
+            print(f"  {label:>5}: note {_note_text(e['note'][i], sc)}  lab "
                   f"{_cell(e['bands'][:, i], e['note'][i], sc)}{extra}")
     print("\nFreiburg 4 m (joint fit), urad")
     for i, label in enumerate(("sagitta RMS", "absolute RMS")):
@@ -180,8 +186,48 @@ def print_summary(s: dict, n: int, spp: int) -> None:
     print("Freiburg 16 m, each station's RMS about its mean (joint fit), urad")
     for i, r in enumerate(s["freiburg_16m"]["ranges_m"]):
         note = s["freiburg_16m"]["note"][i]
-        print(f"  {r:5.2f} m: note {'-' if not np.isfinite(note) else f'{note:.3g}'}  lab "
+        print(f"  {r:5.2f} m: note {_note_text(note, 1)}  lab "
               f"{_cell(s['freiburg_16m']['bands'][:, i], note, 1)}")
+
+
+def _refuse(line: str) -> None:
+    """One line on stderr and exit 2 (bad input), as bcam-lab ends."""
+    print(f"closure.py: error: {line}", file=sys.stderr)
+    sys.exit(2)
+
+
+def _check_options(a) -> None:
+    """The options of a run, checked before a worker starts: at least 2 seeds (a std),
+    rays 1 to 4096, workers >= 1, and an --out that is a writable folder or can be one."""
+    for flag, v, lo, hi in (("--seeds", a.seeds, 2, 10000), ("--spp", a.spp, 1, 4096),
+                            ("--workers", a.workers, 1, 256)):
+        if v is not None and not lo <= v <= hi:
+            _refuse(f"{flag} {v}: expected {lo} to {hi}")
+    if os.path.exists(a.out) and not os.path.isdir(a.out):
+        _refuse(f"--out {a.out}: not a folder (results.json goes into it)")
+    parent = a.out if os.path.isdir(a.out) else os.path.dirname(os.path.abspath(a.out))
+    while not os.path.exists(parent):
+        parent = os.path.dirname(parent)
+    if not os.access(parent, os.W_OK):
+        _refuse(f"--out {a.out}: not writable")
+
+
+def _from_file(path: str) -> None:
+    """--from: an earlier results.json's table again, or one line naming the file."""
+    try:
+        with open(path, encoding="utf-8") as f:
+            old = json.load(f)
+        rows = old["rows"]
+        if not isinstance(rows, list) or len(rows) < 2:
+            raise ValueError("expected at least 2 rows (seeds)")
+        with np.errstate(all="ignore"):
+            summary = summarise(rows, np.random.default_rng(old["resample_seed"]))
+        n, spp = len(rows), int(old["spp"])
+    except (OSError, ValueError, KeyError, TypeError, IndexError, AttributeError,
+            RecursionError) as e:
+        _refuse(f"--from {path}: not a closure results.json ({type(e).__name__}: "
+                f"{str(e)[:120]})")
+    print_summary(summary, n, spp)
 
 
 def main() -> None:
@@ -196,11 +242,8 @@ def main() -> None:
     a = ap.parse_args()
     t0 = time.perf_counter()
     if a.from_file:
-        with open(a.from_file) as f:
-            old = json.load(f)
-        summary = summarise(old["rows"], np.random.default_rng(old["resample_seed"]))
-        print_summary(summary, len(old["rows"]), old["spp"])
-        return
+        return _from_file(a.from_file)
+    _check_options(a)
     seeds = [SEED_STEP * (k + 1) for k in range(a.seeds)]
     with tempfile.TemporaryDirectory() as tmp, \
             dask_client(workers=a.workers, address=a.scheduler) as client:

@@ -25,6 +25,7 @@ figures: the RMS over seeds of each measured figure against the RMS of its predi
 in 0.67-1.5. Asserts nothing.
 """
 import argparse
+import collections
 import json
 import os
 import sys
@@ -143,12 +144,19 @@ def print_earlier(paths: list[str]) -> None:
     results, spps, seen = [], set(), set()
     for path in paths:
         try:
-            with open(path) as f:
+            with open(path, encoding="utf-8") as f:
                 old = json.load(f)
             spps.add(old["spp"])
             rows = list(old["results"])
-        except (OSError, ValueError, KeyError, TypeError) as e:
-            sys.exit(f"--from {path}: not a results.json of this benchmark ({e})")
+            for r in rows:  # each a setting's seed: every method's 9 z
+                if r["setting"] not in SETTINGS or not r["z"] or \
+                        any(len(z) != 9 for z in r["z"].values()):
+                    raise ValueError(f"a row of setting {r['setting']!r}: expected one of "
+                                     f"{', '.join(SETTINGS)}, each method's 9 z")
+        except (OSError, ValueError, KeyError, TypeError, IndexError, AttributeError,
+                RecursionError) as e:
+            sys.exit(f"--from {path}: not a results.json of this benchmark "
+                     f"({type(e).__name__}: {str(e)[:120]})")
         for r in rows:
             if (r["setting"], r["seed"]) in seen:
                 sys.exit(f"{path}: seed {r['seed']} ({r['setting']}) is in an earlier file")
@@ -156,8 +164,14 @@ def print_earlier(paths: list[str]) -> None:
             results.append(r)
     if len(spps) != 1:
         sys.exit(f"--from: the files were run at different spp ({sorted(spps)})")
+    if min(collections.Counter(r["setting"] for r in results).values(), default=0) < 2:
+        sys.exit("--from: expected at least 2 seeds of each setting (a std)")
     print(f"sigma honesty (from {', '.join(paths)}): ideal bench, spp {spps.pop()}")
-    report(results)
+    try:
+        report(results)
+    except (KeyError, TypeError, IndexError, ValueError) as e:  # a row short of a figure
+        sys.exit(f"--from {', '.join(paths)}: a row lacks a figure of this benchmark's "
+                 f"({type(e).__name__}: {str(e)[:120]})")
 
 
 def main():
@@ -177,8 +191,14 @@ def main():
         return
     settings = [s for s in a.errors.split(",") if s]
     bad = [s for s in settings if s not in SETTINGS]
-    if bad:
-        sys.exit(f"--errors {bad[0]!r}: expected a list of {', '.join(SETTINGS)}")
+    if bad or not settings:
+        sys.exit(f"--errors {(bad or [a.errors])[0]!r}: expected a list of "
+                 f"{', '.join(SETTINGS)}")
+    for flag, v, lo, hi in (("--seeds", a.seeds, 2, 10000), ("--jobs", a.jobs, 1, 256),
+                            ("--spp", a.spp, 1, 4096), ("--first-seed", a.first_seed, 0,
+                                                        2**31)):
+        if not lo <= v <= hi:  # checked before a worker starts
+            sys.exit(f"{flag} {v}: expected {lo} to {hi}")
     seeds = range(a.first_seed, a.first_seed + a.seeds)
     t0 = time.perf_counter()
     with dask_client(workers=a.jobs) as client:
