@@ -228,3 +228,14 @@ def test_every_command_takes_json():
     lacking = [name for name, p in sub.choices.items()
                if "--json" not in {o for a in p._actions for o in a.option_strings}]
     assert lacking == []
+
+
+def test_an_error_line_escapes_what_does_not_print_and_is_cut_short(capsys):
+    """A pasted escape sequence reaches the terminal as text, and a 100 kB flag value is
+    named in a line of at most MAX_LINE characters."""
+    from virtual_bench.lab.exits import MAX_LINE
+    code, out, err = run(capsys, "calibrate", "--errors", "all,\x1b[31mred", "--out", "o")
+    assert code == 2 and "\x1b" not in err and "\\x1b[31mred" in err and err.count("\n") == 1
+    code, out, err = run(capsys, "calibrate", "--errors", "x" * 100000, "--out", "o")
+    assert code == 2 and len(err.rstrip("\n")) <= MAX_LINE + len("bcam-lab: error: ")
+    assert err.rstrip().endswith("(cut short)")

@@ -66,6 +66,9 @@ def test_set_values_are_typed_as_the_field():
     # a value of the wrong type for the field is named when the bench is built
     with pytest.raises(SweepError, match="camera.mirror1.grid.*expected an integer"):
         spec([parse_set("camera.mirror1.grid=101,2.5")]).check()
+    # a term's size swept while the term is switched on at some points is a study
+    spec([parse_set("errors.cmm.on=true,false"),
+          parse_set("errors.cmm.accuracy_mm=0.001,0.01")]).check()
     assert parse_analyses("model,field") == ["model", "field"]
     with pytest.raises(SweepError, match="--analyses"):
         parse_analyses("field,pixels")
@@ -84,6 +87,9 @@ def test_set_values_are_typed_as_the_field():
     (["--set", "errors.cmm.accuracy_mm=" + "[" * 1000 + "]" * 1000], "nested too deeply"),
     (["--set", "errors.cmm.accuracy_mm=0.0076,1180591620717411303424"], "finite number"),
     (["--set", "errors.block_rotation.sigma_mrad=0.1,1e5"], "from 0 to 10"),
+    (["--set", "errors.cmm.accuracy_mm=0.001,0.01", "--errors", "all,-cmm"],
+     "--set errors.cmm.accuracy_mm: a size of the error term cmm, which is off"),
+    (["--set", f"{CYL}=0,1", "--seeds", "\uff11"], "--seeds"),  # a full-width digit
     (["--jobs", "0"], "--jobs"),
     (["--jobs", "2", "--scheduler", "tcp://x:1"], "--scheduler"),
 ])

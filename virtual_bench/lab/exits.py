@@ -44,9 +44,18 @@ class Fault(Exception):
     """A runtime or hardware fault: one line, exit code 1."""
 
 
+#: The longest error line (characters): a 100 kB flag value is named, not echoed whole.
+MAX_LINE = 1000
+
+
 def one_line(text: str) -> str:
-    """text with its line breaks turned into spaces."""
-    return " ".join(str(text).replace("\r", " ").split("\n")).strip()
+    """text with its line breaks turned into spaces, any other character that does not
+    print (an escape sequence a user pasted) written as Python escapes it, and cut to
+    MAX_LINE characters."""
+    flat = " ".join(str(text).replace("\r", " ").split("\n")).strip()
+    flat = "".join(c if c.isprintable() else repr(c)[1:-1] for c in flat)
+    cut = " ... (cut short)"
+    return flat if len(flat) <= MAX_LINE else flat[:MAX_LINE - len(cut)] + cut
 
 
 def _os_line(e: OSError) -> str:

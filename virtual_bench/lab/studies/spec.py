@@ -108,7 +108,7 @@ def parse_seeds(text: str) -> list[int]:
     """`1-8`, `1,3,5` or `1-4,9` -> the seeds in that order (each once, >= 0)."""
     out: list[int] = []
     for part in [p.strip() for p in str(text).split(",")]:
-        m = re.fullmatch(r"(\d+)(?:-(\d+))?", part)
+        m = re.fullmatch(r"([0-9]+)(?:-([0-9]+))?", part)  # ASCII digits only
         if not m or (m.group(2) is not None and int(m.group(2)) < int(m.group(1))):
             raise SweepError(f"--seeds {text}: expected seeds >= 0 like 1-8, 1,3,5 or "
                              "1-4,9 (a range runs upwards)")
@@ -201,6 +201,8 @@ class SweepSpec:
             raise SweepError(f"--tracer {self.tracer}: expected one of {', '.join(TRACERS)}")
         if self.source not in SOURCES:
             raise SweepError(f"--source {self.source}: expected one of {', '.join(SOURCES)}")
+        sizes = {p for p, _ in self.sets if p.startswith("errors.") and p.count(".") == 2
+                 and not p.endswith(".on")}  # an error term's swept sizes
         for point in self.points():
             try:
                 bench = self.bench_of(point)
@@ -217,6 +219,12 @@ class SweepSpec:
                 raise SweepError(f"--set {figure[0]}: a figure field, but the error term "
                                  "mirror_figure is off (--errors): every point's surfaces "
                                  "would be flat; switch it on")
+            sizes -= {p for p in sizes if model.is_on(p.split(".")[1])}
+        if sizes:
+            p = sorted(sizes)[0]
+            raise SweepError(f"--set {p}: a size of the error term {p.split('.')[1]}, which is "
+                             "off at every point (--errors or its bench's on = false): every "
+                             "point would be the same; switch it on")
         return self
 
     def error_model(self, bench):
