@@ -388,3 +388,23 @@ def test_a_job_resumed_with_other_settings_is_refused_before_its_workers_start(t
     with pytest.raises(SessionError, match=r"another error model \(--errors"):
         job.run_job(bench, out_dir=root, seed=1, resume=True,
                     errors=model.with_switches("all,-cmm"), **kw)
+
+
+def test_the_progress_of_a_resumed_session_counts_each_image_once(tmp_path):
+    """A session resumed with 3 of its shots taken: the progress lines count from 3 to the
+    plan's length and never past it (they counted the taken ones again)."""
+    import io
+
+    from virtual_bench.lab.progress import ImageProgress
+    root = str(tmp_path / "s")
+    s = Session.open(root, {"seed": 1}, resume=False)
+    acquire(camera(), s, PLAN[:3])
+    s.close()
+    out = io.StringIO()
+    s = Session.open(root, {"seed": 1}, resume=True)
+    acquire(camera(), s, PLAN[:10], progress=ImageProgress(stream=out))
+    s.close()
+    lines = out.getvalue().splitlines()
+    assert lines[0].endswith("10 images, 3 already taken")
+    counts = [int(line.split("image ")[1].split(" of ")[0]) for line in lines[1:]]
+    assert counts[-1] == 10 and all(c <= 10 for c in counts) and "-0 s" not in out.getvalue()

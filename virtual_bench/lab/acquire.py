@@ -24,7 +24,8 @@ def acquire(camera, session: Session, plan: list[Shot], *, positioner=None,
     """Take every shot of plan that the session lacks; returns how many were taken.
     Each image is written (with its spot) before the next is taken. With a positioner
     (hardware.positioner), each new pose is asked for first; a skipped pose's shots are
-    left for a resumed session."""
+    left for a resumed session. progress: called with each shot taken (an
+    `lab.progress.ImageProgress` is started with the plan and the shots already taken)."""
     taken = 0
     pose, skip = None, False
     if progress is not None and hasattr(progress, "start"):  # lab.progress.ImageProgress
@@ -52,6 +53,6 @@ def acquire(camera, session: Session, plan: list[Shot], *, positioner=None,
             spot["warnings"] = spot["warnings"] + list(img.metadata.get("warnings", []))
             session.record(shot.name, img, spot)
             taken += 1
-        if progress:
-            progress(shot)
+            if progress:  # a shot taken (the done ones were counted at the start)
+                progress(shot)
     return taken
