@@ -24,7 +24,7 @@ whether the sigma is honest (1 is).
 
 It writes results.json under --out (the seeds, every seed's figures, the bands) and
 nothing else; the sessions go to a temporary folder. It does not assert anything.
-Run: python benchmarks/closure.py [--seeds 20] [--spp 16] [--workers 2]
+Run: python benchmarks/closure.py [--seeds 20] [--spp 16] [--workers 2] [--bench FILE]
 (--from runs/closure/results.json prints an earlier run's table again)
 """
 from __future__ import annotations
@@ -40,7 +40,7 @@ import numpy as np
 
 from virtual_bench.core import constants as nine
 from virtual_bench.core.atomic import write_json_atomic
-from virtual_bench.core.bench import default_bench
+from virtual_bench.core.bench import BenchError, default_bench, load_bench
 from virtual_bench.lab.calibration import run_calibration
 from virtual_bench.lab.fit import run_method
 from virtual_bench.lab.note_figures import (FREIBURG_4M, FREIBURG_16M_BY_RANGE, TABLE4_ERROR,
@@ -51,10 +51,11 @@ SEED_STEP = 100  # seed k's main calibration uses k*100, its repeat k*100+1: no 
 RESAMPLES = 4000
 
 
-def one_seed(seed: int, spp: int, folder: str) -> dict:
+def one_seed(seed: int, spp: int, folder: str, bench_file: str | None = None) -> dict:
     """One seed's figures: stated sigma and error of analytic and global (9,), analytic
-    minus global (9,), repeat minus first analytic (9,), the joint fit's Freiburg figures."""
-    bench = default_bench()
+    minus global (9,), repeat minus first analytic (9,), the joint fit's Freiburg figures;
+    on the default bench, or bench_file's (a bench TOML: another error model to test)."""
+    bench = default_bench() if bench_file is None else load_bench(bench_file)
     main = run_calibration(bench, out_dir=os.path.join(folder, f"s{seed}"), seed=seed,
                            spp=spp)
     again = run_calibration(bench, out_dir=os.path.join(folder, f"s{seed}r"), seed=seed + 1,
@@ -203,6 +204,12 @@ def _check_options(a) -> None:
                             ("--workers", a.workers, 1, 256)):
         if v is not None and not lo <= v <= hi:
             _refuse(f"{flag} {v}: expected {lo} to {hi}")
+    if a.bench is not None:
+        try:
+            load_bench(a.bench)
+        except BenchError as e:
+            _refuse(f"--bench: {e}")
+        a.bench = os.path.abspath(a.bench)  # the workers' own folder may be another
     if os.path.exists(a.out) and not os.path.isdir(a.out):
         _refuse(f"--out {a.out}: not a folder (results.json goes into it)")
     parent = a.out if os.path.isdir(a.out) else os.path.dirname(os.path.abspath(a.out))
@@ -237,6 +244,8 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=None, help="Dask workers (default: cores)")
     ap.add_argument("--scheduler", default=None, help="a Dask scheduler's address")
     ap.add_argument("--out", default="runs/closure", help="where results.json goes")
+    ap.add_argument("--bench", default=None,
+                    help="a bench TOML to run instead of the default (e.g. other error sizes)")
     ap.add_argument("--from", dest="from_file", default=None,
                     help="summarise an earlier results.json again (renders nothing)")
     a = ap.parse_args()
@@ -247,13 +256,14 @@ def main() -> None:
     seeds = [SEED_STEP * (k + 1) for k in range(a.seeds)]
     with tempfile.TemporaryDirectory() as tmp, \
             dask_client(workers=a.workers, address=a.scheduler) as client:
-        futures = [client.submit(one_seed, s, a.spp, tmp, pure=False) for s in seeds]
+        futures = [client.submit(one_seed, s, a.spp, tmp, a.bench, pure=False) for s in seeds]
         rows = client.gather(futures)
     summary = summarise(rows, np.random.default_rng(20001))
     print_summary(summary, len(rows), a.spp)
     os.makedirs(a.out, exist_ok=True)
     path = os.path.join(a.out, "results.json")
     write_json_atomic(path, {"seeds": seeds, "spp": a.spp, "resample_seed": 20001,
+                             "bench": a.bench or "default",
                              "rows": rows, "summary": summary})
     print(f"\n{time.perf_counter() - t0:.0f} s; results in {path}")
 

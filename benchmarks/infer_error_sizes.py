@@ -9,7 +9,8 @@ bias kept (its CMM numbers are the same too: the CMM, kept, adds nothing to Tabl
 The variance of (repeat - first) of the analytic method is, per constant, c_X s_X^2 at
 the term's size s_X; the spot noise (the note's sensor, measured on the default bench's
 images: --spot-noise-um) adds its own. The sizes that match Table 7 are then solved for:
-block_range from Pz (F follows), block_rotation from psi, the cage's rotation and
+block_range from Pz (F follows; and the near and far placements' sizes apart, from Pz
+and F together), block_rotation from psi, the cage's rotation and
 translation from Px, Py, tx, ty (their RMS), each after the other terms' share. Freiburg:
 each setup's sources from its own figures (the 4.4 m setup's from its sagitta, the 16 m
 setup's from its stations' RMS about their mean), the 4 m absolute error from the mount's
@@ -28,6 +29,7 @@ from scipy.optimize import minimize_scalar
 
 from virtual_bench.core import constants as nine
 from virtual_bench.core.bench import default_bench
+from virtual_bench.core.error_model import ErrorModel
 from virtual_bench.lab import budget as bg
 from virtual_bench.lab.accuracy import FreiburgErrors, evaluate, mechanical_moved
 from virtual_bench.lab.calibration import apparatus_spec
@@ -55,6 +57,25 @@ def repeat_variance(clean, model, term: str, noise: SpotNoise, draws: int, seed:
         again = bg.analysis_of(clean, d2, ("analytic",), options, kept)
         diffs.append(again.fits["analytic"].constants() - first.fits["analytic"].constants())
     return np.mean(np.square(diffs), axis=0)
+
+
+def range_split(clean, model, noise: SpotNoise, draws: int, seed: int, *, rest: np.ndarray
+                ) -> tuple[float, float]:
+    """(near, far) block range sizes (mm) that meet Table 7's Pz and F together: each
+    placement's variances of (repeat - first) at the bench's size, drawn alone, then the
+    two squared scales solved for from Pz and F after rest (9,), the other terms' share.
+    NaN where the two figures need a negative variance (no split meets both)."""
+    s = model.sizes["block_range"]
+    v = []
+    for field in ("sigma_far_mm", "sigma_mm"):  # the other placement's size set to 0
+        sizes = {**model.sizes, "block_range": {**s, field: 0.0}}
+        v.append(repeat_variance(clean, ErrorModel(sizes, model.on), "block_range", noise,
+                                 draws, seed))
+    A = np.array([[v[0][2], v[1][2]], [v[0][5], v[1][5]]])  # [Pz, F] x [near, far]
+    need = TABLE7_STD[[2, 5]] ** 2 - rest[[2, 5]]
+    x = np.linalg.solve(A, need)  # the squared scales of the near and far sizes
+    return tuple(float(np.sqrt(xi) * si) if xi >= 0 else float("nan")
+                 for xi, si in zip(x, (s["sigma_mm"], s["sigma_far_mm"])))
 
 
 def freiburg_shares(clean, model, noise: SpotNoise, draws: int, seed: int) -> dict:
@@ -138,6 +159,10 @@ def main() -> None:
           f"cage_placement x{scale:.2f} of its sizes (Px, Py, tx, ty): rotation "
           f"{model.sizes['cage_placement']['rotation_mrad'] * scale:.4f} mrad, translation "
           f"{model.sizes['cage_placement']['translation_mm'] * scale:.5f} mm")
+    near, far = range_split(clean, model, noise, a.draws, a.seed,
+                            rest=fixed + var["cage_placement"] + var["block_rotation"])
+    print(f"inferred, the near and far placements apart (Pz and F together): block_range "
+          f"sigma_mm {near:.3f} mm, sigma_far_mm {far:.3f} mm")
     fr = freiburg_shares(clean, model, noise, a.draws, a.seed)
     labels = ["4 m sagitta", "4 m absolute"] + [f"16 m station {r:.1f} m"
                                                 for r in fr["ranges_m"]]

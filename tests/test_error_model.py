@@ -57,7 +57,8 @@ def test_a_term_off_has_size_zero_and_the_bench_file_sets_sizes():
     ("[errors.cmm]\naccuracy_mm = " + "1" + "0" * 400 + "\n", "expected a finite number"),
     ("[errors.cmm]\naccuracy_mm = " + "[" * 2000 + "]" * 2000 + "\n", "nested too deeply"),
     ("[errors.freiburg_spot_noise]\nimages_averaged = 2.5\n", "expected an integer"),
-    ("[errors.block_range]\nsigma = 1\n", "unknown field 'sigma'; expected one of on, sigma_mm"),
+    ("[errors.block_range]\nsigma = 1\n",
+     "unknown field 'sigma'; expected one of on, sigma_far_mm, sigma_mm"),
     ("[errors.cage]\non = true\n", "unknown field 'cage'"),
 ])
 def test_bad_error_tables_are_named(toml, needle):
@@ -112,3 +113,19 @@ def test_placements_move_the_frames_and_the_block_as_stated():
     d0, d1 = src[1, :2] - src[0, :2], turned[1, :2] - turned[0, :2]
     assert np.isclose(np.arctan2(d1[1], d1[0]) - np.arctan2(d0[1], d0[0]), 2e-3)
     assert isinstance(moved, Transform)
+
+
+def test_the_block_ranges_near_and_far_sizes_draw_each_placement():
+    """sigma_mm sets the near placement's range error, sigma_far_mm the far one's; equal
+    sizes draw what one size drew (the same numbers), and each size reaches only its own
+    placement and its sigma (placement_sigmas)."""
+    from virtual_bench.core.placements import VECTOR
+    b = bench_from_toml("[errors.block_range]\nsigma_mm = 0.2\nsigma_far_mm = 0.6\n",
+                        source="b.toml")
+    model, same = b.error_model(), default_bench().error_model()
+    split = Placements.draw(model, np.random.default_rng(5)).block[:, 2]
+    equal = Placements.draw(same, np.random.default_rng(5)).block[:, 2]
+    assert np.allclose(split, equal / 0.30 * np.array([0.2, 0.6]), rtol=0, atol=1e-15)
+    names = [name for name, n in VECTOR for _ in range(n)]
+    sig = placement_sigmas(model)[[i for i, n in enumerate(names) if n == "block_range_mm"]]
+    assert sig.tolist() == [0.2, 0.6]

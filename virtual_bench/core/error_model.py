@@ -60,9 +60,11 @@ TERMS: tuple[ErrorTerm, ...] = (
               "spot noise's share (benchmarks/infer_error_sizes.py)"),
     ErrorTerm("block_range", "the source block's range when it is placed, twice per "
               "calibration (near, far; 5.1.2): an error along z per placement",
-              {"sigma_mm": "per placement, 1-sigma"}, "inferred",
-              "Table 7 (repeatability): its Pz std after the spot noise's share (F follows; "
-              "benchmarks/infer_error_sizes.py)"),
+              {"sigma_mm": "the near placement's, 1-sigma",
+               "sigma_far_mm": "the far placement's, 1-sigma"}, "inferred",
+              "Table 7 (repeatability): its Pz std after the spot noise's share, the same at "
+              "both placements (F follows; benchmarks/infer_error_sizes.py, which also gives "
+              "the near and far sizes that meet Pz and F together)"),
     ErrorTerm("block_rotation", "the source block's rotation about z when it is placed, "
               "twice per calibration: the granite bar's correction is measured once",
               {"sigma_mrad": "per placement, 1-sigma"}, "inferred",
@@ -116,7 +118,8 @@ SIZE_LIMITS: dict[tuple[str, str], float] = {
     ("block_calibration", "stage_scale"): 0.01,
     ("camera_seating", "translation_mm"): 1.0, ("camera_seating", "rotation_mrad"): 10.0,
     ("cage_placement", "translation_mm"): 1.0, ("cage_placement", "rotation_mrad"): 10.0,
-    ("block_range", "sigma_mm"): 10.0, ("block_rotation", "sigma_mrad"): 10.0,
+    ("block_range", "sigma_mm"): 10.0, ("block_range", "sigma_far_mm"): 10.0,
+    ("block_rotation", "sigma_mrad"): 10.0,
     ("block_transverse", "sigma_mm"): 1.0,
     ("freiburg_sources", "sigma_mm"): 1.0, ("freiburg_sources", "sigma_16m_mm"): 1.0,
     ("freiburg_mount", "sigma_mm"): 0.1, ("freiburg_spot_noise", "images_averaged"): 100,

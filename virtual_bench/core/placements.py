@@ -66,7 +66,7 @@ class Placements:
                               axis=2)
         block = np.zeros((2, 4))
         block[:, :2] = d((2, 2), model.size("block_transverse", "sigma_mm"))
-        block[:, 2] = d(2, model.size("block_range", "sigma_mm"))
+        block[:, 2] = d(2, 1.0) * range_sigmas_mm(model)  # near, far
         block[:, 3] = d(2, model.size("block_rotation", "sigma_mrad"))
         return cls(seat, cage, block)
 
@@ -126,10 +126,17 @@ def placement_sigmas(model: ErrorModel) -> np.ndarray:
              "seating_translation_mm": model.size("camera_seating", "translation_mm"),
              "cage_rotation_mrad": model.size("cage_placement", "rotation_mrad"),
              "cage_translation_mm": model.size("cage_placement", "translation_mm"),
-             "block_range_mm": model.size("block_range", "sigma_mm"),
+             "block_range_mm": range_sigmas_mm(model),
              "block_rotation_mrad": model.size("block_rotation", "sigma_mrad"),
              "block_transverse_mm": model.size("block_transverse", "sigma_mm")}
-    return np.concatenate([np.full(n, sizes[name]) for name, n in VECTOR])
+    return np.concatenate([np.broadcast_to(np.asarray(sizes[name], float), (n,))
+                           for name, n in VECTOR])
+
+
+def range_sigmas_mm(model: ErrorModel) -> np.ndarray:
+    """(2,) the block range's 1-sigma at its near and far placements (0 when off)."""
+    return np.array([model.size("block_range", "sigma_mm"),
+                     model.size("block_range", "sigma_far_mm")])
 
 
 def source_shift_mount(apparatus: Apparatus, p_sources_global: np.ndarray,
