@@ -29,10 +29,9 @@ Run: python benchmarks/closure.py [--seeds 20] [--spp 16] [--workers 2] [--bench
 """
 from __future__ import annotations
 
-import argparse
+import contextlib
 import json
 import os
-import sys
 import tempfile
 import time
 
@@ -46,6 +45,8 @@ from virtual_bench.lab.fit import run_method
 from virtual_bench.lab.note_figures import (FREIBURG_4M, FREIBURG_16M_BY_RANGE, TABLE4_ERROR,
                                             TABLE5_ERROR, TABLE6_STD, TABLE7_STD)
 from virtual_bench.lab.parallel import dask_client
+
+from _args import OneLineParser, all_finite, check_out, refuse
 
 SEED_STEP = 100  # seed k's main calibration uses k*100, its repeat k*100+1: no overlap
 RESAMPLES = 4000
@@ -192,9 +193,7 @@ def print_summary(s: dict, n: int, spp: int) -> None:
 
 
 def _refuse(line: str) -> None:
-    """One line on stderr and exit 2 (bad input), as bcam-lab ends."""
-    print(f"closure.py: error: {line}", file=sys.stderr)
-    sys.exit(2)
+    refuse("closure.py", line)
 
 
 def _check_options(a) -> None:
@@ -210,13 +209,28 @@ def _check_options(a) -> None:
         except BenchError as e:
             _refuse(f"--bench: {e}")
         a.bench = os.path.abspath(a.bench)  # the workers' own folder may be another
-    if os.path.exists(a.out) and not os.path.isdir(a.out):
-        _refuse(f"--out {a.out}: not a folder (results.json goes into it)")
-    parent = a.out if os.path.isdir(a.out) else os.path.dirname(os.path.abspath(a.out))
-    while not os.path.exists(parent):
-        parent = os.path.dirname(parent)
-    if not os.access(parent, os.W_OK):
-        _refuse(f"--out {a.out}: not writable")
+    check_out("closure.py", a.out)
+
+
+#: The figures of a row (`one_seed`) and their lengths.
+ROW_LENGTHS = {**{k: 9 for k in ("analytic_sigma", "analytic_error", "global_sigma",
+                                 "global_error", "analytic_minus_global",
+                                 "repeat_minus_first")}, "freiburg_4m": 2}
+
+
+def _check_rows(rows: list) -> None:
+    """ValueError unless every row has `one_seed`'s figures, each of its length, finite,
+    and as many 16 m stations as the first."""
+    for r in rows:
+        if not all_finite(r):
+            raise ValueError(f"the row of seed {r.get('seed')} holds a number not finite")
+        for k, n in ROW_LENGTHS.items():
+            if len(r[k]) != n:
+                raise ValueError(f"{k} of seed {r.get('seed')}: expected {n} numbers")
+        if len(r["freiburg_16m_stations"]) != len(rows[0]["freiburg_16m_stations"]) or \
+                any(len(st) != 2 for st in r["freiburg_16m_stations"]):
+            raise ValueError(f"the 16 m stations of seed {r.get('seed')}: expected "
+                             "(range, RMS) of each station of the first row's")
 
 
 def _from_file(path: str) -> None:
@@ -227,6 +241,7 @@ def _from_file(path: str) -> None:
         rows = old["rows"]
         if not isinstance(rows, list) or len(rows) < 2:
             raise ValueError("expected at least 2 rows (seeds)")
+        _check_rows(rows)
         with np.errstate(all="ignore"):
             summary = summarise(rows, np.random.default_rng(old["resample_seed"]))
         n, spp = len(rows), int(old["spp"])
@@ -237,8 +252,21 @@ def _from_file(path: str) -> None:
     print_summary(summary, n, spp)
 
 
+@contextlib.contextmanager
+def _client(a):
+    """The run's Dask client, or one line when --scheduler cannot be reached."""
+    try:
+        stack = contextlib.ExitStack()
+        client = stack.enter_context(dask_client(workers=a.workers, address=a.scheduler))
+    except (OSError, TimeoutError, ValueError, TypeError) as e:
+        _refuse(f"--scheduler {a.scheduler}: no Dask scheduler there ({type(e).__name__}: "
+                f"{str(e)[:100]})")
+    with stack:
+        yield client
+
+
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = OneLineParser(prog="closure.py", description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=20, help="how many seeds (default 20)")
     ap.add_argument("--spp", type=int, default=16, help="rays per pixel (the main job's 16)")
     ap.add_argument("--workers", type=int, default=None, help="Dask workers (default: cores)")
@@ -250,12 +278,11 @@ def main() -> None:
                     help="summarise an earlier results.json again (renders nothing)")
     a = ap.parse_args()
     t0 = time.perf_counter()
-    if a.from_file:
+    if a.from_file is not None:
         return _from_file(a.from_file)
     _check_options(a)
     seeds = [SEED_STEP * (k + 1) for k in range(a.seeds)]
-    with tempfile.TemporaryDirectory() as tmp, \
-            dask_client(workers=a.workers, address=a.scheduler) as client:
+    with tempfile.TemporaryDirectory() as tmp, _client(a) as client:
         futures = [client.submit(one_seed, s, a.spp, tmp, a.bench, pure=False) for s in seeds]
         rows = client.gather(futures)
     summary = summarise(rows, np.random.default_rng(20001))

@@ -24,7 +24,6 @@ figures: the RMS over seeds of each measured figure against the RMS of its predi
 (issue 13): std z in 0.8-1.25, |mean z| < 3 standard errors, Freiburg predicted/measured
 in 0.67-1.5. Asserts nothing.
 """
-import argparse
 import collections
 import json
 import os
@@ -42,6 +41,8 @@ from virtual_bench.lab.calibration import run_calibration
 from virtual_bench.lab.parallel import dask_client
 from solvers import METHODS
 from solvers.fold import f_bias_at
+
+from _args import OneLineParser, all_finite, check_out
 
 SETTINGS = ("all", "spot_noise")
 
@@ -150,9 +151,10 @@ def print_earlier(paths: list[str]) -> None:
             rows = list(old["results"])
             for r in rows:  # each a setting's seed: every method's 9 z
                 if r["setting"] not in SETTINGS or not r["z"] or \
-                        any(len(z) != 9 for z in r["z"].values()):
+                        any(len(z) != 9 for z in r["z"].values()) or \
+                        not all_finite([r["z"], r["z_bias"]]):
                     raise ValueError(f"a row of setting {r['setting']!r}: expected one of "
-                                     f"{', '.join(SETTINGS)}, each method's 9 z")
+                                     f"{', '.join(SETTINGS)}, each method's 9 finite z")
         except (OSError, ValueError, KeyError, TypeError, IndexError, AttributeError,
                 RecursionError) as e:
             sys.exit(f"--from {path}: not a results.json of this benchmark "
@@ -175,7 +177,7 @@ def print_earlier(paths: list[str]) -> None:
 
 
 def main():
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = OneLineParser(prog="sigma_honesty.py", description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=20)
     ap.add_argument("--first-seed", type=int, default=1)
     ap.add_argument("--jobs", type=int, default=2)
@@ -186,7 +188,7 @@ def main():
                     help="print earlier results.json files' table again, over all their "
                     "seeds (renders nothing)")
     a = ap.parse_args()
-    if a.from_files:
+    if a.from_files is not None:
         print_earlier(a.from_files)
         return
     settings = [s for s in a.errors.split(",") if s]
@@ -199,6 +201,7 @@ def main():
                                                         2**31)):
         if not lo <= v <= hi:  # checked before a worker starts
             sys.exit(f"{flag} {v}: expected {lo} to {hi}")
+    check_out("sigma_honesty.py", a.out)
     seeds = range(a.first_seed, a.first_seed + a.seeds)
     t0 = time.perf_counter()
     with dask_client(workers=a.jobs) as client:

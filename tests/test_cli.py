@@ -196,6 +196,9 @@ def test_image_and_bearing_agree_with_the_library(capsys, tmp_path, calfile):
      "error term 'cmmm': expected one of all, none, spot_noise"),
     (["calibrate", "--jobs", "0", "--out", "{out}"], "--jobs 0: expected"),
     (["calibrate", "--errors=,", "--out", "{out}"], "expected a comma list"),
+    # argparse takes '--' as the options' end and gives the option an empty list
+    (["calibrate", "--errors=--", "--out", "{out}"], "'--' is not a value of --errors"),
+    (["calibrate", "--seed=--", "--out", "{out}"], "'--' is not a value of --seed"),
     # every path checks them, though only the virtual bench's uses them
     (["calibrate", "--camera", "replay:{dir}", "--errors", "bogus", "--out", "{out}"],
      "--errors bogus: switches the virtual bench's error model"),

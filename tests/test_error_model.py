@@ -43,19 +43,20 @@ def test_a_term_off_has_size_zero_and_the_bench_file_sets_sizes():
 
 
 @pytest.mark.parametrize("toml,needle", [
-    ("[errors.block_range]\nsigma_mm = -1\n", "errors.block_range.sigma_mm = -1.0: expected a "
-                                              "number from 0 to 10"),
+    ("[errors.block_range]\nsigma_mm = -1\n", "errors.block_range.sigma_mm = -1: expected a "
+                                              "finite number from 0 to 10"),
     ("[errors.freiburg_spot_noise]\nimages_averaged = 0\n", "from 1 to 100"),
     # past a term's limit: refused when read, not after the images are rendered
     ("[errors.block_rotation]\nsigma_mrad = 1e5\n", "sigma_mrad = 100000.0: expected a "
-                                                     "number from 0 to 10"),
-    ("[errors.cmm]\naccuracy_mm = 0.5\n", "accuracy_mm = 0.5: expected a number from 0 to 0.1"),
+                                                     "finite number from 0 to 10"),
+    ("[errors.cmm]\naccuracy_mm = 0.5\n", "accuracy_mm = 0.5: expected a finite number from 0 to 0.1"),
     ("[errors.freiburg_spot_noise]\nimages_averaged = 100000\n", "from 1 to 100"),
     # TOML's integers have no bound, and its arrays nest as deep as one writes them
     ("[errors.cmm]\naccuracy_mm = 1180591620717411303424\n", "accuracy_mm = "
      "1180591620717411303424: expected a finite number"),
     ("[errors.cmm]\naccuracy_mm = " + "1" + "0" * 400 + "\n", "expected a finite number"),
     ("[errors.cmm]\naccuracy_mm = " + "[" * 2000 + "]" * 2000 + "\n", "nested too deeply"),
+    ("[errors.cmm]\naccuracy_mm = 1" + "0" * 5000 + "\n", "not a bench: Exceeds the limit"),
     ("[errors.freiburg_spot_noise]\nimages_averaged = 2.5\n", "expected an integer"),
     ("[errors.block_range]\nsigma = 1\n",
      "unknown field 'sigma'; expected one of on, sigma_far_mm, sigma_mm"),

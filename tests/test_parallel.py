@@ -24,6 +24,19 @@ def test_a_workers_failing_task_is_its_exception_here_and_its_warnings_one_line(
     assert lines == ["bcam-lab: warning: UserWarning: a lab warning"], err
 
 
+def _sigint_ignored() -> bool:
+    import signal
+    return signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+
+
+def test_the_workers_leave_ctrl_c_to_the_main_process():
+    """A terminal's Ctrl-C reaches every process of its group: the workers ignore it, so
+    that the main process ends the command in one line (exit 130) and stops them."""
+    from virtual_bench.lab.parallel import dask_client
+    with dask_client(workers=1) as client:
+        assert list(client.run(_sigint_ignored).values()) == [True]
+
+
 def test_a_source_out_of_view_is_named():
     """No light on the CCD: OutOfView (a ValueError, the CLI's exit 2), not numpy's
     reduction of an empty array."""

@@ -218,6 +218,10 @@ class Bench:
                          source_ids=tuple(int(i) for i in sb["source_ids"]))
 
 
+RANGES.update({f"errors.{name}.{size}": (1 if size == "images_averaged" else 0, high)
+               for (name, size), high in SIZE_LIMITS.items()})  # each size's own limit
+
+
 def default_bench() -> Bench:
     """The note's bench (`virtual_bench/core/default_bench.toml`)."""
     text = resources.files("virtual_bench.core").joinpath("default_bench.toml").read_text()
@@ -247,6 +251,8 @@ def bench_from_toml(text: str, *, source: str, base_dir: str | None = None) -> B
         raise BenchError(f"{source}: not valid TOML: {e}") from None
     except RecursionError:  # tomllib parses nested arrays and tables recursively
         raise BenchError(f"{source}: not a bench: arrays or tables nested too deeply") from None
+    except ValueError as e:  # Python's own limit: an integer of over 4300 digits
+        raise BenchError(f"{source}: not a bench: {str(e)[:80]}") from None
     return bench_from_dict(data, source=source, base_dir=base_dir)
 
 

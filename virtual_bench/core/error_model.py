@@ -110,14 +110,20 @@ INTEGER_SIZES = {("freiburg_spot_noise", "images_averaged")}
 #: The largest size the bench file may give each term (its unit as TERMS has it): ten or
 #: more times the default and past anything a bench of the note's kind has, while a
 #: 5-sigma draw still leaves the sources in the camera's view and a Freiburg task in
-#: memory (a size beyond them failed only after the images were rendered). The CMM's
-#: 0.1 mm is 13 times its stated accuracy; the block's transverse 1 mm moves a spot
-#: 0.13 mm a sigma; images_averaged as the CLI's --exposures (lab.plan.MAX_EXPOSURES).
+#: memory, and the fits' residuals under their 100 um limit of a physical camera (a size
+#: beyond them failed only after the images were rendered). The CMM's 0.1 mm is 13 times
+#: its stated accuracy (one offset), its 0.01 mm 4.5 times its repeatability (each ball
+#: on its own, so a frame turned per orientation: 0.02 mm with the rotations below left no
+#: physical camera, 0.03 alone none); a cage rotation per image set of 0.1 mrad moves a
+#: spot 15 um at 1.2 m, the seating's 0.5 mrad (once: the fit takes it) 0.08 mm (3 mrad
+#: put a source off the CCD); the block's transverse 1 mm moves a spot 0.13 mm a sigma;
+#: images_averaged as the CLI's --exposures (lab.plan.MAX_EXPOSURES). All at their
+#: limits at once, a quick calibration runs (and its verdict FAILs).
 SIZE_LIMITS: dict[tuple[str, str], float] = {
-    ("cmm", "accuracy_mm"): 0.1, ("cmm", "repeatability_mm"): 0.1,
+    ("cmm", "accuracy_mm"): 0.1, ("cmm", "repeatability_mm"): 0.01,
     ("block_calibration", "stage_scale"): 0.01,
-    ("camera_seating", "translation_mm"): 1.0, ("camera_seating", "rotation_mrad"): 10.0,
-    ("cage_placement", "translation_mm"): 1.0, ("cage_placement", "rotation_mrad"): 10.0,
+    ("camera_seating", "translation_mm"): 1.0, ("camera_seating", "rotation_mrad"): 0.5,
+    ("cage_placement", "translation_mm"): 1.0, ("cage_placement", "rotation_mrad"): 0.1,
     ("block_range", "sigma_mm"): 10.0, ("block_range", "sigma_far_mm"): 10.0,
     ("block_rotation", "sigma_mrad"): 10.0,
     ("block_transverse", "sigma_mm"): 1.0,

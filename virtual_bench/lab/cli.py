@@ -46,6 +46,14 @@ class _Parser(argparse.ArgumentParser):
     def error(self, message):  # one line, exit 2 (argparse prints usage too)
         raise UsageError(f"{self.prog}: {message}")
 
+    def parse_known_args(self, args=None, namespace=None):
+        """argparse's, with '--OPTION=--' refused: argparse takes the '--' as the end of
+        the options and gives the option an empty list, which no command expects."""
+        for arg in (sys.argv[1:] if args is None else args):
+            if isinstance(arg, str) and arg.startswith("--") and arg.endswith("=--"):
+                raise UsageError(f"{arg}: '--' is not a value of {arg[:-3]}")
+        return super().parse_known_args(args, namespace)
+
 
 def _out(path: str, kind: str, *, resume: bool = False) -> None:
     """--out checked against the folder rules (`lab.outdir`); UsageError otherwise."""

@@ -17,14 +17,21 @@ import os
 
 
 def _worker_setup() -> None:
-    """In a worker: Dr.Jit's LLVM thread pool to one thread (if Dr.Jit is there), and the
-    warnings as `bcam-lab` has them (`lab.exits.guarded`): numpy's floating-point ones
-    silenced (results are checked instead), any other one line on stderr."""
+    """In a worker: Dr.Jit's LLVM thread pool to one thread (if Dr.Jit is there), Ctrl-C
+    left to the main process, and the warnings as `bcam-lab` has them
+    (`lab.exits.guarded`): numpy's floating-point ones silenced (results are checked
+    instead), any other one line on stderr."""
     import warnings
 
     import numpy as np
 
     from .exits import _show_warning
+    try:  # Ctrl-C reaches the terminal's whole process group: the main process ends the
+        # command in one line and stops the cluster; a worker's traceback would add dozens
+        import signal
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+    except ValueError:  # not the worker's main thread: leave its handler
+        pass
     np.seterr(all="ignore")
     warnings.simplefilter("ignore", RuntimeWarning)
     warnings.showwarning = _show_warning
@@ -86,13 +93,14 @@ def dask_client(*, workers: int | None = None, address: str | None = None):
     # priority (Dask's queue of root tasks would let a later, lower task jump ahead); the
     # workers' malloc as glibc has it (_worker_environ); no statistical profiler in the
     # workers (it samples their stacks every 10 ms: no lab task reads it); Dask's own
-    # logs below CRITICAL silenced: a task's error reaches this process as its exception
-    # and ends the command in one line (`lab.exits`), not as the workers' tracebacks
+    # logs silenced: a task's error reaches this process as its exception and ends the
+    # command in one line (`lab.exits`), not as the workers' tracebacks
     with dask.config.set({"distributed.scheduler.worker-saturation": float("inf"),
                           "distributed.nanny.pre-spawn-environ": _worker_environ(),
                           "distributed.worker.profile.enabled": False}), \
             LocalCluster(n_workers=workers or default_workers(), threads_per_worker=1,
                          processes=True, dashboard_address="127.0.0.1:0",
-                         silence_logs=logging.CRITICAL) as cluster, Client(cluster) as client:
+                         silence_logs=logging.CRITICAL + 1) as cluster, \
+            Client(cluster) as client:
         client.run(_worker_setup)
         yield client

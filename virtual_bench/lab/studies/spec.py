@@ -90,6 +90,8 @@ def _value(path: str, text: str, kind, shape):
         if shape is not None:
             what = f"an array like [0.0, 1.0] of shape {list(shape)}"
         raise SweepError(f"--set {path}: value {text!r} is not {what}") from None
+    except ValueError as e:  # Python's own limit: an integer of over 4300 digits
+        raise SweepError(f"--set {path}: value {text[:40]!r}...: {str(e)[:80]}") from None
 
 
 def parse_set(text: str) -> tuple[str, list]:
@@ -108,7 +110,7 @@ def parse_seeds(text: str) -> list[int]:
     """`1-8`, `1,3,5` or `1-4,9` -> the seeds in that order (each once, >= 0)."""
     out: list[int] = []
     for part in [p.strip() for p in str(text).split(",")]:
-        m = re.fullmatch(r"([0-9]+)(?:-([0-9]+))?", part)  # ASCII digits only
+        m = re.fullmatch(r"([0-9]{1,12})(?:-([0-9]{1,12}))?", part)  # ASCII digits only
         if not m or (m.group(2) is not None and int(m.group(2)) < int(m.group(1))):
             raise SweepError(f"--seeds {text}: expected seeds >= 0 like 1-8, 1,3,5 or "
                              "1-4,9 (a range runs upwards)")
