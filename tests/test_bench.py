@@ -1,3 +1,5 @@
+import os
+
 import numpy as np
 import pytest
 
@@ -45,6 +47,12 @@ def test_load_bench_from_file(tmp_path):
     assert b["name"] == "mine" and b["camera.mirror1"]["sag_cylindrical_waves"] == -2.0
     with pytest.raises(BenchError, match="cannot read"):
         load_bench(str(tmp_path / "missing.toml"))
+    # refused before it is opened: a FIFO would wait for a writer; '' is no file either
+    os.mkfifo(tmp_path / "fifo.toml")
+    for path, what in ((tmp_path / "fifo.toml", "not a regular file"), (tmp_path, "not a "
+                       "regular file"), ("", "^'': cannot read: no such file")):
+        with pytest.raises(BenchError, match=what):
+            load_bench(str(path))
 
 
 def test_flat_mirrors_switch_off_every_figure_field(tmp_path):

@@ -229,7 +229,12 @@ def default_bench() -> Bench:
 
 
 def load_bench(path: str) -> Bench:
-    """Read and validate a bench TOML file. Raises BenchError naming file and field."""
+    """Read and validate a bench TOML file. Raises BenchError naming file and field; a
+    path that is no regular file (a folder, a FIFO that would wait for a writer, '') is
+    refused before it is opened."""
+    if not os.path.isfile(path):
+        what = "no such file" if not os.path.exists(path) else "not a regular file"
+        raise BenchError(f"{path or repr(path)}: cannot read: {what} (expected a bench TOML)")
     try:
         with open(path, "rb") as f:
             text = f.read().decode("utf-8")

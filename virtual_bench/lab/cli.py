@@ -302,7 +302,7 @@ def cmd_spots(a) -> int:
 def _bench(a):
     """The --bench file (or the default bench), and --spp checked; UsageError otherwise."""
     from virtual_bench.core.bench import default_bench, load_bench
-    bench = load_bench(a.bench) if a.bench else default_bench()
+    bench = load_bench(a.bench) if a.bench is not None else default_bench()
     inputs.spp(a.spp)
     return bench
 

@@ -21,7 +21,7 @@ from .sweep import execute, finish, prepare
 def spec_from_args(a) -> SweepSpec:
     """The checked spec of the command's arguments."""
     try:
-        bench = load_bench(a.bench) if a.bench else default_bench()
+        bench = load_bench(a.bench) if a.bench is not None else default_bench()
     except BenchError as e:
         raise SweepError(f"--bench: {e}") from None
     if a.jobs is not None:
