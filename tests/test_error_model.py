@@ -69,9 +69,11 @@ def test_bad_error_tables_are_named(toml, needle):
 
 
 def test_every_limit_names_a_size_and_holds_the_default():
-    """SIZE_LIMITS names only sizes that TERMS has, and the default bench's sizes lie
-    within them (the default never meets its own limit)."""
-    from virtual_bench.core.error_model import BY_NAME, SIZE_LIMITS
+    """SIZE_LIMITS names every size that TERMS has and no other (the bench's ranges check
+    the sizes through it alone), and the default bench's sizes lie within them (the
+    default never meets its own limit)."""
+    from virtual_bench.core.error_model import BY_NAME, SIZE_LIMITS, TERMS
+    assert set(SIZE_LIMITS) == {(t.name, f) for t in TERMS for f in t.sizes}
     sizes = default_bench().error_model().sizes
     for (name, size), high in SIZE_LIMITS.items():
         assert size in BY_NAME[name].sizes

@@ -218,8 +218,9 @@ class Bench:
                          source_ids=tuple(int(i) for i in sb["source_ids"]))
 
 
+#: every error size from 0 (at least one image averaged) to its term's limit
 RANGES.update({f"errors.{name}.{size}": (1 if size == "images_averaged" else 0, high)
-               for (name, size), high in SIZE_LIMITS.items()})  # each size's own limit
+               for (name, size), high in SIZE_LIMITS.items()})
 
 
 def default_bench() -> Bench:
@@ -406,22 +407,7 @@ def _check_height_maps(d, source):
             raise BenchError(f"{source}: {e}") from None
 
 
-def _check_errors(d, source):
-    """Every error size from 0 (at least one image averaged) to its term's limit
-    (`core.error_model.SIZE_LIMITS`)."""
-    for name, table in d["errors"].items():
-        for key, v in table.items():
-            if key == "on":
-                continue
-            low = 1 if key == "images_averaged" else 0
-            high = SIZE_LIMITS.get((name, key), GENERIC_LIMIT)
-            if not low <= v <= high:
-                raise BenchError(f"{source}: errors.{name}.{key} = {v!r}: expected a number "
-                                 f"from {low} to {high:g}")
-
-
 def _check_relations(d, source):
-    _check_errors(d, source)
     lens, stop, fold = d["camera"]["lens"], d["camera"]["stop"], d["camera"]["fold"]
     if lens["kind"] not in LENS_KINDS:
         raise BenchError(f"{source}: camera.lens.kind = {lens['kind']!r}: expected one of "

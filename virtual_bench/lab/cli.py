@@ -124,7 +124,7 @@ def cmd_calibrate(a) -> int:
     if a.jobs is not None:  # checked on every path, though only the virtual bench's uses them
         inputs.bounded(a.jobs, "--jobs", 1, 256)
     inputs.bounded(a.budget_draws, "--budget-draws", 2, 100000)
-    _errors(a, bench)
+    errors = _errors(a, bench)
     record = _record(a)
     _out(a.out, "session", resume=a.resume)
     if a.apparatus is not None or a.one_source_at_a_time or a.exposures != 1:
@@ -136,7 +136,6 @@ def cmd_calibrate(a) -> int:
         record.type_and_code(bench["camera"]["sensor"])
     except ValueError as e:
         raise UsageError(str(e)) from None
-    errors = _errors(a, bench)
     from .progress import ImageProgress
     bar = ImageProgress(enabled=not a.json)
     try:
