@@ -34,6 +34,7 @@ import numpy as np
 
 from .apparatus import Apparatus, Measurements
 from .atomic import write_text_atomic
+from .reading import open_regular
 
 DEVICE = "device_calibration"
 APPARATUS = "apparatus_measurement"
@@ -206,7 +207,7 @@ def read_database(path: str | os.PathLike) -> list[Entry]:
     """Read and parse a database file. Raises CalibrationFileError (also for I/O)."""
     path = os.fspath(path)
     try:
-        with open(path, encoding="utf-8") as f:
+        with open_regular(path, "r", encoding="utf-8") as f:
             if os.fstat(f.fileno()).st_size > MAX_FILE_BYTES:
                 raise CalibrationFileError(f"{path}: larger than {MAX_FILE_BYTES} bytes: not a "
                                            "calibration database file")
@@ -325,12 +326,13 @@ def load_calibration(path: str | os.PathLike, *, device_id: str | None = None,
 
 
 def check_word(value, label: str) -> str:
-    """value as one word of a database field: non-empty, no white space, no braces
-    (ValueError naming label otherwise)."""
+    """value as one word of a database field: non-empty, no white space, no braces, no
+    control character (ValueError naming label otherwise). It limits no length."""
     text = str(value)
-    if not re.fullmatch(r"[^\s{}]+", text):
-        raise ValueError(f"{label} {text!r}: expected one word (no spaces or braces): the "
-                         "field's software reads one word per value")
+    if not re.fullmatch(r"[^\s{}]+", text) or not text.isprintable():
+        raise ValueError(f"{label} {text[:80]!r}{'...' if len(text) > 80 else ''}: expected "
+                         "one word (no spaces, braces or control characters): the field's "
+                         "software reads one word per value")
     return text
 
 
@@ -391,7 +393,7 @@ def append_entries(path: str | os.PathLike, text: str) -> list[Entry]:
     old = ""
     if os.path.exists(path):
         read_database(path)  # refuse to append to a file that does not parse
-        with open(path, encoding="utf-8") as f:
+        with open_regular(path, "r", encoding="utf-8") as f:
             old = f.read()
     have = {_entry_key(e) for e in parse_database(old, path)}
     blocks = _entry_blocks(text)

@@ -22,6 +22,8 @@ import os
 
 import numpy as np
 
+from .reading import open_regular
+
 #: File name endings read as .npy and as text.
 NPY_ENDINGS, TEXT_ENDINGS = (".npy",), (".csv", ".txt")
 #: The fewest grid points along each axis (a bicubic spline needs 4).
@@ -41,9 +43,12 @@ def read_height_map(path: str, *, where: str) -> np.ndarray:
                              "(heights in nm, see virtual_bench/core/height_map.py)")
     try:
         if ending in NPY_ENDINGS:
-            heights = np.load(path, allow_pickle=False)
+            with open_regular(path, "rb") as f:
+                heights = np.load(f, allow_pickle=False)
         else:
-            heights = np.loadtxt(path, delimiter=_delimiter(path), comments="#", ndmin=2)
+            delimiter = _delimiter(path)
+            with open_regular(path, "r", encoding="utf-8", errors="replace") as f:
+                heights = np.loadtxt(f, delimiter=delimiter, comments="#", ndmin=2)
     except OSError as e:
         raise HeightMapError(f"{path}: {where}: cannot read: {e.strerror or e}") from None
     except ValueError as e:
@@ -60,7 +65,7 @@ def read_height_map(path: str, *, where: str) -> np.ndarray:
 
 def _delimiter(path: str) -> str | None:
     """',' when the file's first data line holds a comma, else None (whitespace)."""
-    with open(path, encoding="utf-8", errors="replace") as fh:
+    with open_regular(path, "r", encoding="utf-8", errors="replace") as fh:
         for line in fh:
             if line.strip() and not line.lstrip().startswith("#"):
                 return "," if "," in line else None

@@ -30,6 +30,7 @@ import numpy as np
 from PIL import Image as PILImage, UnidentifiedImageError
 
 from .atomic import write_bytes_atomic
+from .reading import open_regular
 from .sensors import Sensor, sensor_by_name, sensor_for_size, unknown_size_message
 
 HEADER_BYTES = 12  # j_max, i_max, top, left, bottom, right: big-endian int16
@@ -176,7 +177,7 @@ def read_image(path: str | os.PathLike, *, sensor: Sensor | str | None = None,
     never analyse them."""
     path = os.fspath(path)
     try:
-        with open(path, "rb") as f:
+        with open_regular(path, "rb") as f:
             if os.fstat(f.fileno()).st_size > MAX_FILE_BYTES:
                 raise ImageFileError(f"{path}: larger than {MAX_FILE_BYTES} bytes: not a BCAM "
                                      "image")

@@ -28,6 +28,7 @@ import numpy as np
 from virtual_bench.core.apparatus import DEFAULT_SOURCE_IDS, Apparatus, Measurements
 from virtual_bench.core.database import (APPARATUS, DEVICE, CalibrationFileError, Entry,
                                          apparatus_from_entry, format_entry, read_database)
+from virtual_bench.core.reading import open_regular
 
 #: What the comment of an entry written by calibrate-block says about the rotation.
 ROTATION_SIGMA = re.compile(r"\brotation_mrad\s+([-+]?[0-9.]+(?:[eE][-+]?\d+)?)")
@@ -118,7 +119,7 @@ def read_apparatus_file(path: str, *, calibration_type: str | None = None,
                     sources_xy_mm=app.sources_xy_mm, axis_direction=app.axis_direction,
                     source_rotation_mrad=app.source_rotation_mrad,
                     source_ids=tuple(int(i) for i in source_ids))
-    with open(path, encoding="utf-8") as f:
+    with open_regular(path, "r", encoding="utf-8") as f:
         comment = _comment_before(f.read(), entry.line)
     m = ROTATION_SIGMA.search(comment)
     sigma = float(m.group(1)) if m else None

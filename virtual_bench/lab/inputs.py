@@ -17,6 +17,7 @@ import numpy as np
 
 from virtual_bench.core import constants as nine
 from virtual_bench.core.camera import Camera
+from virtual_bench.core.reading import open_regular
 
 from .exits import UsageError
 
@@ -135,7 +136,7 @@ def _constants_file(path: str, pick: str | None = None) -> Camera:
         if os.path.getsize(path) > JSON_MAX_BYTES:
             raise UsageError(f"{path}: larger than {JSON_MAX_BYTES} bytes: not a constants "
                              "JSON file")
-        with open(path, encoding="utf-8") as f:
+        with open_regular(path, "r", encoding="utf-8") as f:
             js = json.load(f, parse_constant=_no_constant)
     except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError) as e:
         raise UsageError(f"{path}: not a constants JSON file: {e}") from None
@@ -170,10 +171,10 @@ def camera_arg(text: str) -> Camera:
     """A camera from a camera string or from a constants JSON file the lab writes: `fit
     --json`'s object (or its list, FILE#DEVICE picking one), a session's constants.json
     (FILE#METHOD picks a method; default joint, else the first)."""
-    if os.path.isfile(text):
+    if os.path.exists(text):  # a file (a FIFO or a folder is refused by name there)
         return _constants_file(text)
     path, _, pick = text.partition("#")
-    if pick and os.path.isfile(path):
+    if pick and os.path.exists(path):
         return _constants_file(path, pick)
     try:
         return Camera.from_string(text)

@@ -11,7 +11,8 @@ atomic write (`core.atomic`); `no_clobber(paths)` refuses a file that exists alr
 
 The rules (OutDirError, a ValueError, names the folder and what was expected):
 - `--out` names a folder: not '', not a file, in a writable place (the nearest existing
-  folder above a new one must be writable);
+  folder above a new one must be writable), with no control character and no name or
+  length the file system refuses (`check_name`, which `--append-to` takes too);
 - KINDS["session"] (`calibrate`): a new or empty folder, or a session (its session.json)
   that only `--resume` goes on with; anything else is refused;
 - "render" and "model" (`render`, `calibrate-model`): a new or empty folder;
@@ -67,16 +68,60 @@ def contents(path: str) -> list[str]:
 def _writable_place(path: str, option: str) -> None:
     """path (or, for a new folder, the nearest existing folder above it) is a writable
     folder."""
+    probe = _nearest_existing(path)
+    if not os.path.isdir(probe):
+        raise OutDirError(f"{option} {path}: {probe} is a file, expected a folder")
+    if not os.access(probe, os.W_OK | os.X_OK):
+        raise OutDirError(f"{option} {path}: {probe} is not writable (read-only?)")
+
+
+#: The longest path a command writes below its --out (repeat/images/, a `.tmp-` name of an
+#: atomic write, an image's sidecar: ~70 characters), with room to spare
+BELOW_OUT = 128
+
+
+def _nearest_existing(path: str) -> str:
     probe = os.path.abspath(path)
     while not os.path.exists(probe):
         parent = os.path.dirname(probe)
         if parent == probe:
             break
         probe = parent
-    if not os.path.isdir(probe):
-        raise OutDirError(f"{option} {path}: {probe} is a file, expected a folder")
-    if not os.access(probe, os.W_OK | os.X_OK):
-        raise OutDirError(f"{option} {path}: {probe} is not writable (read-only?)")
+    return probe
+
+
+def check_name(path: str, option: str, *, below: int = 0) -> None:
+    """OutDirError, before anything is written, for a path to write that the file system
+    would refuse only later: a control character in it (it would reach the terminal in
+    the progress lines), a name longer than the nearest existing folder's NAME_MAX, or
+    the absolute path plus below (the longest path written under it) beyond PATH_MAX.
+    It does not check that the place is writable (`check_out` does)."""
+    if not path.isprintable():
+        bad = next(c for c in path if not c.isprintable())
+        raise OutDirError(f"{option} {path!r}: a control character ({bad!r}) in a file name "
+                          "is not allowed")
+    probe, full = _nearest_existing(path), os.path.abspath(path)
+    name_max = _pathconf(probe, "PC_NAME_MAX", 255)
+    long = [n for n in full.split(os.sep) if len(os.fsencode(n)) > name_max]
+    if long:
+        raise OutDirError(f"{option} {_short(path)}: a name of {len(os.fsencode(long[0]))} "
+                          f"bytes; the file system takes at most {name_max}")
+    path_max = _pathconf(probe, "PC_PATH_MAX", 4096)
+    if len(os.fsencode(full)) + below >= path_max:
+        raise OutDirError(f"{option} {_short(path)}: {len(os.fsencode(full))} bytes long; "
+                          f"expected under {path_max - below} (the file system's PATH_MAX "
+                          f"{path_max}, less {below} for what is written under it)")
+
+
+def _short(path: str) -> str:
+    return path if len(path) <= 80 else path[:80] + "..."
+
+
+def _pathconf(path: str, name: str, default: int) -> int:
+    try:
+        return int(os.pathconf(path, name))
+    except (OSError, ValueError):
+        return default
 
 
 def check_out(path, kind: str, *, resume: bool = False, option: str = "--out") -> None:
@@ -88,6 +133,7 @@ def check_out(path, kind: str, *, resume: bool = False, option: str = "--out") -
         raise OutDirError(f"{option} {path!r}: expected a folder name")
     if "\0" in path:
         raise OutDirError(f"{option} {path!r}: a NUL byte is not allowed in a folder name")
+    check_name(path, option, below=BELOW_OUT)
     _writable_place(path, option)
     if not os.path.exists(path):
         if kind in ("report",):

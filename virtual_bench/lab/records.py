@@ -29,6 +29,13 @@ from virtual_bench.core.database import (append_entries, calibration_text, check
                                          read_database)
 from virtual_bench.core.sensors import sensor_by_name, sensor_for_code
 
+from .outdir import check_name
+
+
+#: The longest --device-id, --operator or --calibration-type taken (the field's are 5-20
+#: characters: "20MABNDA000139", "black_polar_fc"); the files would hold any length
+MAX_WORD = 100
+
 
 @dataclass(frozen=True)
 class Resolved:
@@ -58,6 +65,9 @@ class DeviceRecord:
                               (self.calibration_type, "--calibration-type")):
             if value is not None:
                 check_word(value, option)
+                if len(value) > MAX_WORD:
+                    raise ValueError(f"{option} {value[:40]}...: {len(value)} characters, "
+                                     f"expected at most {MAX_WORD}")
         if self.calibration_type is not None:
             resolve_sensor_code(self.calibration_type, self.sensor_code,
                                 where="--calibration-type")
@@ -74,11 +84,20 @@ class DeviceRecord:
         path = self.append_to
         if not path or os.path.isdir(path):
             raise ValueError(f"--append-to {path!r}: expected a database file, not a folder")
+        check_name(path, "--append-to")
+        folder = os.path.dirname(os.path.abspath(path))
         if os.path.exists(path):
+            if not os.path.isfile(path):
+                raise ValueError(f"--append-to {path}: expected a database file, found no "
+                                 "regular file (a FIFO or a device?)")
             read_database(path)
             if not os.access(path, os.W_OK):
                 raise ValueError(f"--append-to {path}: not writable")
-        elif not os.access(os.path.dirname(os.path.abspath(path)), os.W_OK):
+        elif not os.path.isdir(folder):
+            raise ValueError(f"--append-to {path}: its folder {folder} "
+                             f"{'is a file' if os.path.exists(folder) else 'does not exist'}; "
+                             "expected an existing folder (a new file is made there)")
+        elif not os.access(folder, os.W_OK | os.X_OK):
             raise ValueError(f"--append-to {path}: its folder is not writable")
 
     def type_and_code(self, sensor_name: str) -> tuple[str, int, list[str]]:

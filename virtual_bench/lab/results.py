@@ -26,6 +26,7 @@ from virtual_bench.core import constants as nine
 from virtual_bench.core.apparatus import Apparatus, Measurements
 from virtual_bench.core.apparatus_errors import ApparatusSpec
 from virtual_bench.core.atomic import write_json_atomic
+from virtual_bench.core.reading import open_regular
 
 from solvers.result import FitResult
 
@@ -260,7 +261,7 @@ def save_run(folder: str, run: CalibrationRun) -> None:
 def _read(folder: str, name: str) -> dict:
     path = os.path.join(folder, name)
     try:
-        with open(path, encoding="utf-8") as f:
+        with open_regular(path, "r", encoding="utf-8") as f:
             data = json.load(f)
         if not isinstance(data, dict):
             raise ValueError(f"a JSON {type(data).__name__}, expected an object")

@@ -11,6 +11,7 @@ the lines to print.
 from __future__ import annotations
 
 from virtual_bench.core.bench import BenchError, default_bench, load_bench
+from virtual_bench.core.reading import open_regular
 
 from .. import inputs
 from ..parallel import dask_client, default_workers
@@ -89,7 +90,7 @@ def cmd_plot(a) -> int:
     from .sweep import MANIFEST, SweepPlan
     path = os.path.join(a.sweep, MANIFEST)
     try:
-        with open(path, encoding="utf-8") as f:
+        with open_regular(path, "r", encoding="utf-8") as f:
             spec = SweepSpec.from_json(json.load(f)).check()
     except (OSError, ValueError, KeyError, TypeError, AttributeError, RecursionError) as e:
         raise SweepError(f"{path}: not a sweep's manifest ({str(e)[:200]})") from None
