@@ -82,6 +82,7 @@ def test_set_values_are_typed_as_the_field():
     (["--set", f"{CYL}=0,1", "--grid", "--zip"], "--zip"),
     (["--set", f"{CYL}=0,1", "--errors", "all,-nonsense"], "--errors"),
     (["--set", f"{CYL}=0,1", "--errors", "none,spot_noise"], "mirror_figure"),
+    (["--set", f"{CYL}=0,1", "--errors="], "--errors '': expected a comma list"),  # as calibrate
     (["--analyses", "field,pixels"], "--analyses"),
     (["--set", "errors.cmm={on = false}"], "e.g. errors."),  # [errors] holds only tables
     (["--set", "errors.cmm.accuracy_mm=" + "[" * 1000 + "]" * 1000], "nested too deeply"),

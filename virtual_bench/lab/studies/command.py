@@ -28,6 +28,10 @@ def spec_from_args(a) -> SweepSpec:
     if a.jobs is not None:
         inputs.bounded(a.jobs, "--jobs", 1, 256)
     inputs.spp(a.spp)
+    if a.errors is not None and not a.errors.strip():
+        raise SweepError(f"--errors {a.errors!r}: expected a comma list of all, none, names "
+                         "and -names, as calibrate --errors (leave it out for the bench's "
+                         "own switches)")
     spec = SweepSpec(bench.to_dict(), [parse_set(t) for t in (a.set or [])],
                      "zip" if a.zip else "grid", parse_seeds(a.seeds), a.errors or "",
                      parse_analyses(a.analyses), a.spp, a.tracer, a.source,
