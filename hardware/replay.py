@@ -16,13 +16,12 @@ and other hidden files are ignored.
 """
 from __future__ import annotations
 
-import hashlib
-import json
 import os
 import re
 from collections.abc import Sequence
 
-from virtual_bench.core.images import ImageFileError, read_image
+from virtual_bench.core.images import MAX_FILE_BYTES, ImageFileError, read_image
+from virtual_bench.core.reading import load_json, sha256_file
 
 from .adapter import CameraAdapter, check_shot
 
@@ -53,8 +52,7 @@ def _inside(root: str, name, where: str) -> str:
 
 
 def _sha256(path: str) -> str:
-    with open(path, "rb") as f:
-        return hashlib.sha256(f.read()).hexdigest()
+    return sha256_file(path, max_bytes=MAX_FILE_BYTES)
 
 
 class ReplayCamera(CameraAdapter):
@@ -89,8 +87,7 @@ class ReplayCamera(CameraAdapter):
 
     def _index_sidecar(self, root: str, path: str) -> None:
         try:
-            with open(path, encoding="utf-8") as f:
-                meta = json.load(f)
+            meta = load_json(path)
         except (OSError, ValueError, RecursionError) as e:  # nested past Python's limit too
             raise ReplayError(f"{path}: corrupt sidecar: {e}") from None
         shot = meta.get("shot") if isinstance(meta, dict) else None

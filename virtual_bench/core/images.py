@@ -39,6 +39,8 @@ HEADER_BYTES = 12  # j_max, i_max, top, left, bottom, right: big-endian int16
 #: benchmarks/spot_speed.py); and the largest file (a 1 Mpixel 16-bit TIFF is 2 MB).
 MAX_PIXELS, MAX_SIDE = 1 << 20, 4096
 MAX_FILE_BYTES = 16 << 20
+#: The pixel pitches an image may be given (um): every BCAM sensor's lies well inside
+PITCH_RANGE_UM = (1.0, 100.0)
 
 
 def check_size(name: str, rows: int, columns: int) -> None:
@@ -147,6 +149,10 @@ def _sensor_of(name: str, pix: np.ndarray, sensor: Sensor | str | None,
 
 def _image(name: str, pix: np.ndarray, bounds, results: str, fmt: str,
            sensor: Sensor | str | None, pitch_um: float | None) -> Image:
+    if pitch_um is not None and not (isinstance(pitch_um, (int, float))
+                                     and PITCH_RANGE_UM[0] <= pitch_um <= PITCH_RANGE_UM[1]):
+        raise ImageFileError(f"{name}: pixel pitch {pitch_um!r} (a sidecar's pitch_um): "
+                             f"expected {PITCH_RANGE_UM[0]:g} to {PITCH_RANGE_UM[1]:g} um")
     s, pitch = _sensor_of(name, pix, sensor, pitch_um)
     if bounds is None:  # no header: a real acquisition's bounds are the driver's
         same = s is not None and pix.shape == (s.rows, s.columns)

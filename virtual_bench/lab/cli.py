@@ -167,9 +167,11 @@ def cmd_calibrate_block(a) -> int:
 
 
 def cmd_report(a) -> int:
-    from .outdir import claim
+    from .outdir import check_out, claim
     from .report import write_report
     from .results import load_job
+    check_out(a.session, "report", option="SESSION")
+    load_job(a.session)  # a session that cannot be read is refused before its lock is taken
     lock = claim(a.session, "report", option="SESSION")  # no calibrate writes it meanwhile
     try:
         path = write_report(a.session, load_job(a.session))

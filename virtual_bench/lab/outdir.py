@@ -35,6 +35,7 @@ from __future__ import annotations
 import fcntl
 import os
 import re
+import stat
 
 LOCK_FILE = ".bcam-lab.lock"
 LEFTOVER = re.compile(r"^\.tmp-")
@@ -139,12 +140,14 @@ def check_out(path, kind: str, *, resume: bool = False, option: str = "--out") -
         if kind in ("report",):
             raise OutDirError(f"{option} {path}: no such folder, expected a session")
         return
+    _check_lock_file(path, option)
     if kind in ("sets", "sweep"):  # what they hold: lab.reference_sets, lab.studies.sweep
         return
     content = _content(path)
     if kind == "report":
         if SESSION_HEADER not in content:
             raise OutDirError(f"{path}: not a session folder (no {SESSION_HEADER})")
+        _check_report_paths(path, option)
         return
     if not content:
         return
@@ -163,6 +166,35 @@ def check_out(path, kind: str, *, resume: bool = False, option: str = "--out") -
     raise OutDirError(f"{option} {path}: not empty (it holds {_listing(content)}); expected a "
                       f"new or empty folder{what}: nothing of it is overwritten, choose "
                       "another --out")
+
+
+def _check_lock_file(folder: str, option: str) -> None:
+    """A lock file that is a symbolic link, a FIFO or a folder is refused: the lock is
+    written into (its holder's pid), and a link would write into another file."""
+    lock = os.path.join(folder, LOCK_FILE)
+    if os.path.lexists(lock) and (os.path.islink(lock) or not os.path.isfile(lock)):
+        raise OutDirError(f"{option} {folder}: its {LOCK_FILE} is not a regular file (a "
+                          "symbolic link, a FIFO or a folder); remove it: this lab writes "
+                          "its lock there")
+
+
+#: What `report` rewrites in a session: the report's two files and its figures' folder
+REPORT_FILES, REPORT_FIGURES = ("report.md", "report.html"), "figures"
+
+
+def _check_report_paths(folder: str, option: str) -> None:
+    """The report's files and figures folder, where they exist, are what the session's
+    command wrote: files, and a real folder (a symbolic link there would have the report
+    write into another folder)."""
+    figures = os.path.join(folder, REPORT_FIGURES)
+    if os.path.islink(figures) or (os.path.lexists(figures) and not os.path.isdir(figures)):
+        raise OutDirError(f"{option} {folder}: its {REPORT_FIGURES} is not the session's "
+                          "own folder (a symbolic link or a file); nothing is written "
+                          "through it")
+    for name in REPORT_FILES:
+        if os.path.isdir(os.path.join(folder, name)):
+            raise OutDirError(f"{option} {folder}: its {name} is a folder, expected the "
+                              "report's file")
 
 
 def _listing(names: list[str]) -> str:
@@ -194,7 +226,16 @@ class Lock:
         if key in cls._held and cls._held[key].fd is not None:
             return cls._held[key]
         path = os.path.join(folder, LOCK_FILE)
-        fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+        try:  # never through a link: the lock is written into
+            fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC | os.O_NOFOLLOW
+                         | os.O_NONBLOCK, 0o644)
+        except OSError as e:
+            raise OutDirError(f"{path}: cannot take the lock ({e.strerror}): expected this "
+                              "lab's lock file or none") from None
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
+            os.close(fd)
+            raise OutDirError(f"{path}: not a regular file: expected this lab's lock file "
+                              "or none")
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:

@@ -40,6 +40,7 @@ from virtual_bench.core.atomic import write_json_atomic
 from virtual_bench.core.bench import Bench, default_bench
 from virtual_bench.core.images import read_image
 from virtual_bench.core.placements import Placements
+from virtual_bench.core.reading import load_json
 
 from scenes.rays import source_rays
 from scenes.reference import centroid_um, trace_reference
@@ -401,8 +402,7 @@ class Reference:
 
 def _read_json(path: str, what: str) -> dict:
     try:
-        with open(path, encoding="utf-8") as f:
-            d = json.load(f)
+        d = load_json(path)
     except FileNotFoundError:
         raise ReferenceError(f"{path}: missing: is {os.path.dirname(path) or '.'} a reference "
                              f"set ({what})?") from None

@@ -23,7 +23,6 @@ input is a `RegressInputError` or `ReferenceError`, exit 2). It writes no file.
 """
 from __future__ import annotations
 
-import hashlib
 import os
 import time
 import xml.etree.ElementTree as ET
@@ -35,7 +34,8 @@ from virtual_bench.core import constants as nine
 from virtual_bench.core.atomic import write_bytes_atomic
 from virtual_bench.core.bench import bench_from_dict
 from virtual_bench.core.error_model import ErrorModel
-from virtual_bench.core.images import ImageFileError, read_image
+from virtual_bench.core.images import MAX_FILE_BYTES, ImageFileError, read_image
+from virtual_bench.core.reading import MAX_JSON_BYTES, open_regular, sha256_file
 from virtual_bench.core.spots import MISSING_SPOT, parse_threshold
 
 from .analysis import analyse
@@ -106,7 +106,8 @@ def read_field_lines(path: str) -> dict[str, tuple]:
     carry a folder and an extension (matched by its stem). RegressInputError names the
     file, the line and the field."""
     try:
-        with open(path, encoding="utf-8", errors="replace") as f:
+        with open_regular(path, "r", encoding="utf-8", errors="replace",
+                          max_bytes=MAX_JSON_BYTES) as f:
             lines = f.read().splitlines()
     except OSError as e:
         raise RegressInputError(f"{path}: cannot read: {e.strerror}") from None
@@ -139,8 +140,7 @@ def read_field_lines(path: str) -> dict[str, tuple]:
 
 def _sha256(path: str) -> str | None:
     try:
-        with open(path, "rb") as f:
-            return hashlib.sha256(f.read()).hexdigest()
+        return sha256_file(path, max_bytes=MAX_FILE_BYTES)
     except OSError:
         return None
 

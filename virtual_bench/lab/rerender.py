@@ -31,6 +31,7 @@ import numpy as np
 from virtual_bench.core.bench import bench_from_dict
 from virtual_bench.core.images import Image, read_image
 from virtual_bench.core.placements import Placements
+from virtual_bench.core.reading import load_json
 
 from scenes.render import BenchRenderer
 
@@ -58,8 +59,7 @@ def rerender(ref: Reference, name: str, renderers: dict, *, tracer: str | None =
     """(the image `name` rendered again, its stored sidecar, the renderer); renderers: a
     cache {key: BenchRenderer} shared between calls (a scene loads in seconds); tracer:
     another tracer than the sidecar's (benchmarks/reproducibility.py compares them)."""
-    with open(os.path.join(ref.folder, "images", name + ".json"), encoding="utf-8") as f:
-        side = json.load(f)
+    side = load_json(os.path.join(ref.folder, "images", name + ".json"))
     src = side.get("source_model", {"kind": "model", "spp": 256, "seed": 0})
     tracer = tracer or side["tracer"]
     key = json.dumps([side["bench"], tracer, src, side.get("sampler"),

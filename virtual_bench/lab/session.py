@@ -11,7 +11,6 @@ missing was interrupted and is taken again.
 """
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import time
@@ -19,7 +18,9 @@ import time
 import numpy as np
 
 from virtual_bench.core.atomic import jsonable, write_json_atomic, write_text_atomic
-from virtual_bench.core.images import Image, ImageFileError, read_image, write_daq, write_png
+from virtual_bench.core.images import (MAX_FILE_BYTES, Image, ImageFileError, read_image,
+                                       write_daq, write_png)
+from virtual_bench.core.reading import load_json, sha256_file
 
 from .outdir import SESSION_HEADER, OutDirError, claim, clean_leftovers
 
@@ -55,8 +56,7 @@ def write_image_files(image: Image, folder: str, stem: str, *, overwrite: bool =
 
 
 def _sha256(path: str) -> str:
-    with open(path, "rb") as f:
-        return hashlib.sha256(f.read()).hexdigest()
+    return sha256_file(path, max_bytes=MAX_FILE_BYTES)
 
 
 class SessionError(RuntimeError):
@@ -92,7 +92,7 @@ class Session:
         except OutDirError as e:
             raise SessionError(str(e)) from None
         path = os.path.join(root, HEADER)
-        if os.path.exists(path):
+        if os.path.lexists(path):  # a broken link too: refused by name, not replaced
             s._check_header(path, header)
             for folder in (root, s.images, os.path.join(root, "figures")):
                 clean_leftovers(folder)
@@ -105,8 +105,7 @@ class Session:
 
     def _check_header(self, path: str, header: dict) -> None:
         try:
-            with open(path, encoding="utf-8") as f:
-                old = json.load(f)
+            old = load_json(path)
             if not isinstance(old, dict):
                 raise ValueError("not a JSON object")
         except (OSError, ValueError, RecursionError) as e:
@@ -123,7 +122,7 @@ class Session:
         """SessionError when root holds a session started with another header (checked
         before a job starts its workers; `open` checks again under the session's lock)."""
         path = os.path.join(root, HEADER)
-        if os.path.exists(path):
+        if os.path.lexists(path):
             cls(root)._check_header(path, header)
 
     def close(self) -> None:
@@ -147,8 +146,7 @@ class Session:
         """When the session was started (UNIX seconds, from its header): the time its
         database entries carry, the same after a resume."""
         try:
-            with open(os.path.join(self.root, HEADER)) as f:
-                return int(json.load(f)["started_unix_s"])
+            return int(load_json(os.path.join(self.root, HEADER))["started_unix_s"])
         except (OSError, ValueError, KeyError, TypeError, RecursionError):
             return now_unix_s()  # a session of an older lab: now
 
@@ -172,8 +170,7 @@ class Session:
         the SHA-256 its sidecar recorded; SessionError naming the file otherwise."""
         daq, png, side = self._paths(name)
         try:
-            with open(side, encoding="utf-8") as f:
-                meta = json.load(f)
+            meta = load_json(side)
         except FileNotFoundError:
             raise SessionError(f"{side}: missing: image {name} was not taken") from None
         except (OSError, ValueError, RecursionError) as e:  # nested past Python's limit too

@@ -21,7 +21,6 @@ Nothing is written.
 """
 from __future__ import annotations
 
-import json
 import os
 
 import numpy as np
@@ -32,6 +31,7 @@ from virtual_bench.core.bench import bench_from_dict
 from virtual_bench.core.camera import Camera
 from virtual_bench.core.error_model import ErrorModel
 from virtual_bench.core.placements import placement_sigmas
+from virtual_bench.core.reading import load_json
 
 from ..analysis import analyse
 from ..calibration import apparatus_spec, stated_prnu
@@ -39,12 +39,23 @@ from ..measure import for_fits, measure
 from ..procedure import session_pattern
 from ..results import Calibration, CalibrationRun, load_run
 from ..session import HEADER, Session
-from .spec import ANALYSES
+from .spec import ANALYSES, SweepError
 
 
 def _header(session_dir: str) -> dict:
-    with open(os.path.join(session_dir, HEADER), encoding="utf-8") as f:
-        return json.load(f)
+    """The session's header, with the bench and the error model it was run with;
+    SweepError naming the file otherwise."""
+    path = os.path.join(session_dir, HEADER)
+    try:
+        header = load_json(path)
+    except (OSError, ValueError, RecursionError) as e:  # UnicodeDecodeError is a ValueError
+        raise SweepError(f"{path}: unreadable session header ({str(e)[:200]})") from None
+    missing = [k for k in ("bench", "errors")
+               if not isinstance(header, dict) or not isinstance(header.get(k), dict)]
+    if missing:
+        raise SweepError(f"{path}: expected a session header (a JSON object) with its "
+                         f"{' and '.join(missing)} as objects, as calibrate writes it")
+    return header
 
 
 def model_spots(session: Session, plan, truth_camera: Camera) -> dict:
@@ -71,6 +82,9 @@ def reanalyse(session_dir: str, analysis: str, *, run: CalibrationRun | None = N
     cal = run.calibration
     plan = cal.plan
     session = Session(session_dir)
+    if not cal.fits:
+        raise SweepError(f"{session_dir}: the session's calibration holds no fit: nothing "
+                         "to reanalyse against")
     code = next(iter(cal.fits.values())).camera.sensor_code
     true_app = bench.apparatus()
     cov_pattern = None

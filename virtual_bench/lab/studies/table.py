@@ -22,9 +22,10 @@ import pandas as pd
 
 from virtual_bench.core import constants as nine
 from virtual_bench.core.atomic import write_bytes_atomic, write_json_atomic, write_text_atomic
+from virtual_bench.core.reading import load_json
 
 from .rows import constant_columns, freiburg_columns, pairs_columns
-from .spec import ANALYSES
+from .spec import ANALYSES, SweepError
 
 RESULTS_PARQUET, RESULTS_CSV, SUMMARY_CSV = "results.parquet", "results.csv", "summary.csv"
 
@@ -46,8 +47,18 @@ def load_rows(rows_dir: str, tasks: list[str], analyses: list[str]) -> list[dict
     out = []
     for task in tasks:
         for analysis in analyses:
-            with open(rows_path(rows_dir, task, analysis), encoding="utf-8") as f:
-                out += json.load(f)
+            path = rows_path(rows_dir, task, analysis)
+            try:
+                rows = load_json(path)
+            except FileNotFoundError:
+                raise  # a task not run yet: the sweep says it is not finished
+            except (OSError, ValueError, RecursionError) as e:
+                raise SweepError(f"{path}: unreadable rows ({str(e)[:200]})") from None
+            if not isinstance(rows, list) or not all(
+                    isinstance(r, dict) and isinstance(r.get("method"), str) for r in rows):
+                raise SweepError(f"{path}: expected a JSON list of rows (objects with a "
+                                 "method), as the sweep writes them")
+            out += rows
     return out
 
 

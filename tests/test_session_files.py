@@ -1,0 +1,138 @@
+"""Folders the lab wrote, given back to it damaged (a third fuzz round): a FIFO, a device
+or a link in place of one of their files is refused by name, never read until it blocks
+or fills the memory, never written through; a sidecar's numbers are checked."""
+import json
+import os
+import signal
+
+import pytest
+
+from hardware.replay import ReplayCamera, ReplayError
+from model_camera import ModelCamera
+from virtual_bench.core.images import ImageFileError, read_image
+from virtual_bench.core.note_bench import note_apparatus, note_cameras
+from virtual_bench.lab.acquire import acquire
+from virtual_bench.lab.cli import main
+from virtual_bench.lab.outdir import LOCK_FILE, OutDirError, claim
+from virtual_bench.lab.plan import acquisition_plan
+from virtual_bench.lab.session import Session, SessionError
+from virtual_bench.lab.studies.spec import SweepError
+from virtual_bench.lab.studies.table import load_rows
+
+PLAN = acquisition_plan()
+DATA = PLAN[-1].name  # a data image of the plan
+
+
+@pytest.fixture
+def no_hang():
+    def stop(*_):
+        raise TimeoutError("blocked: a FIFO was opened as if it were a regular file")
+    old = signal.signal(signal.SIGALRM, stop)
+    signal.alarm(30)
+    yield
+    signal.alarm(0)
+    signal.signal(signal.SIGALRM, old)
+
+
+@pytest.fixture
+def session(tmp_path):
+    root = str(tmp_path / "s")
+    s = Session.open(root, {"seed": 1}, resume=False)
+    acquire(ModelCamera(note_cameras()[0], note_apparatus(), seed=7), s, PLAN)
+    s.close()
+    return root
+
+
+def _fifo_in_place(path):
+    os.remove(path)
+    os.mkfifo(path)
+
+
+@pytest.mark.parametrize("which", ["session.json", "sidecar", "image"])
+def test_a_resumed_session_refuses_a_fifo_in_place_of_its_files(session, no_hang, which):
+    path = {"session.json": os.path.join(session, "session.json"),
+            "sidecar": os.path.join(session, "images", DATA + ".json"),
+            "image": os.path.join(session, "images", DATA + ".daq")}[which]
+    _fifo_in_place(path)
+    with pytest.raises(SessionError, match="FIFO"):
+        Session.open(session, {"seed": 1}, resume=True)
+
+
+def test_a_replay_refuses_a_fifo_sidecar_and_a_fifo_image(session, no_hang):
+    _fifo_in_place(os.path.join(session, "images", DATA + ".daq"))
+    cam = ReplayCamera(session)
+    shot = PLAN[-1]
+    with pytest.raises(ReplayError, match="FIFO"):
+        cam.take_image(shot=shot.name, orientation_deg=shot.orientation_deg,
+                       range_name=shot.range_name, source_ids=[shot.source_id])
+    _fifo_in_place(os.path.join(session, "images", DATA + ".json"))
+    with pytest.raises(ReplayError, match="FIFO"):
+        ReplayCamera(session)
+
+
+def test_a_session_header_that_is_a_broken_link_is_refused_not_replaced(session):
+    header = os.path.join(session, "session.json")
+    os.remove(header)
+    os.symlink("session.json", header)  # a loop
+    with pytest.raises(SessionError, match="unreadable session header"):
+        Session.open(session, {"seed": 1}, resume=True)
+    assert os.path.islink(header)
+
+
+def test_the_lock_is_never_written_through_a_link_or_into_a_fifo(tmp_path):
+    folder = tmp_path / "s"
+    folder.mkdir()
+    (folder / "session.json").write_text("{}")
+    user = tmp_path / "user.txt"
+    user.write_text("mine\n")
+    os.symlink(user, folder / LOCK_FILE)
+    with pytest.raises(OutDirError, match="not a regular file"):
+        claim(str(folder), "session", resume=True)
+    assert user.read_text() == "mine\n"
+    os.remove(folder / LOCK_FILE)
+    os.mkfifo(folder / LOCK_FILE)
+    with pytest.raises(OutDirError, match="not a regular file"):
+        claim(str(folder), "report")
+
+
+def test_report_refuses_a_figures_link_and_leaves_no_lock(tmp_path, capsys):
+    folder = tmp_path / "s"
+    folder.mkdir()
+    (folder / "session.json").write_text("{}")
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "constants.png").write_bytes(b"my figure")
+    os.symlink(mine, folder / "figures")
+    assert main(["report", str(folder)]) == 2
+    err = capsys.readouterr().err
+    assert "figures is not the session's own folder" in err and len(err.splitlines()) == 1
+    assert (mine / "constants.png").read_bytes() == b"my figure"
+    os.remove(folder / "figures")
+    assert main(["report", str(folder)]) == 2  # no job.json: refused before the lock
+    assert capsys.readouterr().err.count("\n") == 1
+    assert sorted(os.listdir(folder)) == ["session.json"]
+
+
+@pytest.mark.parametrize("pitch", [0.0, -10.0, float("nan"), 1e9])
+def test_a_sidecars_pitch_must_be_a_sensors(session, pitch):
+    with pytest.raises(ImageFileError, match="pixel pitch"):
+        read_image(os.path.join(session, "images", DATA + ".daq"), pitch_um=pitch)
+
+
+@pytest.mark.parametrize("rows", [{"a": 1}, [1, 2, 3], [{"x": 1}], "fifo"])
+def test_a_sweeps_rows_file_must_hold_rows(tmp_path, no_hang, rows):
+    path = tmp_path / "t_model.json"
+    if rows == "fifo":
+        os.mkfifo(path)
+    else:
+        path.write_text(json.dumps(rows))
+    with pytest.raises(SweepError, match="t_model.json"):
+        load_rows(str(tmp_path), ["t"], ["model"])
+
+
+def test_regress_refuses_a_fifo_given_as_spots(tmp_path, capsys, no_hang):
+    ref = os.path.join(os.path.dirname(__file__), "data", "reference", "renders")
+    os.mkfifo(tmp_path / "spots.txt")
+    assert main(["regress", ref, "--spots-from", str(tmp_path / "spots.txt")]) == 2
+    err = capsys.readouterr().err
+    assert "FIFO" in err and len(err.splitlines()) == 1, err
