@@ -30,7 +30,6 @@ Run: python benchmarks/closure.py [--seeds 20] [--spp 16] [--workers 2] [--bench
 from __future__ import annotations
 
 import contextlib
-import json
 import os
 import tempfile
 import time
@@ -40,6 +39,7 @@ import numpy as np
 from virtual_bench.core import constants as nine
 from virtual_bench.core.atomic import write_json_atomic
 from virtual_bench.core.bench import BenchError, default_bench, load_bench
+from virtual_bench.core.reading import load_json
 from virtual_bench.lab.calibration import run_calibration
 from virtual_bench.lab.fit import run_method
 from virtual_bench.lab.note_figures import (FREIBURG_4M, FREIBURG_16M_BY_RANGE, TABLE4_ERROR,
@@ -236,8 +236,7 @@ def _check_rows(rows: list) -> None:
 def _from_file(path: str) -> None:
     """--from: an earlier results.json's table again, or one line naming the file."""
     try:
-        with open(path, encoding="utf-8") as f:
-            old = json.load(f)
+        old = load_json(path)  # a FIFO or a device refused, not read
         rows = old["rows"]
         if not isinstance(rows, list) or len(rows) < 2:
             raise ValueError("expected at least 2 rows (seeds)")
@@ -245,8 +244,10 @@ def _from_file(path: str) -> None:
         with np.errstate(all="ignore"):
             summary = summarise(rows, np.random.default_rng(old["resample_seed"]))
         n, spp = len(rows), int(old["spp"])
+        if not 1 <= spp <= 4096:
+            raise ValueError(f"spp {spp}: expected 1 to 4096")
     except (OSError, ValueError, KeyError, TypeError, IndexError, AttributeError,
-            RecursionError) as e:
+            RecursionError, OverflowError) as e:
         _refuse(f"--from {path}: not a closure results.json ({type(e).__name__}: "
                 f"{str(e)[:120]})")
     print_summary(summary, n, spp)

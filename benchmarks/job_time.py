@@ -12,7 +12,6 @@ about the machine than about the job; the CPU seconds do not.
    stage timings (job.json), and per kind of task: how many, first start, last end and
    CPU seconds (from the job's start).
 """
-import argparse
 import collections
 import contextlib
 import json
@@ -25,6 +24,10 @@ import time
 import virtual_bench.lab.job as job_module
 from virtual_bench.lab import cli
 from virtual_bench.lab.parallel import dask_client
+
+from _args import OneLineParser, refuse
+
+PROG = "job_time.py"
 
 STREAM: list = []
 
@@ -52,12 +55,18 @@ def _tasks(t0: float) -> dict:
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p = OneLineParser(prog=PROG, description=__doc__.split("\n\n")[0])
     p.add_argument("--quick", action="store_true")
     p.add_argument("--spp", type=int, default=16)
     p.add_argument("--jobs", type=int)
     p.add_argument("--keep", help="run in this (new) folder and keep it")
     a = p.parse_args()
+    if a.keep is not None and (not a.keep or (os.path.exists(a.keep) and (
+            not os.path.isdir(a.keep) or os.listdir(a.keep)))):
+        refuse(PROG, f"--keep {a.keep!r}: expected a new or empty folder")
+    for flag, v, lo, hi in (("--spp", a.spp, 1, 4096), ("--jobs", a.jobs, 1, 256)):
+        if v is not None and not lo <= v <= hi:
+            refuse(PROG, f"{flag} {v}: expected {lo} to {hi}")
     job_module.dask_client = _recorded
     with tempfile.TemporaryDirectory() as tmp:
         out = a.keep or os.path.join(tmp, "job")
@@ -71,6 +80,8 @@ def main() -> None:
             except SystemExit as e:  # the CLI's own exit
                 code = e.code
         wall = time.time() - t0
+        if code != 0:  # the CLI said why in its one line
+            sys.exit(code)
         here = resource.getrusage(resource.RUSAGE_SELF)
         kids = resource.getrusage(resource.RUSAGE_CHILDREN)
         with open(os.path.join(out, "job.json"), encoding="utf-8") as f:

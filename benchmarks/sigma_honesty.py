@@ -25,9 +25,7 @@ figures: the RMS over seeds of each measured figure against the RMS of its predi
 in 0.67-1.5. Asserts nothing.
 """
 import collections
-import json
 import os
-import sys
 import tempfile
 import time
 
@@ -37,12 +35,15 @@ import numpy as np
 from virtual_bench.core import constants as nine
 from virtual_bench.core.atomic import write_json_atomic
 from virtual_bench.core.bench import default_bench
+from virtual_bench.core.reading import load_json
 from virtual_bench.lab.calibration import run_calibration
 from virtual_bench.lab.parallel import dask_client
 from solvers import METHODS
 from solvers.fold import f_bias_at
 
-from _args import OneLineParser, all_finite, check_out
+from _args import OneLineParser, all_finite, check_out, refuse
+
+PROG = "sigma_honesty.py"
 
 SETTINGS = ("all", "spot_noise")
 
@@ -145,8 +146,7 @@ def print_earlier(paths: list[str]) -> None:
     results, spps, seen = [], set(), set()
     for path in paths:
         try:
-            with open(path, encoding="utf-8") as f:
-                old = json.load(f)
+            old = load_json(path)  # a FIFO or a device refused, not read
             spps.add(old["spp"])
             rows = list(old["results"])
             for r in rows:  # each a setting's seed: every method's 9 z
@@ -157,27 +157,27 @@ def print_earlier(paths: list[str]) -> None:
                                      f"{', '.join(SETTINGS)}, each method's 9 finite z")
         except (OSError, ValueError, KeyError, TypeError, IndexError, AttributeError,
                 RecursionError) as e:
-            sys.exit(f"--from {path}: not a results.json of this benchmark "
-                     f"({type(e).__name__}: {str(e)[:120]})")
+            refuse(PROG, f"--from {path}: not a results.json of this benchmark "
+                   f"({type(e).__name__}: {str(e)[:120]})")
         for r in rows:
             if (r["setting"], r["seed"]) in seen:
-                sys.exit(f"{path}: seed {r['seed']} ({r['setting']}) is in an earlier file")
+                refuse(PROG, f"{path}: seed {r['seed']} ({r['setting']}) is in an earlier file")
             seen.add((r["setting"], r["seed"]))
             results.append(r)
     if len(spps) != 1:
-        sys.exit(f"--from: the files were run at different spp ({sorted(spps)})")
+        refuse(PROG, f"--from: the files were run at different spp ({sorted(spps)})")
     if min(collections.Counter(r["setting"] for r in results).values(), default=0) < 2:
-        sys.exit("--from: expected at least 2 seeds of each setting (a std)")
+        refuse(PROG, "--from: expected at least 2 seeds of each setting (a std)")
     print(f"sigma honesty (from {', '.join(paths)}): ideal bench, spp {spps.pop()}")
     try:
         report(results)
     except (KeyError, TypeError, IndexError, ValueError) as e:  # a row short of a figure
-        sys.exit(f"--from {', '.join(paths)}: a row lacks a figure of this benchmark's "
-                 f"({type(e).__name__}: {str(e)[:120]})")
+        refuse(PROG, f"--from {', '.join(paths)}: a row lacks a figure of this benchmark's "
+               f"({type(e).__name__}: {str(e)[:120]})")
 
 
 def main():
-    ap = OneLineParser(prog="sigma_honesty.py", description=__doc__.splitlines()[0])
+    ap = OneLineParser(prog=PROG, description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=20)
     ap.add_argument("--first-seed", type=int, default=1)
     ap.add_argument("--jobs", type=int, default=2)
@@ -194,13 +194,13 @@ def main():
     settings = [s for s in a.errors.split(",") if s]
     bad = [s for s in settings if s not in SETTINGS]
     if bad or not settings:
-        sys.exit(f"--errors {(bad or [a.errors])[0]!r}: expected a list of "
-                 f"{', '.join(SETTINGS)}")
+        refuse(PROG, f"--errors {(bad or [a.errors])[0]!r}: expected a list of "
+               f"{', '.join(SETTINGS)}")
     for flag, v, lo, hi in (("--seeds", a.seeds, 2, 10000), ("--jobs", a.jobs, 1, 256),
                             ("--spp", a.spp, 1, 4096), ("--first-seed", a.first_seed, 0,
                                                         2**31)):
         if not lo <= v <= hi:  # checked before a worker starts
-            sys.exit(f"{flag} {v}: expected {lo} to {hi}")
+            refuse(PROG, f"{flag} {v}: expected {lo} to {hi}")
     check_out("sigma_honesty.py", a.out)
     seeds = range(a.first_seed, a.first_seed + a.seeds)
     t0 = time.perf_counter()
