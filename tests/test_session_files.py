@@ -136,3 +136,31 @@ def test_regress_refuses_a_fifo_given_as_spots(tmp_path, capsys, no_hang):
     assert main(["regress", ref, "--spots-from", str(tmp_path / "spots.txt")]) == 2
     err = capsys.readouterr().err
     assert "FIFO" in err and len(err.splitlines()) == 1, err
+
+
+@pytest.mark.parametrize("name,text,needle", [
+    ("calibration.json", '{"rotation_bias_mrad": NaN}', "NaN is not a finite number"),
+    ("job.json", '{"seed": 1e400}', "1e400 is not a finite number"),
+    ("constants.json", '{"x": -Infinity}', "-Infinity is not a finite number"),
+])
+def test_result_files_with_a_number_the_lab_never_writes_are_refused(tmp_path, capsys, name,
+                                                                    text, needle):
+    """The lab writes null for a non-finite number (core.atomic.jsonable): a NaN, an
+    Infinity or an overflowing number is a damaged file, refused by name, never printed."""
+    for f in ("job.json", "calibration.json", "constants.json"):
+        (tmp_path / f).write_text("{}")
+    (tmp_path / "session.json").write_text("{}")
+    (tmp_path / name).write_text(text)
+    assert main(["report", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert f"{name}: unreadable: {needle}" in err and len(err.splitlines()) == 1, err
+
+
+def test_a_sidecar_whose_spot_is_not_an_object_is_refused_on_resume(session):
+    side = os.path.join(session, "images", DATA + ".json")
+    meta = json.load(open(side))
+    meta["spot"] = [1]
+    with open(side, "w") as f:
+        json.dump(meta, f)
+    with pytest.raises(SessionError, match="its spot is not an object"):
+        Session.open(session, {"seed": 1}, resume=True)

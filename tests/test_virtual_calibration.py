@@ -124,6 +124,15 @@ def test_calibrate_command_json(tmp_path, capsys, mitsuba_variant):
         "residuals.png", "constants.png", "spot_image.png", "bearing_errors.png",
         "bearing_uncertainty.png"}
     assert "data:image/png;base64," in (out / "report.html").read_text()
+    # damaged result files: one line naming the file, never a bug's exit
+    for name, key, value, needle in (("job.json", "timings_s", [1, 2], "timings_s"),
+                                     ("calibration.json", "fits", {}, "no method's fit")):
+        keep = (out / name).read_text()
+        (out / name).write_text(json.dumps({**json.loads(keep), key: value}))
+        assert main(["report", str(out)]) == 2
+        err = capsys.readouterr().err
+        assert needle in err and len(err.splitlines()) == 1, err
+        (out / name).write_text(keep)
     # the session's database file is the field's format: bcam-lab fit reads it
     assert main(["fit", str(out / "calibration.txt"), "--json"]) == 0
     fit = json.loads(capsys.readouterr().out)

@@ -76,12 +76,26 @@ def open_regular(path, mode: str = "rb", *, encoding: str | None = None,
         raise
 
 
-def load_json(path, *, max_bytes: int = MAX_JSON_BYTES):
+def load_json(path, *, max_bytes: int = MAX_JSON_BYTES, finite: bool = False):
     """The JSON value of the regular file at path (UTF-8, at most max_bytes): OSError
     (`open_regular`'s), UnicodeDecodeError, ValueError (json's) or RecursionError as
-    json.load raises them; it checks nothing of the value."""
+    json.load raises them. finite: a NaN, an Infinity or a number that overflows a float
+    (1e400) is a ValueError too (the lab writes none: `core.atomic.jsonable` writes null).
+    It checks nothing else of the value."""
+    hooks = {"parse_constant": _no_constant, "parse_float": _finite_float} if finite else {}
     with open_regular(path, "r", encoding="utf-8", max_bytes=max_bytes) as f:
-        return json.load(f)
+        return json.load(f, **hooks)
+
+
+def _no_constant(name: str):
+    raise ValueError(f"{name} is not a finite number (expected a number or null)")
+
+
+def _finite_float(text: str) -> float:
+    v = float(text)
+    if v != v or v in (float("inf"), float("-inf")):
+        raise ValueError(f"{text[:40]} is not a finite number")
+    return v
 
 
 def sha256_file(path, *, max_bytes: int) -> str:

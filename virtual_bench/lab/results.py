@@ -15,7 +15,6 @@ job.json (`save_job`).
 """
 from __future__ import annotations
 
-import json
 import os
 from dataclasses import asdict, dataclass, field
 
@@ -26,7 +25,7 @@ from virtual_bench.core import constants as nine
 from virtual_bench.core.apparatus import Apparatus, Measurements
 from virtual_bench.core.apparatus_errors import ApparatusSpec
 from virtual_bench.core.atomic import write_json_atomic
-from virtual_bench.core.reading import open_regular
+from virtual_bench.core.reading import load_json
 
 from solvers.result import FitResult
 
@@ -261,8 +260,7 @@ def save_run(folder: str, run: CalibrationRun) -> None:
 def _read(folder: str, name: str) -> dict:
     path = os.path.join(folder, name)
     try:
-        with open_regular(path, "r", encoding="utf-8") as f:
-            data = json.load(f)
+        data = load_json(path, finite=True)  # the lab writes no NaN: null
         if not isinstance(data, dict):
             raise ValueError(f"a JSON {type(data).__name__}, expected an object")
         return data
@@ -278,6 +276,8 @@ def load_run(folder: str) -> CalibrationRun:
     c, cal = _read(folder, CONSTANTS_FILE), _read(folder, CALIBRATION_FILE)
     try:
         calibration = Calibration.from_json(cal)
+        if not calibration.fits:
+            raise ValueError("no method's fit (a finished calibration holds at least one)")
         fr = c.get("freiburg")
         return CalibrationRun(
             seed=int(c["seed"]), device_id=str(cal["device_id"]),
@@ -286,8 +286,10 @@ def load_run(folder: str) -> CalibrationRun:
             freiburg=None if fr is None else {k: AccuracyTest.from_json(k, v)
                                               for k, v in fr.items()},
             timings_s=c.get("timings_s", {}))
-    except (KeyError, TypeError, ValueError, AttributeError, IndexError) as e:
-        raise ResultsError(f"{folder}: malformed result files: {e}") from None
+    except (KeyError, TypeError, ValueError, AttributeError, IndexError, StopIteration,
+            OverflowError) as e:
+        raise ResultsError(f"{folder}: malformed result files ({CONSTANTS_FILE}, "
+                           f"{CALIBRATION_FILE}): {type(e).__name__}: {e}") from None
 
 
 def save_job(folder: str, job: Job) -> None:
@@ -298,9 +300,13 @@ def save_job(folder: str, job: Job) -> None:
 def load_job(folder: str) -> Job:
     """The job saved in folder: job.json and the main run's files."""
     j = _read(folder, JOB_FILE)
+    run = load_run(folder)  # its own files named in its own errors
     try:
-        return Job(int(j["seed"]), j["camera_id"], j["bench_name"], j["kind"], load_run(folder),
-                   j.get("repeatability"), j.get("budget"), j.get("timings_s", {}),
-                   j.get("images_taken"))
+        timings = j.get("timings_s", {})
+        if not isinstance(timings, dict) or not all(
+                isinstance(v, (int, float)) for v in timings.values()):
+            raise TypeError("timings_s: expected an object of seconds")
+        return Job(int(j["seed"]), j["camera_id"], j["bench_name"], j["kind"], run,
+                   j.get("repeatability"), j.get("budget"), timings, j.get("images_taken"))
     except (KeyError, TypeError, ValueError, AttributeError, IndexError) as e:
         raise ResultsError(f"{os.path.join(folder, JOB_FILE)}: malformed: {e}") from None

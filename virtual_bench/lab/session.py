@@ -180,6 +180,11 @@ class Session:
         if not isinstance(files, list) or not isinstance(sums, dict):
             raise SessionError(f"{side}: corrupt sidecar of image {name}: no files with "
                                "their SHA-256")
+        spot = meta.get("spot", {})
+        if not isinstance(spot, dict) or not isinstance(spot.get("warnings", []), list) or \
+                not isinstance(meta.get("pitch_um", 1.0), (int, float)):
+            raise SessionError(f"{side}: corrupt sidecar of image {name}: its spot is not an "
+                               "object with a list of warnings, or its pitch_um no number")
         own = (os.path.basename(daq), os.path.basename(png))
         if not files or any(f not in own for f in files):
             raise SessionError(f"{side}: corrupt sidecar of image {name}: its files {files} "
