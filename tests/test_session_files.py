@@ -164,3 +164,36 @@ def test_a_sidecar_whose_spot_is_not_an_object_is_refused_on_resume(session):
         json.dump(meta, f)
     with pytest.raises(SessionError, match="its spot is not an object"):
         Session.open(session, {"seed": 1}, resume=True)
+
+
+@pytest.mark.parametrize("number", ["\u0668\u0665\u0660.6844", "\uff18\uff15\uff10", "8_50.6844"])
+def test_a_database_number_is_ascii_as_the_field_writes_it(tmp_path, number):
+    from virtual_bench.core.database import CalibrationFileError, parse_database
+    text = f"apparatus_measurement:\ncalibration_type: x\ndata: {number}\nend.\n"
+    with pytest.raises(CalibrationFileError, match="data number 1 is .*expected a number"):
+        parse_database(text, "d.txt")
+
+
+def test_a_database_with_a_control_character_is_refused_by_line(capsys, tmp_path):
+    (tmp_path / "d.txt").write_text("{comment}\ndevice_calibration:\ndevice_id: A\x00B\n")
+    assert main(["fit", str(tmp_path / "d.txt")]) == 2
+    cap = capsys.readouterr()
+    assert "line 3: a control character ('\\x00')" in cap.err and "\x00" not in cap.out
+
+
+def test_reference_sets_refuse_a_name_twice_and_a_broken_link_in_the_way(tmp_path, capsys):
+    assert main(["reference-sets", "--out", str(tmp_path), "--sets", "ideal,ideal"]) == 2
+    assert "named twice" in capsys.readouterr().err
+    os.symlink("ideal", tmp_path / "ideal")  # a loop
+    assert main(["reference-sets", "--out", str(tmp_path), "--sets", "ideal"]) == 2
+    assert "exists already" in capsys.readouterr().err
+    assert os.listdir(tmp_path) == ["ideal"]
+
+
+def test_a_sweeps_page_prints_no_nan_for_a_std_of_one_seed(tmp_path):
+    import pandas as pd
+    from virtual_bench.lab.studies.plot import write_html
+    path = write_html([], pd.DataFrame({"bias_Pz_std": [float("nan")], "n": [1]}),
+                      str(tmp_path))
+    page = open(path).read()
+    assert "nan" not in page.lower() and "<td>-</td>" in page

@@ -119,8 +119,23 @@ _TITLE = re.compile(r"^(device_calibration|apparatus_measurement):$")
 _FIELD = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*):(.*)$")
 
 
+#: A number as the field's software writes one (ASCII digits; nan and inf are words too,
+#: refused later by name as not finite)
+_NUMBER = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?|[-+]?(nan|inf|infinity)",
+                     re.IGNORECASE | re.ASCII)
+
+
+_CONTROL = re.compile(r"[\x00-\x08\x0b\x0c\x0e-\x1f\x7f]")  # but tab, LF, CR
+
+
 def parse_database(text: str, path: str = "<memory>") -> list[Entry]:
     """Parse the text of a database file into its entries (data counts not checked)."""
+    bad = _CONTROL.search(text)
+    if bad is not None:
+        line = text.count("\n", 0, bad.start()) + 1
+        raise CalibrationFileError(f"{path}: line {line}: a control character "
+                                   f"({bad.group()!r}): expected text, as the field's "
+                                   "software writes it")
     lines = _strip_comments(text, path).split("\n")
     entries: list[Entry] = []
     i, n = 0, len(lines)
@@ -183,6 +198,8 @@ def _parse_body(entry: Entry, lines: list[str], i: int) -> int:
             in_data, s = True, s.partition(":")[2]
         for tok in s.split():
             try:
+                if not _NUMBER.fullmatch(tok):  # float() takes '٨٥٠', '８５０', '8_50'
+                    raise ValueError(tok)
                 numbers.append(float(tok))
             except ValueError:
                 raise CalibrationFileError(

@@ -147,6 +147,10 @@ def check_names(names) -> list[str]:
     if bad or not names:
         raise ValueError(f"reference set {', '.join(bad) or '(none)'}: expected names among "
                          f"{', '.join(SETS)}")
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise ValueError(f"reference set {', '.join(twice)}: named twice (each set is made "
+                         "once, into its own folder)")
     return names
 
 
@@ -158,7 +162,7 @@ def make_sets(out_dir: str, *, names=DEFAULT_SETS, seed: int = 1, spread_seeds: 
     if spread_seeds < 2:
         raise ValueError(f"spread_seeds must be >= 2 (a spread needs them), got {spread_seeds}")
     folders = {n: os.path.join(out_dir, n) for n in names}
-    taken = [f for f in folders.values() if os.path.exists(f)]
+    taken = [f for f in folders.values() if os.path.lexists(f)]  # a broken link too
     if taken:
         raise ValueError(f"{taken[0]}: exists already; choose another --out or remove it")
     for n, folder in folders.items():

@@ -106,8 +106,8 @@ def read_field_lines(path: str) -> dict[str, tuple]:
     carry a folder and an extension (matched by its stem). RegressInputError names the
     file, the line and the field."""
     try:
-        with open_regular(path, "r", encoding="utf-8", errors="replace",
-                          max_bytes=MAX_JSON_BYTES) as f:
+        with open_regular(path, "r", encoding="utf-8-sig", errors="replace",
+                          max_bytes=MAX_JSON_BYTES) as f:  # a BOM is no part of a name
             lines = f.read().splitlines()
     except OSError as e:
         raise RegressInputError(f"{path}: cannot read: {e.strerror}") from None

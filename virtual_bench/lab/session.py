@@ -92,6 +92,8 @@ class Session:
         except OutDirError as e:
             raise SessionError(str(e)) from None
         path = os.path.join(root, HEADER)
+        if os.path.lexists(s.images) and not os.path.isdir(s.images):
+            raise SessionError(f"{s.images}: not a folder: expected the session's images")
         if os.path.lexists(path):  # a broken link too: refused by name, not replaced
             s._check_header(path, header)
             for folder in (root, s.images, os.path.join(root, "figures")):

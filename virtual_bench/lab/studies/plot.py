@@ -121,7 +121,8 @@ def write_html(pngs: list[str], summary: pd.DataFrame, out: str) -> str:
         parts.append(f"<h2>{html.escape(os.path.basename(p))}</h2>"
                      f"<img style='max-width:100%' src='data:image/png;base64,{data}'>")
     parts.append("<h2>Summary over seeds</h2>")
-    parts.append(summary.to_html(index=False, float_format=lambda v: f"{v:.4g}"))
+    parts.append(summary.to_html(index=False, na_rep="-",  # a std of 1 seed: none
+                                 float_format=lambda v: f"{v:.4g}"))
     path = os.path.join(out, "sweep.html")
     write_text_atomic(path, "\n".join(parts) + "\n")
     return path

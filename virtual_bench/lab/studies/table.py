@@ -49,7 +49,7 @@ def load_rows(rows_dir: str, tasks: list[str], analyses: list[str]) -> list[dict
         for analysis in analyses:
             path = rows_path(rows_dir, task, analysis)
             try:
-                rows = load_json(path)
+                rows = load_json(path, finite=True)  # the sweep writes null, never NaN
             except FileNotFoundError:
                 raise  # a task not run yet: the sweep says it is not finished
             except (OSError, ValueError, RecursionError) as e:
