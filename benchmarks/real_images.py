@@ -24,7 +24,6 @@ Prints figures; asserts nothing. Reads the six TC255P images of
    far, source 5): geometric only, with diffraction, with diffraction and diffusion
    (noise-free electrons, reference tracer, 2^16 rays, seed 1).
 """
-import argparse
 import glob
 import os
 import time
@@ -41,6 +40,8 @@ from scenes.sensor_model import diffusion_kernel
 from virtual_bench.core.bench import default_bench
 from virtual_bench.core.images import read_image
 from virtual_bench.core.spots import find_spots
+
+from _args import OneLineParser, refuse
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 SHARED = os.path.join(HERE, "..", "..", "shared", "data", "lwdaq-sample-images")
@@ -175,10 +176,13 @@ def _undiffused(renderer, range_name, n_rays):
 
 
 def main():
-    ap = argparse.ArgumentParser()
+    ap = OneLineParser(prog="real_images.py")
     ap.add_argument("--quick", action="store_true", help="fewer fit iterations and rays")
     ap.add_argument("--shared", default=SHARED, help="the folder of the real images")
     a = ap.parse_args()
+    if not os.path.isdir(a.shared):
+        refuse("real_images.py", f"--shared {a.shared}: not a folder (expected the folder "
+               "of the real BCAM images, ../shared/data)")
     print("1. dark background (module docstring for the method)")
     print(f"{'image':<26} {'median':>6} {'mean':>7} {'sd':>6} {'sigma':>6} {'columns':>8} "
           f"{'smooth':>7} {'hot share':>10} {'excess':>7}")

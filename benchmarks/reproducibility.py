@@ -19,7 +19,6 @@ A machine with other vector instructions (AVX-512) was measured before this benc
 existed: 10 of 16384 rays moved into another pixel (tests/test_render_regression.py); a
 GPU variant or another Mitsuba version was not available here.
 """
-import argparse
 import json
 import os
 import subprocess
@@ -36,6 +35,8 @@ from virtual_bench.core.images import read_image  # noqa: E402
 from virtual_bench.lab.measure import spot_of  # noqa: E402
 from virtual_bench.lab.reference_sets import load_reference  # noqa: E402
 from virtual_bench.lab.rerender import image_arguments, rerender  # noqa: E402
+
+from _args import OneLineParser, refuse  # noqa: E402
 
 
 def child(set_dir: str, names: list[str], tracer: str | None, out: str) -> None:
@@ -134,7 +135,7 @@ def sets_table(sets_dir: str) -> None:
 
 
 def main() -> None:
-    p = argparse.ArgumentParser()
+    p = OneLineParser(prog="reproducibility.py")
     p.add_argument("--set", default=os.path.join(ROOT, "tests", "data", "reference", "renders"))
     p.add_argument("--images", type=int, default=2)
     p.add_argument("--sets-dir")
@@ -144,7 +145,12 @@ def main() -> None:
     a = p.parse_args()
     if a.child:
         return child(a.set, a.names.split(","), a.tracer, a.child)
-    ref = load_reference(a.set)
+    try:
+        ref = load_reference(a.set)
+    except ValueError as e:  # ReferenceError: names the folder and what was expected
+        refuse("reproducibility.py", f"--set {e}")
+    if not 1 <= a.images <= 1000:
+        refuse("reproducibility.py", f"--images {a.images}: expected 1 to 1000")
     names = list(ref.images)[:a.images]
     tmp = os.path.join("/tmp", f"bcam-lab-repro-{os.getpid()}")
     os.makedirs(tmp, exist_ok=True)
