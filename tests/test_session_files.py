@@ -197,3 +197,19 @@ def test_a_sweeps_page_prints_no_nan_for_a_std_of_one_seed(tmp_path):
                       str(tmp_path))
     page = open(path).read()
     assert "nan" not in page.lower() and "<td>-</td>" in page
+
+
+def test_a_failed_replay_that_took_nothing_says_nothing_is_kept(tmp_path, capsys):
+    poses = tmp_path / "poses"
+    poses.mkdir()
+    (poses / "o000_near_s5.daq").write_bytes(b"garbage!")
+    code = main(["calibrate", "--camera", f"replay:{poses}", "--out", str(tmp_path / "new")])
+    err = capsys.readouterr().err.splitlines()
+    assert code == 2 and "too short for the .daq header" in err[-1], err
+    assert "kept in" not in err[-1] and not (tmp_path / "new").exists()
+
+
+def test_kept_note_counts_the_images_a_session_holds(session, tmp_path):
+    from virtual_bench.lab.session import kept_note
+    assert kept_note(str(tmp_path / "none")) == ""
+    assert kept_note(session).startswith(f" (the {len(PLAN)} images taken so far are kept in")

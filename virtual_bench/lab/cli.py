@@ -206,15 +206,15 @@ def _calibrate_camera(a, bench, record) -> int:
     _warn(["no --apparatus: the whole procedure with the bench's nominal apparatus, not a "
            "CMM measurement (calibrate-block --apparatus CMM_FILE takes one)"])
     apparatus = bench.apparatus()
-    kept = f" (the images taken so far are kept in {a.out}; go on with --resume)"
+    from .session import kept_note
     try:
         job = run_camera_job(camera, kind, bench, out_dir=a.out, seed=a.seed,
                              apparatus=apparatus, resume=a.resume, positioner=positioner,
                              record=record)
     except (LWDAQError, OperatorAbort) as e:
-        raise Fault(f"{e}{kept}") from None
+        raise Fault(f"{e}{kept_note(a.out)}") from None
     except (ValueError, LookupError, RuntimeError) as e:
-        raise UsageError(f"{e}{kept}") from None
+        raise UsageError(f"{e}{kept_note(a.out)}") from None
     return _finish_calibrate(a, job, job_json)
 
 

@@ -44,15 +44,15 @@ def _usage(fn, *args, **kw):
 def _faults(out: str):
     """The camera's faults as exit 1, bad data as exit 2, both saying the images are kept."""
     from scenes.render_backend import RenderBackendError
-    kept = f" (the images taken so far are kept in {out}; go on with --resume)"
+    from .session import kept_note
     try:
         yield
     except RenderBackendError as e:
         raise UsageError(f"rendering: {e}") from None
     except (LWDAQError, OperatorAbort) as e:
-        raise Fault(f"{e}{kept}") from None
+        raise Fault(f"{e}{kept_note(out)}") from None
     except (ValueError, LookupError, RuntimeError) as e:
-        raise UsageError(f"{e}{kept}") from None
+        raise UsageError(f"{e}{kept_note(out)}") from None
 
 
 def _camera(a, bench: Bench):

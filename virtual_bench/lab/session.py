@@ -55,6 +55,19 @@ def write_image_files(image: Image, folder: str, stem: str, *, overwrite: bool =
     return paths
 
 
+def kept_note(out_dir: str) -> str:
+    """What a failed session's error line adds: where its taken images are kept and how
+    to go on, or "" when it took none (a session refused or failed before its first)."""
+    images = os.path.join(out_dir, "images")
+    try:
+        n = sum(1 for name in os.listdir(images) if name.endswith(".json"))
+    except OSError:
+        n = 0
+    if not n:
+        return ""
+    return f" (the {n} images taken so far are kept in {out_dir}; go on with --resume)"
+
+
 def _sha256(path: str) -> str:
     return sha256_file(path, max_bytes=MAX_FILE_BYTES)
 
