@@ -24,6 +24,21 @@ def samples():
 
 
 @pytest.fixture
+def no_hang():
+    """A read that blocks (a FIFO opened as a regular file: the bug) fails its test in
+    30 s instead of hanging the run (SIGALRM: the main thread, Linux)."""
+    import signal
+
+    def stop(*_):
+        raise TimeoutError("blocked: a FIFO or a device was opened as a regular file")
+    old = signal.signal(signal.SIGALRM, stop)
+    signal.alarm(30)
+    yield
+    signal.alarm(0)
+    signal.signal(signal.SIGALRM, old)
+
+
+@pytest.fixture
 def rng():
     return np.random.default_rng(20001)
 

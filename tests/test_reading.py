@@ -3,7 +3,6 @@
 first (lab/outdir.check_name, --append-to, the database words)."""
 import os
 import re
-import signal
 import stat
 
 import pytest
@@ -12,18 +11,6 @@ from virtual_bench.core.height_map import HeightMapError, read_height_map
 from virtual_bench.core.reading import NotRegularFile, open_regular
 from virtual_bench.lab import cli
 from virtual_bench.lab.outdir import OutDirError, check_name
-
-
-@pytest.fixture
-def no_hang():
-    """A read that blocks (the bug) fails the test in 20 s instead of hanging the run."""
-    def stop(*_):
-        raise TimeoutError("blocked: the path was opened as if it were a regular file")
-    old = signal.signal(signal.SIGALRM, stop)
-    signal.alarm(20)
-    yield
-    signal.alarm(0)
-    signal.signal(signal.SIGALRM, old)
 
 
 @pytest.fixture

@@ -3,7 +3,6 @@ or a link in place of one of their files is refused by name, never read until it
 or fills the memory, never written through; a sidecar's numbers are checked."""
 import json
 import os
-import signal
 
 import pytest
 
@@ -21,17 +20,6 @@ from virtual_bench.lab.studies.table import load_rows
 
 PLAN = acquisition_plan()
 DATA = PLAN[-1].name  # a data image of the plan
-
-
-@pytest.fixture
-def no_hang():
-    def stop(*_):
-        raise TimeoutError("blocked: a FIFO was opened as if it were a regular file")
-    old = signal.signal(signal.SIGALRM, stop)
-    signal.alarm(30)
-    yield
-    signal.alarm(0)
-    signal.signal(signal.SIGALRM, old)
 
 
 @pytest.fixture
