@@ -201,3 +201,13 @@ def test_kept_note_counts_the_images_a_session_holds(session, tmp_path):
     from virtual_bench.lab.session import kept_note
     assert kept_note(str(tmp_path / "none")) == ""
     assert kept_note(session).startswith(f" (the {len(PLAN)} images taken so far are kept in")
+
+
+def test_a_sidecars_pitch_is_checked_on_resume_as_read_image_checks_it(session):
+    side = os.path.join(session, "images", DATA + ".json")
+    meta = json.load(open(side))
+    meta["pitch_um"] = 0.0
+    with open(side, "w") as f:
+        json.dump(meta, f)
+    with pytest.raises(SessionError, match="pixel pitch 0.0 .*expected 1 to 100 um"):
+        Session.open(session, {"seed": 1}, resume=True)

@@ -23,6 +23,7 @@ import numpy as np
 
 from .apparatus import Apparatus
 from .database import check_word
+from .reading import NotRegularFile, open_regular
 from .error_model import SIZE_LIMITS, ErrorModel, schema as error_schema
 from .height_map import HeightMapError, check_covers, read_height_map
 from .note_bench import note_apparatus
@@ -232,13 +233,14 @@ def default_bench() -> Bench:
 def load_bench(path: str) -> Bench:
     """Read and validate a bench TOML file. Raises BenchError naming file and field; a
     path that is no regular file (a folder, a FIFO that would wait for a writer, '') is
-    refused before it is opened."""
-    if not os.path.isfile(path):
-        what = "no such file" if not os.path.exists(path) else "not a regular file"
-        raise BenchError(f"{path or repr(path)}: cannot read: {what} (expected a bench TOML)")
+    refused before a byte is read (`core.reading.open_regular`)."""
     try:
-        with open(path, "rb") as f:
+        with open_regular(path, "rb") as f:  # a FIFO or a folder refused before a read
             text = f.read().decode("utf-8")
+    except (NotRegularFile, FileNotFoundError) as e:
+        what = "not a regular file" if isinstance(e, NotRegularFile) else "no such file"
+        raise BenchError(f"{path or repr(path)}: cannot read: {what} (expected a bench TOML)"
+                         ) from None
     except OSError as e:
         raise BenchError(f"{path}: cannot read: {e.strerror}") from None
     except UnicodeDecodeError:

@@ -147,12 +147,18 @@ def _sensor_of(name: str, pix: np.ndarray, sensor: Sensor | str | None,
     return s, float(pitch_um) if pitch_um is not None else s.pitch_um
 
 
-def _image(name: str, pix: np.ndarray, bounds, results: str, fmt: str,
-           sensor: Sensor | str | None, pitch_um: float | None) -> Image:
+def check_pitch(pitch_um, where: str) -> None:
+    """ImageFileError naming where for a pixel pitch (um; a sidecar's pitch_um) that is no
+    number in PITCH_RANGE_UM; None (the sensor's own pitch) passes."""
     if pitch_um is not None and not (isinstance(pitch_um, (int, float))
                                      and PITCH_RANGE_UM[0] <= pitch_um <= PITCH_RANGE_UM[1]):
-        raise ImageFileError(f"{name}: pixel pitch {pitch_um!r} (a sidecar's pitch_um): "
+        raise ImageFileError(f"{where}: pixel pitch {pitch_um!r} (a sidecar's pitch_um): "
                              f"expected {PITCH_RANGE_UM[0]:g} to {PITCH_RANGE_UM[1]:g} um")
+
+
+def _image(name: str, pix: np.ndarray, bounds, results: str, fmt: str,
+           sensor: Sensor | str | None, pitch_um: float | None) -> Image:
+    check_pitch(pitch_um, name)
     s, pitch = _sensor_of(name, pix, sensor, pitch_um)
     if bounds is None:  # no header: a real acquisition's bounds are the driver's
         same = s is not None and pix.shape == (s.rows, s.columns)

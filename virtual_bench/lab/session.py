@@ -18,8 +18,8 @@ import time
 import numpy as np
 
 from virtual_bench.core.atomic import jsonable, write_json_atomic, write_text_atomic
-from virtual_bench.core.images import (MAX_FILE_BYTES, Image, ImageFileError, read_image,
-                                       write_daq, write_png)
+from virtual_bench.core.images import (MAX_FILE_BYTES, Image, ImageFileError, check_pitch,
+                                       read_image, write_daq, write_png)
 from virtual_bench.core.reading import load_json, sha256_file
 
 from .outdir import SESSION_HEADER, OutDirError, claim, clean_leftovers
@@ -196,10 +196,13 @@ class Session:
             raise SessionError(f"{side}: corrupt sidecar of image {name}: no files with "
                                "their SHA-256")
         spot = meta.get("spot", {})
-        if not isinstance(spot, dict) or not isinstance(spot.get("warnings", []), list) or \
-                not isinstance(meta.get("pitch_um", 1.0), (int, float)):
+        if not isinstance(spot, dict) or not isinstance(spot.get("warnings", []), list):
             raise SessionError(f"{side}: corrupt sidecar of image {name}: its spot is not an "
-                               "object with a list of warnings, or its pitch_um no number")
+                               "object with a list of warnings")
+        try:
+            check_pitch(meta.get("pitch_um"), side)  # as read_image checks it
+        except ImageFileError as e:
+            raise SessionError(f"{e} (the corrupt sidecar of image {name})") from None
         own = (os.path.basename(daq), os.path.basename(png))
         if not files or any(f not in own for f in files):
             raise SessionError(f"{side}: corrupt sidecar of image {name}: its files {files} "
