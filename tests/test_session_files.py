@@ -3,6 +3,7 @@ or a link in place of one of their files is refused by name, never read until it
 or fills the memory, never written through; a sidecar's numbers are checked."""
 import json
 import os
+import shutil
 
 import pytest
 
@@ -22,12 +23,21 @@ PLAN = acquisition_plan()
 DATA = PLAN[-1].name  # a data image of the plan
 
 
-@pytest.fixture
-def session(tmp_path):
-    root = str(tmp_path / "s")
+@pytest.fixture(scope="module")
+def _taken(tmp_path_factory):
+    """One session of the model camera's images, acquired once for the module."""
+    root = str(tmp_path_factory.mktemp("taken") / "s")
     s = Session.open(root, {"seed": 1}, resume=False)
     acquire(ModelCamera(note_cameras()[0], note_apparatus(), seed=7), s, PLAN)
     s.close()
+    return root
+
+
+@pytest.fixture
+def session(_taken, tmp_path):
+    """A copy of that session, for one test to damage."""
+    root = str(tmp_path / "s")
+    shutil.copytree(_taken, root, symlinks=True)
     return root
 
 
