@@ -9,7 +9,9 @@ folder has none:
   of the same pose), its pose checked against the one asked for and its bytes against the
   SHA-256 its sidecar recorded;
 - in a folder of named files, the one image of that pose (such a folder holds one image per
-  pose, so every shot of the pose gets it).
+  pose, so every shot of the pose gets it);
+- either way, an image of the folder's first image's sensor and pitch: the fits take that
+  sensor, so an image of another camera among them is refused by name.
 It reads only inside its folder: a sidecar's file names are plain names of files in the
 sidecar's own folder (no path, no `..`, no link leading out); crash leftovers (`.tmp-*`)
 and other hidden files are ignored.
@@ -66,6 +68,7 @@ class ReplayCamera(CameraAdapter):
             os.path.join(folder, "images")) else folder
         self.root = root
         self._described: dict | None = None
+        self._first: tuple | None = None  # (path, sensor, (columns, rows), pitch) of it
         self.shots: dict = {}  # shot name -> (pose key, path, sha256)
         self.poses: dict = {}  # pose key -> path (a folder of named files)
         for name in sorted(os.listdir(root)):
@@ -121,6 +124,7 @@ class ReplayCamera(CameraAdapter):
             first = read_image(paths[0])
         except ImageFileError as e:
             raise ReplayError(f"replay:{self.folder}: {e}") from None
+        self._first = (paths[0], first.sensor, first.pixels.shape[::-1], first.pitch_um)
         return {"kind": "replay", "id": os.path.basename(os.path.abspath(self.folder)),
                 "folder": self.folder, "images": len(paths),
                 "sensor": first.sensor, "pitch_um": first.pitch_um}
@@ -148,6 +152,18 @@ class ReplayCamera(CameraAdapter):
                               f"range {key[1]}, sources {list(key[2])}, stage {list(key[3])}")
         return self.poses[key]
 
+    def _check_camera(self, path: str, img) -> None:
+        """Refuse an image of another sensor or pitch than the folder's first image (whose
+        sensor the calibration's fits take): a replay serves one camera's images."""
+        self.describe()
+        first, sensor, size, pitch = self._first
+        if (img.sensor, img.pixels.shape[::-1], img.pitch_um) != (sensor, size, pitch):
+            raise ReplayError(
+                f"replay: {path}: sensor {img.sensor or 'unknown'} ({img.pixels.shape[1]} x "
+                f"{img.pixels.shape[0]} pixels of {img.pitch_um:g} um), but the folder's "
+                f"first image ({os.path.basename(first)}) is sensor {sensor or 'unknown'} ("
+                f"{size[0]} x {size[1]} of {pitch:g} um): expected one camera's images")
+
     def take_image(self, *, shot: str, orientation_deg: int, range_name: str,
                    source_ids: Sequence[int], stage_mm=(0.0, 0.0)):
         path = self._path(check_shot(shot), _key(orientation_deg, range_name, source_ids,
@@ -156,6 +172,7 @@ class ReplayCamera(CameraAdapter):
             img = read_image(path)
         except ImageFileError as e:
             raise ReplayError(f"replay: {e}") from None
+        self._check_camera(path, img)
         img.metadata.update({"camera": self.describe(), "replayed_from": path,
                              "shot_name": shot})
         return img

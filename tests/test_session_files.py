@@ -221,3 +221,44 @@ def test_a_sidecars_pitch_is_checked_on_resume_as_read_image_checks_it(session):
         json.dump(meta, f)
     with pytest.raises(SessionError, match="pixel pitch 0.0 .*expected 1 to 100 um"):
         Session.open(session, {"seed": 1}, resume=True)
+
+
+def _other_sensor_in_place(session, name):
+    """Shot name's image replaced by an ICX424 frame, its sidecar's checksum updated."""
+    import hashlib
+
+    import numpy as np
+
+    from virtual_bench.core.images import Image, write_daq
+    daq = os.path.join(session, "images", name + ".daq")
+    write_daq(Image(np.full((520, 700), 30, np.uint8), pitch_um=7.4), daq)
+    side = os.path.join(session, "images", name + ".json")
+    meta = json.load(open(side))
+    meta["sha256"][name + ".daq"] = hashlib.sha256(open(daq, "rb").read()).hexdigest()
+    meta["files"].remove(name + ".png")
+    os.remove(os.path.join(session, "images", name + ".png"))
+    json.dump(meta, open(side, "w"))
+
+
+def test_a_replay_refuses_an_image_of_another_sensor_than_its_first(session, tmp_path,
+                                                                     capsys):
+    """An image of another camera among a session's (an ICX424 frame under a TC255P
+    session's shot, its checksum updated to match) is refused by name, not analysed as
+    the first image's sensor (it used to calibrate to a FAIL verdict, exit 0)."""
+    import numpy as np
+
+    from virtual_bench.core.images import Image, write_daq
+    _other_sensor_in_place(session, DATA)
+    shot = PLAN[-1]
+    with pytest.raises(ReplayError, match=r"ICX424 .*700 x 520.*TC255P .*344 x 244"):
+        ReplayCamera(session).take_image(shot=shot.name, orientation_deg=shot.orientation_deg,
+                                         range_name=shot.range_name,
+                                         source_ids=[shot.source_id])
+    poses = tmp_path / "poses"  # a folder of named files: its first a TC255P image
+    poses.mkdir()
+    shutil.copy(os.path.join(session, "images", PLAN[0].name + ".daq"), poses / "o000_near_s5.daq")
+    write_daq(Image(np.full((520, 700), 30, np.uint8), pitch_um=7.4), poses / "o090_near_s5.daq")
+    code = main(["acquire", "--camera", f"replay:{poses}", "--sources", "5", "--orientation",
+                 "90", "--out", str(tmp_path / "again")])
+    err = capsys.readouterr().err.splitlines()
+    assert code == 2 and "o090_near_s5.daq: sensor ICX424 (700 x 520" in err[-1], err[-3:]
