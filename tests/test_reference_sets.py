@@ -74,6 +74,20 @@ def test_regress_passes_and_names_a_30_count_pixel(default_set, tmp_path, capsys
                 c["moved_sigma"], c["moved"] / c["spread"])
 
 
+def test_a_sensor_code_of_another_sensor_than_the_sets_is_bad_input(default_set, tmp_path,
+                                                                   capsys):
+    """fit.sensor_code 2 (ICX424) in a TC255P set: the set's own files disagree, which is
+    bad input (exit 2), not a regression that moved (the refit's failure was MOVED)."""
+    folder = tmp_path / "default"
+    shutil.copytree(default_set, folder)
+    d = json.load(open(folder / "reference.json"))
+    d["fit"]["sensor_code"] = 2
+    (folder / "reference.json").write_text(json.dumps(d))
+    assert main(["regress", str(folder)]) == 2
+    err = capsys.readouterr().err
+    assert "sensor code +2 is not the bench's camera's sensor (TC255P, 1)" in err, err
+
+
 def test_another_threshold_moves_spots_and_constants(default_set, capsys):
     assert main(["regress", str(default_set), "--threshold", "20 #"]) == 1
     out = capsys.readouterr().out

@@ -142,3 +142,27 @@ def test_reference_sets_refuses_bad_names_and_existing_folders(tmp_path, capsys)
     assert main(["reference-sets", "--out", str(tmp_path), "--sets", "default"]) == 2
     assert "exists already" in capsys.readouterr().err
     assert os.listdir(tmp_path / "default") == []
+
+
+def test_a_set_whose_threshold_or_sensor_code_is_malformed_is_refused_by_field(renders,
+                                                                               capsys):
+    """The set's own settings are bad input naming reference.json's field (exit 2): a
+    threshold the analysis cannot read (was reported as --threshold, a flag not given) and
+    a sensor code of no sensor (was a MOVED verdict, exit 1, from the refit's failure)."""
+    ref = renders / "reference.json"
+    good = json.loads(ref.read_text())
+    d = json.loads(json.dumps(good))
+    d["settings"]["threshold"] = "ten #"
+    ref.write_text(json.dumps(d))
+    assert main(["regress", str(renders)]) == 2
+    err = capsys.readouterr().err
+    assert f"{ref}: field settings.threshold: threshold 'ten #'" in err and "--threshold" \
+        not in err, err
+    for code in (7, "1", None, True):
+        d = json.loads(json.dumps(good))
+        d.update(kind="calibration", constants={}, fit={"sensor_code": code})
+        ref.write_text(json.dumps(d))
+        assert main(["regress", str(renders)]) == 2
+        err = capsys.readouterr().err
+        assert f"{ref}: field fit.sensor_code is {code!r}, expected a sensor code: +-1 " \
+            "(TC255P), +-2 (ICX424)" in err, err

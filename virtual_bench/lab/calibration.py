@@ -209,7 +209,7 @@ def _freiburg(renderer: BenchRenderer, cal: Calibration, truth: dict, *, seed: i
     return out
 
 
-def _check_code(sensor_name: str, sensor_code: int | None) -> int:
+def check_sensor_code(sensor_name: str, sensor_code: int | None) -> int:
     """The fits' sensor code: sensor_code, which must be of the images' sensor, or the
     images' sensor front-facing (the virtual camera looks along mount +z)."""
     sensor = sensor_by_name(sensor_name)
@@ -308,7 +308,7 @@ def run_calibration(bench: Bench, *, out_dir: str, seed: int, errors: ErrorModel
         camera, session, app_cmm, nominal_xy_mm=bench["source_block"]["sources_xy_global_mm"],
         seed=seed, spot_source="field" if model.is_on("spot_noise") else "render",
         progress=progress, timings=timings, stage_centres_mm=stage_centres_mm,
-        sensor_code_of=lambda name: _check_code(name, sensor_code),
+        sensor_code_of=lambda name: check_sensor_code(name, sensor_code),
         pixel_response_sigma=stated_prnu(bench, model), **options)
     if behind is not None:
         behind({"calibration": cal, "session": session, "camera": camera, "setup": setup,

@@ -38,7 +38,7 @@ from hardware.simulated import SimulatedCamera
 from .apparatus_file import ApparatusFile, camera_database_text
 from .camera_acquire import stderr_lines
 from .camera_flow import calibrate_camera_data
-from .calibration import _check_code, _truth, apparatus_spec, draw_setup
+from .calibration import check_sensor_code, _truth, apparatus_spec, draw_setup
 from .job import _finish, _provenance, cameras_text
 from .plan import camera_plan
 from .records import DeviceRecord, login_name, write_database
@@ -118,7 +118,7 @@ def run_data_job(camera, kind: str, bench: Bench, *, out_dir: str, seed: int,
 
     def code_of(sensor: str) -> int:
         if kind == "simulated":
-            return _check_code(sensor, resolved["r"].sensor_code)
+            return check_sensor_code(sensor, resolved["r"].sensor_code)
         resolved["r"] = record.resolve(sensor, default_id=camera.describe()["id"],
                                        default_operator=login_name())
         return resolved["r"].sensor_code

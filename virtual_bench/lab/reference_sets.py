@@ -41,6 +41,8 @@ from virtual_bench.core.bench import Bench, default_bench
 from virtual_bench.core.images import read_image
 from virtual_bench.core.placements import Placements
 from virtual_bench.core.reading import load_json
+from virtual_bench.core.sensors import SENSORS
+from virtual_bench.core.thresholds import parse_threshold
 
 from scenes.rays import source_rays
 from scenes.reference import centroid_um, trace_reference
@@ -487,9 +489,10 @@ def _constants_check(path: str, d: dict) -> None:
                 raise ReferenceError(f"{path}: field constants.{m}.{c}.tolerance: missing")
     fit = d["fit"]
     code = fit.get("sensor_code")
-    if not isinstance(code, int) or isinstance(code, bool) or abs(code) > 1000:
+    if not (isinstance(code, int) and not isinstance(code, bool) and abs(code) in SENSORS):
+        valid = ", ".join(f"+-{c} ({s.name})" for c, s in SENSORS.items())
         raise ReferenceError(f"{path}: field fit.sensor_code is {code!r}, expected a sensor "
-                             "code")
+                             f"code: {valid}")  # the set's, not a refit's failure (MOVED)
     if not isinstance(fit.get("refused", {}), dict) or not isinstance(
             fit.get("rejected", {}), dict) or not all(
             isinstance(v, list) for v in fit.get("rejected", {}).values()):
@@ -509,6 +512,10 @@ def _check(path: str, d: dict) -> None:
             raise ReferenceError(f"{path}: field {key} is missing or not an object")
     if not isinstance(d["settings"].get("threshold"), str):
         raise ReferenceError(f"{path}: field settings.threshold: expected a threshold string")
+    try:
+        parse_threshold(d["settings"]["threshold"])
+    except ValueError as e:
+        raise ReferenceError(f"{path}: field settings.threshold: {e}") from None
     if not isinstance(d.get("name"), str):
         raise ReferenceError(f"{path}: field name: expected the set's name")
     for name, e in d["images"].items():

@@ -39,7 +39,7 @@ from virtual_bench.core.reading import MAX_JSON_BYTES, open_regular, sha256_file
 from virtual_bench.core.spots import MISSING_SPOT, parse_threshold
 
 from .analysis import analyse
-from .calibration import analysis_options
+from .calibration import analysis_options, check_sensor_code
 from .measure import TOUCHES, for_fits, spot_of
 from .reference_sets import Reference, apparatus_of, load_reference
 from .results import Calibration
@@ -240,7 +240,8 @@ def _refit(ref: Reference, spots: dict[str, dict], threshold: str) -> Calibratio
         options = analysis_options(ErrorModel.from_json(ref.session["errors"]), truth)
         apparatus = apparatus_of(truth["apparatus_cmm_numbers"], bench)
         nominal = bench["source_block"]["sources_xy_global_mm"]
-        code, seed = int(ref.data["fit"]["sensor_code"]), int(ref.session["seed"])
+        code = check_sensor_code(bench["camera"]["sensor"], int(ref.data["fit"]["sensor_code"]))
+        seed = int(ref.session["seed"])
     except (KeyError, TypeError, ValueError, IndexError, AttributeError, OverflowError) as e:
         raise RegressInputError(f"{ref.folder}: a session file of the set (session.json, "
                                 f"calibration.json, constants.json) is malformed: "
