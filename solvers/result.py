@@ -84,8 +84,12 @@ class FitResult:
             if res.shape != (2, 4, 4, 2):
                 raise ValueError(f"residuals_um has shape {res.shape}, expected (2, 4, 4, 2)")
             cov = None if d.get("covariance") is None else np.array(d["covariance"], float)
+            if cov is not None and cov.shape != (9, 9):
+                raise ValueError(f"covariance has shape {cov.shape}, expected (9, 9)")
             off = None if d.get("block_offset_mm") is None else np.array(d["block_offset_mm"],
                                                                          float)
+            if off is not None and off.shape != (2,):
+                raise ValueError(f"block_offset_mm has shape {off.shape}, expected (2,)")
             return cls(str(d["method"]), cam, nine.from_json(d["sigma"], where=f"{where}: sigma"),
                        res, cov, d.get("spot_sigma_um"), off, list(d.get("rejected_spots", [])),
                        d.get("observability"), dict(d.get("diagnostics", {})))

@@ -125,13 +125,28 @@ def test_calibrate_command_json(tmp_path, capsys, mitsuba_variant):
         "bearing_uncertainty.png"}
     assert "data:image/png;base64," in (out / "report.html").read_text()
     # damaged result files: one line naming the file, never a bug's exit
-    for name, key, value, needle in (("job.json", "timings_s", [1, 2], "timings_s"),
-                                     ("calibration.json", "fits", {}, "no method's fit")):
+    def fit(field, value):
+        return lambda d: d["fits"]["joint"].update({field: value})
+    for name, damage, needle in (
+            ("job.json", lambda d: d.update(timings_s=[1, 2]), "malformed: TypeError: timings_s"),
+            ("job.json", lambda d: d.update(repeatability={"joint": [1, 2]}),
+             "malformed: ValueError: repeatability.joint: expected a list of 9 numbers"),
+            ("job.json", lambda d: d.update(budget={"total": {"joint": 3}}),
+             "malformed: ValueError: budget.total.joint: expected an object"),
+            ("calibration.json", lambda d: d.update(fits={}), "no method's fit"),
+            ("calibration.json", fit("covariance", [[1.0]]),
+             "fit joint: not a fit result: covariance has shape (1, 1), expected (9, 9)"),
+            ("calibration.json", lambda d: d.update(block_xy_mm=[1.0]),
+             "block_xy_mm has shape (1,), expected (4, 2)"),
+            ("calibration.json", lambda d: d.pop("plan"), "malformed: missing field 'plan'"),
+            ("constants.json", lambda d: d.pop("seed"), "malformed: missing field 'seed'")):
         keep = (out / name).read_text()
-        (out / name).write_text(json.dumps({**json.loads(keep), key: value}))
+        d = json.loads(keep)
+        damage(d)
+        (out / name).write_text(json.dumps(d))
         assert main(["report", str(out)]) == 2
         err = capsys.readouterr().err
-        assert needle in err and len(err.splitlines()) == 1, err
+        assert f"{out / name}: " in err and needle in err and len(err.splitlines()) == 1, err
         (out / name).write_text(keep)
     # the session's database file is the field's format: bcam-lab fit reads it
     assert main(["fit", str(out / "calibration.txt"), "--json"]) == 0

@@ -158,10 +158,16 @@ class Calibration:
                         source_ids=tuple(d["apparatus"]["source_ids"]))
         spots = {k: tuple(np.nan if x is None else float(x) for x in v)
                  for k, v in d["spots"].items()}
+        if any(len(v) != 2 for v in spots.values()):
+            raise ValueError("spots: expected [x_um, y_um] for each shot")
+        block_xy = np.array(d["block_xy_mm"], float)
+        if block_xy.shape != app.sources_xy_mm.shape:
+            raise ValueError(f"block_xy_mm has shape {block_xy.shape}, expected "
+                             f"{app.sources_xy_mm.shape} (x, y of each source)")
         return cls(plan, spots, None,
                    None if d["magnifications"] is None
                    else Magnifications.from_json(d["magnifications"]),
-                   np.array(d["block_xy_mm"], float), float(d["rotation_bias_mrad"]),
+                   block_xy, float(d["rotation_bias_mrad"]),
                    float(d["rotation_bias_sigma_mrad"]), d["granite_track_mrad"], app,
                    Measurements.from_numbers(np.array(d["measurements_um"], float)),
                    {m: FitResult.from_json(f, where=f"fit {m}") for m, f in d["fits"].items()},
@@ -272,24 +278,78 @@ def _read(folder: str, name: str) -> dict:
 
 
 def load_run(folder: str) -> CalibrationRun:
-    """The run saved in folder by `save_run`."""
+    """The run saved in folder by `save_run`; ResultsError naming the file and the field
+    that is missing or malformed."""
     c, cal = _read(folder, CONSTANTS_FILE), _read(folder, CALIBRATION_FILE)
     try:
         calibration = Calibration.from_json(cal)
         if not calibration.fits:
             raise ValueError("no method's fit (a finished calibration holds at least one)")
+        device_id = str(cal["device_id"])
+    except _MALFORMED as e:
+        raise ResultsError(f"{os.path.join(folder, CALIBRATION_FILE)}: malformed: "
+                           f"{_why(e)}") from None
+    try:
         fr = c.get("freiburg")
         return CalibrationRun(
-            seed=int(c["seed"]), device_id=str(cal["device_id"]),
+            seed=int(c["seed"]), device_id=device_id,
             calibration=calibration, truth=c["truth"], errors=c.get("errors"),
             spp=c.get("spp"), camera=c.get("camera"),
             freiburg=None if fr is None else {k: AccuracyTest.from_json(k, v)
                                               for k, v in fr.items()},
             timings_s=c.get("timings_s", {}))
-    except (KeyError, TypeError, ValueError, AttributeError, IndexError, StopIteration,
-            OverflowError) as e:
-        raise ResultsError(f"{folder}: malformed result files ({CONSTANTS_FILE}, "
-                           f"{CALIBRATION_FILE}): {type(e).__name__}: {e}") from None
+    except _MALFORMED as e:
+        raise ResultsError(f"{os.path.join(folder, CONSTANTS_FILE)}: malformed: "
+                           f"{_why(e)}") from None
+
+
+#: what reading a malformed result file raises (a missing key, a list for a number, ...)
+_MALFORMED = (KeyError, TypeError, ValueError, AttributeError, IndexError, StopIteration,
+              OverflowError)
+
+
+def _why(e: Exception) -> str:
+    """What an exception of reading a result file says, a missing key as a field."""
+    return f"missing field {e}" if isinstance(e, KeyError) else f"{type(e).__name__}: {e}"
+
+
+def _numbers(value, n: int, where: str) -> None:
+    """ValueError unless value is a list of n numbers (null: a number the lab could not
+    state, as `core.atomic.jsonable` writes it)."""
+    if not isinstance(value, list) or len(value) != n or not all(
+            v is None or (isinstance(v, (int, float)) and not isinstance(v, bool))
+            for v in value):
+        raise ValueError(f"{where}: expected a list of {n} numbers, found {str(value)[:60]}")
+
+
+def _check_tables(j: dict) -> None:
+    """job.json's repeatability ({method: the nine constants' differences}) and error
+    budget (`lab.budget`: each row's cells {method: {"constants": 9 numbers, ...}}), as
+    the report reads them; ValueError naming the field."""
+    rep = j.get("repeatability")
+    if rep is not None:
+        if not isinstance(rep, dict):
+            raise ValueError("repeatability: expected an object of methods")
+        for m, v in rep.items():
+            _numbers(v, 9, f"repeatability.{m}")
+    budget = j.get("budget")
+    if budget is None:
+        return
+    if not isinstance(budget, dict):
+        raise ValueError("budget: expected an object")
+    tables = {k: {"": budget[k]} for k in ("total", "quadrature") if k in budget}
+    tables.update({k: budget[k] for k in ("rows", "bias") if k in budget})
+    for key, rows in tables.items():
+        if not isinstance(rows, dict):
+            raise ValueError(f"budget.{key}: expected an object of rows")
+        for row, cells in rows.items():
+            where = f"budget.{key}" + (f".{row}" if row else "")
+            if not isinstance(cells, dict):
+                raise ValueError(f"{where}: expected an object of methods")
+            for m, cell in cells.items():
+                if not isinstance(cell, dict):
+                    raise ValueError(f"{where}.{m}: expected an object")
+                _numbers(cell.get("constants"), 9, f"{where}.{m}.constants")
 
 
 def save_job(folder: str, job: Job) -> None:
@@ -306,7 +366,8 @@ def load_job(folder: str) -> Job:
         if not isinstance(timings, dict) or not all(
                 isinstance(v, (int, float)) for v in timings.values()):
             raise TypeError("timings_s: expected an object of seconds")
+        _check_tables(j)
         return Job(int(j["seed"]), j["camera_id"], j["bench_name"], j["kind"], run,
                    j.get("repeatability"), j.get("budget"), timings, j.get("images_taken"))
     except (KeyError, TypeError, ValueError, AttributeError, IndexError) as e:
-        raise ResultsError(f"{os.path.join(folder, JOB_FILE)}: malformed: {e}") from None
+        raise ResultsError(f"{os.path.join(folder, JOB_FILE)}: malformed: {_why(e)}") from None
