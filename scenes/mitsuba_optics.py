@@ -35,15 +35,24 @@ MAX_DEPTH = 12
 _VARIANT: str | None = None
 
 
+#: The variant this process's probe chose, for the processes it starts (a local Dask
+#: cluster's workers: the same Python on the same machine), which then need not probe
+PROBED_ENV = "BCAM_LAB_PROBED_VARIANT"
+
+
 def use_variant(variant: str | None = None) -> str:
-    """Set (once) the Mitsuba variant: `variant`, else $BCAM_LAB_VARIANT, else the first
-    that the probe of `scenes.render_backend` finds working: llvm_ad_mono, or, without
-    libLLVM >= 19, scalar_rgb (slower, said once on stderr)."""
+    """Set (once) the Mitsuba variant: `variant`, else $BCAM_LAB_VARIANT, else the one a
+    parent process probed ($BCAM_LAB_PROBED_VARIANT), else the first that the probe of
+    `scenes.render_backend` finds working: llvm_ad_mono, or, without libLLVM >= 19,
+    scalar_rgb (slower, said once on stderr). A probed variant is passed on to the
+    processes started after it (PROBED_ENV): a probe is a child Python, 0.4-0.5 s."""
     global _VARIANT
     want = variant or os.environ.get("BCAM_LAB_VARIANT")
     if want is None and _VARIANT is not None:
         return _VARIANT
-    if want is None:
+    if want is None and os.environ.get(PROBED_ENV) in PREFERRED:
+        want = os.environ[PROBED_ENV]
+    elif want is None:
         want, msgs = choose_variant(PREFERRED)
         if want is None:
             raise RenderBackendError(
@@ -54,6 +63,7 @@ def use_variant(variant: str | None = None) -> str:
             print(f"bcam-lab: warning: Mitsuba renders with its {want} variant, one ray at "
                   "a time (no libLLVM >= 19 for llvm_ad_mono: apt-get install libllvm19); "
                   "renders take about 30 times longer", file=sys.stderr)
+        os.environ[PROBED_ENV] = want
     lib = find_libllvm()
     if lib and want.startswith("llvm"):
         os.environ.setdefault("DRJIT_LIBLLVM_PATH", lib)

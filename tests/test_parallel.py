@@ -51,3 +51,32 @@ def test_a_source_out_of_view_is_named():
                 near.radius_mm)
     with pytest.raises(OutOfView, match="misses the CCD"):
         R.spot_of_hole(away, n_rays=4096, seed=1)
+
+
+def _probes_here() -> tuple:
+    """(the variant this worker inherited, whether its use_variant would probe)."""
+    import os
+
+    import scenes.mitsuba_optics as mo
+    probed = []
+    mo.choose_variant = lambda *a: probed.append(a) or (None, ["probed"])
+    mo._VARIANT = None
+    try:
+        return os.environ.get(mo.PROBED_ENV), mo.use_variant(), bool(probed)
+    finally:
+        mo._VARIANT = None
+
+
+def test_the_workers_take_the_variant_this_process_probed(mitsuba_variant, monkeypatch):
+    """A local cluster's workers start with the variant the main process's probe found
+    and set it without a probe of their own (a child Python each, 0.4-0.5 s)."""
+    import scenes.mitsuba_optics as mo
+    from virtual_bench.lab.parallel import dask_client
+    monkeypatch.delenv(mo.PROBED_ENV, raising=False)
+    monkeypatch.delenv("BCAM_LAB_VARIANT", raising=False)
+    monkeypatch.setattr(mo, "_VARIANT", None)
+    monkeypatch.setattr(mo, "choose_variant", lambda *a: (mitsuba_variant, ["probed here"]))
+    assert mo.use_variant() == mitsuba_variant
+    with dask_client(workers=1) as client:
+        answers = list(client.run(_probes_here).values())
+    assert answers == [(mitsuba_variant, mitsuba_variant, False)]

@@ -197,6 +197,9 @@ def run_job(bench: Bench, *, out_dir: str, seed: int, resume: bool = False,
     if resume:  # refused before the workers start, not after
         Session.check_resumable(out_dir, session_header(bench, model, seed=seed, spp=spp,
                                                         tracer=tracer, source=source))
+    if tracer.startswith("mitsuba"):  # probed here once: the workers take its answer
+        from scenes.mitsuba_optics import use_variant  # deferred: Mitsuba is optional
+        use_variant()
     with contextlib.ExitStack() as stack:
         client = stack.enter_context(dask_client(workers=workers))
         flat = _start_flat(client, bench, model, seed, kw) if budget else None
