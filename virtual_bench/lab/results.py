@@ -369,5 +369,5 @@ def load_job(folder: str) -> Job:
         _check_tables(j)
         return Job(int(j["seed"]), j["camera_id"], j["bench_name"], j["kind"], run,
                    j.get("repeatability"), j.get("budget"), timings, j.get("images_taken"))
-    except (KeyError, TypeError, ValueError, AttributeError, IndexError) as e:
+    except _MALFORMED as e:
         raise ResultsError(f"{os.path.join(folder, JOB_FILE)}: malformed: {_why(e)}") from None
