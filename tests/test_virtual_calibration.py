@@ -130,23 +130,41 @@ def test_calibrate_command_json(tmp_path, capsys, mitsuba_variant):
     for name, damage, needle in (
             ("job.json", lambda d: d.update(timings_s=[1, 2]), "malformed: TypeError: timings_s"),
             ("job.json", lambda d: d.update(repeatability={"joint": [1, 2]}),
-             "malformed: ValueError: repeatability.joint: expected a list of 9 numbers"),
+             "malformed: ValueError: repeatability.joint is [1, 2], expected a list of 9 "
+             "numbers"),
             ("job.json", lambda d: d.update(budget={"total": {"joint": 3}}),
-             "malformed: ValueError: budget.total.joint: expected an object"),
+             "malformed: ValueError: budget.seed is None, expected an integer 0 to"),
             ("calibration.json", lambda d: d.update(fits={}), "no method's fit"),
             ("calibration.json", fit("covariance", [[1.0]]),
              "fit joint: not a fit result: covariance has shape (1, 1), expected (9, 9)"),
             ("calibration.json", lambda d: d.update(block_xy_mm=[1.0]),
              "block_xy_mm has shape (1,), expected (4, 2)"),
-            ("calibration.json", lambda d: d.pop("plan"), "malformed: missing field 'plan'"),
-            ("constants.json", lambda d: d.pop("seed"), "malformed: missing field 'seed'")):
+            ("calibration.json", lambda d: d.pop("device_id"), "malformed: ValueError: "
+             "device_id is None, expected printable text"),
+            ("calibration.json", lambda d: d["plan"][0].update(stage_mm=[0.0]),
+             "plan[0].stage_mm is [0.0], expected a list of 2 numbers"),
+            ("calibration.json", lambda d: d["fits"].update(bogus=d["fits"]["joint"]),
+             "fits holds 'bogus', expected keys among analytic, global, joint, field"),
+            ("calibration.json", fit("observability", {"weakest": "x"}),
+             "fits.joint.observability.weakest is 'x', expected a list"),
+            ("calibration.json", lambda d: d.update(threshold="ten #"),
+             "threshold: threshold 'ten #'"),
+            ("job.json", lambda d: d.update(repeatability={"joint": [None] * 9}),
+             "repeatability.joint[0] is None, expected a number"),
+            ("job.json", lambda d: d.update(camera_id="V\x1b[2J"),
+             "camera_id is 'V\\x1b[2J', expected printable text"),
+            ("constants.json", lambda d: d.update(truth="x"), "truth is 'x', expected an object"),
+            ("constants.json", lambda d: d.pop("seed"), "seed is None, expected an integer 0 to "
+             "4294967295")):
         keep = (out / name).read_text()
         d = json.loads(keep)
         damage(d)
         (out / name).write_text(json.dumps(d))
+        drawn = {f.name: f.stat().st_mtime_ns for f in (out / "figures").iterdir()}
         assert main(["report", str(out)]) == 2
         err = capsys.readouterr().err
         assert f"{out / name}: " in err and needle in err and len(err.splitlines()) == 1, err
+        assert {f.name: f.stat().st_mtime_ns for f in (out / "figures").iterdir()} == drawn
         (out / name).write_text(keep)
     # the session's database file is the field's format: bcam-lab fit reads it
     assert main(["fit", str(out / "calibration.txt"), "--json"]) == 0

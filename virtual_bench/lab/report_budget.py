@@ -41,11 +41,18 @@ def _row_cells(entry: dict) -> list:
     return c
 
 
+def _ratio(a, b) -> str:
+    """a / b to 2 decimals; "" where either is missing or b is 0 (no ratio to state)."""
+    return f"{a / b:.2f}" if a is not None and b else ""
+
+
 def budget_lines(job: Job, method: str = "joint") -> list:
     """The budget's table for `method` (default the joint fit) and its bias rows."""
     b = job.budget
-    if not b or "rows" not in b or not b.get("total"):
-        return []
+    if not b or "rows" not in b or not b.get("total") or method not in b["total"] \
+            or method not in b.get("quadrature", {}) \
+            or any(method not in b["rows"].get(t, {}) for t in b["terms"]):
+        return []  # a budget without this method's fits (it was refused)
     header = ["error term", *nine.LABELS] + [f"{n} {k}" for _, n in SETUPS
                                             for k in ("sagitta", "absolute")]
     rows = [[f"{t} ({BY_NAME[t].origin})"] + _row_cells(b["rows"][t][method])
@@ -58,7 +65,7 @@ def budget_lines(job: Job, method: str = "joint") -> list:
     with np.errstate(divide="ignore", invalid="ignore"):
         ratio = np.array(q["constants"]) / np.array(tot["constants"])
     rows.append(["sum / total"] + [f"{r:.2f}" if np.isfinite(r) else "" for r in ratio]
-                + [f"{q[s][k] / tot[s][k]:.2f}" for s, _ in SETUPS
+                + [_ratio(q.get(s, {}).get(k), tot.get(s, {}).get(k)) for s, _ in SETUPS
                    for k in ("sagitta_rms_urad", "absolute_rms_urad")])
     fit = job.main.calibration.fits.get(method)
     if fit is not None and fit.sigma is not None:
@@ -71,8 +78,9 @@ def budget_lines(job: Job, method: str = "joint") -> list:
         with np.errstate(divide="ignore", invalid="ignore"):
             r2 = nine.printed(np.array(q["constants"])) / stated
         rows.append(["sum / stated"] + [f"{r:.2f}" if np.isfinite(r) else "" for r in r2]
-                    + [f"{q[s][k] / getattr(p, k):.2f}" for (s, _), p in zip(SETUPS, pred)
-                       if p is not None for k in ("sagitta_rms_urad", "absolute_rms_urad")])
+                    + [_ratio(q.get(s, {}).get(k), getattr(p, k)) for (s, _), p in
+                       zip(SETUPS, pred) if p is not None
+                       for k in ("sagitta_rms_urad", "absolute_rms_urad")])
     out = _md(f"Error budget ({method} fit): each error term alone, RMS over "
               f"{b['draws']} draws (seed {b['seed']})", header, rows,
               "Each row: the term alone at the bench's size, drawn afresh, about noise-free "

@@ -34,6 +34,7 @@ from .block_calibration import Magnifications
 from .fit import result_json
 from .measure import data_spots
 from .plan import Shot
+from .result_checks import check_calibration, check_constants, check_job
 from .uncertainty import SpotNoise
 
 CALIBRATION_FILE, CONSTANTS_FILE, JOB_FILE = "calibration.json", "constants.json", "job.json"
@@ -282,6 +283,7 @@ def load_run(folder: str) -> CalibrationRun:
     that is missing or malformed."""
     c, cal = _read(folder, CONSTANTS_FILE), _read(folder, CALIBRATION_FILE)
     try:
+        check_calibration(cal)
         calibration = Calibration.from_json(cal)
         if not calibration.fits:
             raise ValueError("no method's fit (a finished calibration holds at least one)")
@@ -290,6 +292,7 @@ def load_run(folder: str) -> CalibrationRun:
         raise ResultsError(f"{os.path.join(folder, CALIBRATION_FILE)}: malformed: "
                            f"{_why(e)}") from None
     try:
+        check_constants(c)
         fr = c.get("freiburg")
         return CalibrationRun(
             seed=int(c["seed"]), device_id=device_id,
@@ -313,45 +316,6 @@ def _why(e: Exception) -> str:
     return f"missing field {e}" if isinstance(e, KeyError) else f"{type(e).__name__}: {e}"
 
 
-def _numbers(value, n: int, where: str) -> None:
-    """ValueError unless value is a list of n numbers (null: a number the lab could not
-    state, as `core.atomic.jsonable` writes it)."""
-    if not isinstance(value, list) or len(value) != n or not all(
-            v is None or (isinstance(v, (int, float)) and not isinstance(v, bool))
-            for v in value):
-        raise ValueError(f"{where}: expected a list of {n} numbers, found {str(value)[:60]}")
-
-
-def _check_tables(j: dict) -> None:
-    """job.json's repeatability ({method: the nine constants' differences}) and error
-    budget (`lab.budget`: each row's cells {method: {"constants": 9 numbers, ...}}), as
-    the report reads them; ValueError naming the field."""
-    rep = j.get("repeatability")
-    if rep is not None:
-        if not isinstance(rep, dict):
-            raise ValueError("repeatability: expected an object of methods")
-        for m, v in rep.items():
-            _numbers(v, 9, f"repeatability.{m}")
-    budget = j.get("budget")
-    if budget is None:
-        return
-    if not isinstance(budget, dict):
-        raise ValueError("budget: expected an object")
-    tables = {k: {"": budget[k]} for k in ("total", "quadrature") if k in budget}
-    tables.update({k: budget[k] for k in ("rows", "bias") if k in budget})
-    for key, rows in tables.items():
-        if not isinstance(rows, dict):
-            raise ValueError(f"budget.{key}: expected an object of rows")
-        for row, cells in rows.items():
-            where = f"budget.{key}" + (f".{row}" if row else "")
-            if not isinstance(cells, dict):
-                raise ValueError(f"{where}: expected an object of methods")
-            for m, cell in cells.items():
-                if not isinstance(cell, dict):
-                    raise ValueError(f"{where}.{m}: expected an object")
-                _numbers(cell.get("constants"), 9, f"{where}.{m}.constants")
-
-
 def save_job(folder: str, job: Job) -> None:
     """job.json in folder (the main run's files are written by `save_run`)."""
     write_json_atomic(os.path.join(folder, JOB_FILE), job.to_json())
@@ -366,7 +330,7 @@ def load_job(folder: str) -> Job:
         if not isinstance(timings, dict) or not all(
                 isinstance(v, (int, float)) for v in timings.values()):
             raise TypeError("timings_s: expected an object of seconds")
-        _check_tables(j)
+        check_job(j)
         return Job(int(j["seed"]), j["camera_id"], j["bench_name"], j["kind"], run,
                    j.get("repeatability"), j.get("budget"), timings, j.get("images_taken"))
     except _MALFORMED as e:
