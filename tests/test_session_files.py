@@ -140,11 +140,14 @@ def test_regress_refuses_a_fifo_given_as_spots(tmp_path, capsys, no_hang):
     ("calibration.json", '{"rotation_bias_mrad": NaN}', "NaN is not a finite number"),
     ("job.json", '{"seed": 1e400}', "1e400 is not a finite number"),
     ("constants.json", '{"x": -Infinity}', "-Infinity is not a finite number"),
+    ("calibration.json", '{"rotation_bias_mrad": -1e308}', "-1e308 is beyond +-1e+100"),
+    ("job.json", '{"seed": 1' + "0" * 150 + '}', "1" + "0" * 39 + "... (151 digits) is beyond"),
 ])
 def test_result_files_with_a_number_the_lab_never_writes_are_refused(tmp_path, capsys, name,
                                                                     text, needle):
     """The lab writes null for a non-finite number (core.atomic.jsonable): a NaN, an
-    Infinity or an overflowing number is a damaged file, refused by name, never printed."""
+    Infinity, an overflowing number or one far beyond any the lab writes (1e308, an
+    integer of 151 digits) is a damaged file, refused by name, never printed."""
     for f in ("job.json", "calibration.json", "constants.json"):
         (tmp_path / f).write_text("{}")
     (tmp_path / "session.json").write_text("{}")

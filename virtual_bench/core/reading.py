@@ -76,13 +76,20 @@ def open_regular(path, mode: str = "rb", *, encoding: str | None = None,
         raise
 
 
+#: The largest number (in size) a file the lab wrote holds: its figures are physical
+#: (mm, um, urad, s, counts) or seeds and condition numbers, all far below it
+MAX_NUMBER = 1e100
+
+
 def load_json(path, *, max_bytes: int = MAX_JSON_BYTES, finite: bool = False):
     """The JSON value of the regular file at path (UTF-8, at most max_bytes): OSError
     (`open_regular`'s), UnicodeDecodeError, ValueError (json's) or RecursionError as
-    json.load raises them. finite: a NaN, an Infinity or a number that overflows a float
-    (1e400) is a ValueError too (the lab writes none: `core.atomic.jsonable` writes null).
-    It checks nothing else of the value."""
-    hooks = {"parse_constant": _no_constant, "parse_float": _finite_float} if finite else {}
+    json.load raises them. finite (for the files the lab wrote): a NaN, an Infinity, a
+    number that overflows a float (1e400) or any number beyond +-MAX_NUMBER (1e308, an
+    integer of 200 digits) is a ValueError too (the lab writes none: `core.atomic.jsonable`
+    writes null for a number it cannot state). It checks nothing else of the value."""
+    hooks = {"parse_constant": _no_constant, "parse_float": _finite_float,
+             "parse_int": _small_int} if finite else {}
     with open_regular(path, "r", encoding="utf-8", max_bytes=max_bytes) as f:
         return json.load(f, **hooks)
 
@@ -95,6 +102,18 @@ def _finite_float(text: str) -> float:
     v = float(text)
     if v != v or v in (float("inf"), float("-inf")):
         raise ValueError(f"{text[:40]} is not a finite number")
+    if abs(v) > MAX_NUMBER:
+        raise ValueError(f"{text[:40]} is beyond +-{MAX_NUMBER:g}, which the lab never writes")
+    return v
+
+
+def _small_int(text: str) -> int:
+    if len(text) > 101:  # more digits than MAX_NUMBER has: int() of them would be slow too
+        raise ValueError(f"{text[:40]}... ({len(text)} digits) is beyond +-{MAX_NUMBER:g}, "
+                         "which the lab never writes")
+    v = int(text)
+    if abs(v) > MAX_NUMBER:
+        raise ValueError(f"{text[:40]} is beyond +-{MAX_NUMBER:g}, which the lab never writes")
     return v
 
 

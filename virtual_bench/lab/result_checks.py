@@ -20,6 +20,7 @@ from .fit import ALL_METHODS
 
 MAX_SEED = 2**32 - 1  # the CLI's --seed range
 MAX_TEXT = 1000  # characters of a name or word the report prints
+MIN_F_MM = 1e-3  # a camera's CCD-to-pivot distance, at least (a BCAM's is ~75 mm)
 SETUPS = ("freiburg_4m", "freiburg_16m")
 #: the methods a budget cell is named by (and the analytic fit minus the global one)
 CELL_METHODS = (*ALL_METHODS, "analytic-global")
@@ -175,6 +176,9 @@ def check_calibration(d: dict) -> None:
         if f.get("method") != m:
             raise ValueError(f"fits.{m}.method is {_shown(f.get('method'))}, expected "
                              f"{m!r} (the key it is saved under)")
+        consts = obj(f.get("constants"), f"fits.{m}.constants")
+        number(consts.get("ccd_to_pivot_mm"), f"fits.{m}.constants.ccd_to_pivot_mm",
+               low=MIN_F_MM)
         for k, v in obj(f.get("sigma"), f"fits.{m}.sigma").items():
             for i, x in enumerate(v if isinstance(v, list) else [v]):
                 number(x, f"fits.{m}.sigma.{k}" + (f"[{i}]" if isinstance(v, list) else ""),
