@@ -54,13 +54,14 @@ def integer(value, where: str, low: int, high: int) -> int:
     return value
 
 
-def text(value, where: str) -> str:
+def text(value, where: str, *, empty: bool = False) -> str:
     """A string of printable characters (no control character, no line break), 1 to
-    MAX_TEXT of them: a name the report prints."""
-    if not isinstance(value, str) or not value or not value.isprintable() \
+    MAX_TEXT of them (0 with empty: a bench's name may be ""): a name the report
+    prints."""
+    if not isinstance(value, str) or not (value or empty) or not value.isprintable() \
             or len(value) > MAX_TEXT:
-        raise ValueError(f"{where} is {_shown(value)}, expected printable text of 1 to "
-                         f"{MAX_TEXT} characters")
+        raise ValueError(f"{where} is {_shown(value)}, expected printable text of "
+                         f"{0 if empty else 1} to {MAX_TEXT} characters")
     return value
 
 
@@ -116,7 +117,7 @@ def check_job(j: dict) -> None:
     error budget."""
     integer(j.get("seed"), "seed", 0, MAX_SEED)
     for key in ("camera_id", "bench_name", "kind"):
-        text(j.get(key), key)
+        text(j.get(key), key, empty=key == "bench_name")  # a bench's name may be ""
     if j.get("images_taken") is not None:
         integer(j["images_taken"], "images_taken", 0, 10**6)
     for k, v in obj(j.get("timings_s", {}), "timings_s").items():
@@ -130,7 +131,7 @@ def check_job(j: dict) -> None:
 
 def _observability(o, where: str) -> None:
     obj(o, where)
-    if "condition_number" in o:
+    if o.get("condition_number") is not None:  # null: a singular one (inf)
         number(o["condition_number"], f"{where}.condition_number", low=0.0)
     weakest = o.get("weakest", [])
     if not isinstance(weakest, list):
