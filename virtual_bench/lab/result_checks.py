@@ -21,6 +21,7 @@ from .fit import ALL_METHODS
 MAX_SEED = 2**32 - 1  # the CLI's --seed range
 MAX_TEXT = 1000  # characters of a name or word the report prints
 MIN_F_MM = 1e-3  # a camera's CCD-to-pivot distance, at least (a BCAM's is ~75 mm)
+COV_ROUNDING = 1e-9  # a covariance's diagonal may fall this far below 0 by rounding
 SETUPS = ("freiburg_4m", "freiburg_16m")
 #: the methods a budget cell is named by (and the analytic fit minus the global one)
 CELL_METHODS = (*ALL_METHODS, "analytic-global")
@@ -187,8 +188,8 @@ def check_calibration(d: dict) -> None:
         cov = f.get("covariance")
         if isinstance(cov, list) and len(cov) == 9 and all(isinstance(r, list) and len(r) == 9
                                                            for r in cov):
-            for i in range(9):
-                number(cov[i][i], f"fits.{m}.covariance[{i}][{i}]", low=0.0)
+            for i in range(9):  # rounding leaves a fixed constant's ~-1e-20 (sigma clips it)
+                number(cov[i][i], f"fits.{m}.covariance[{i}][{i}]", low=-COV_ROUNDING)
         if f.get("observability") is not None:
             _observability(f["observability"], f"fits.{m}.observability")
     if d.get("spot_noise") is not None:
