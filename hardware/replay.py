@@ -22,8 +22,8 @@ import os
 import re
 from collections.abc import Sequence
 
-from virtual_bench.core.images import MAX_FILE_BYTES, ImageFileError, read_image
-from virtual_bench.core.reading import load_json, sha256_file
+from virtual_bench.core.images import ImageFileError, read_image, sha256_image
+from virtual_bench.core.reading import load_json
 
 from .adapter import CameraAdapter, check_shot
 
@@ -51,10 +51,6 @@ def _inside(root: str, name, where: str) -> str:
     if os.path.commonpath([real, top]) != top:
         raise ReplayError(f"{where}: file {name!r} leads outside {root} (a link?); refused")
     return path
-
-
-def _sha256(path: str) -> str:
-    return sha256_file(path, max_bytes=MAX_FILE_BYTES)
 
 
 class ReplayCamera(CameraAdapter):
@@ -140,7 +136,7 @@ class ReplayCamera(CameraAdapter):
                 raise ReplayError(f"replay:{self.folder}: shot {shot} was taken at "
                                   f"{recorded}, the plan asks for it at {key}: another plan?")
             try:
-                ok = _sha256(path) == want
+                ok = sha256_image(path) == want
             except OSError as e:
                 raise ReplayError(f"{path}: cannot read: {e.strerror}") from None
             if not ok:

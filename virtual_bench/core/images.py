@@ -30,7 +30,7 @@ import numpy as np
 from PIL import Image as PILImage, UnidentifiedImageError
 
 from .atomic import write_bytes_atomic
-from .reading import open_regular
+from .reading import open_regular, sha256_file
 from .sensors import Sensor, sensor_by_name, sensor_for_size, unknown_size_message
 
 HEADER_BYTES = 12  # j_max, i_max, top, left, bottom, right: big-endian int16
@@ -41,6 +41,12 @@ MAX_PIXELS, MAX_SIDE = 1 << 20, 4096
 MAX_FILE_BYTES = 16 << 20
 #: The pixel pitches an image may be given (um): every BCAM sensor's lies well inside
 PITCH_RANGE_UM = (1.0, 100.0)
+
+
+def sha256_image(path) -> str:
+    """The SHA-256 (hex) of an image file, read within MAX_FILE_BYTES (`core.reading`'s
+    OSError for a file that is not regular or larger): a sidecar's checksum."""
+    return sha256_file(path, max_bytes=MAX_FILE_BYTES)
 
 
 def check_size(name: str, rows: int, columns: int) -> None:

@@ -98,23 +98,24 @@ def _no_constant(name: str):
     raise ValueError(f"{name} is not a finite number (expected a number or null)")
 
 
+def _within(v, text: str):
+    """v, the number JSON text gives, unless it is beyond +-MAX_NUMBER."""
+    if abs(v) > MAX_NUMBER:
+        raise ValueError(f"{text} is beyond +-{MAX_NUMBER:g}, which the lab never writes")
+    return v
+
+
 def _finite_float(text: str) -> float:
     v = float(text)
     if v != v or v in (float("inf"), float("-inf")):
         raise ValueError(f"{text[:40]} is not a finite number")
-    if abs(v) > MAX_NUMBER:
-        raise ValueError(f"{text[:40]} is beyond +-{MAX_NUMBER:g}, which the lab never writes")
-    return v
+    return _within(v, text[:40])
 
 
 def _small_int(text: str) -> int:
     if len(text) > 101:  # more digits than MAX_NUMBER has: int() of them would be slow too
-        raise ValueError(f"{text[:40]}... ({len(text)} digits) is beyond +-{MAX_NUMBER:g}, "
-                         "which the lab never writes")
-    v = int(text)
-    if abs(v) > MAX_NUMBER:
-        raise ValueError(f"{text[:40]} is beyond +-{MAX_NUMBER:g}, which the lab never writes")
-    return v
+        _within(float("inf"), f"{text[:40]}... ({len(text)} digits)")
+    return _within(int(text), text[:40])
 
 
 def sha256_file(path, *, max_bytes: int) -> str:

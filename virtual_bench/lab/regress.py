@@ -34,8 +34,8 @@ from virtual_bench.core import constants as nine
 from virtual_bench.core.atomic import write_bytes_atomic
 from virtual_bench.core.bench import bench_from_dict
 from virtual_bench.core.error_model import ErrorModel
-from virtual_bench.core.images import MAX_FILE_BYTES, ImageFileError, read_image
-from virtual_bench.core.reading import MAX_JSON_BYTES, open_regular, sha256_file
+from virtual_bench.core.images import ImageFileError, read_image, sha256_image
+from virtual_bench.core.reading import MAX_JSON_BYTES, open_regular
 from virtual_bench.core.spots import MISSING_SPOT, parse_threshold
 
 from .analysis import analyse
@@ -140,7 +140,7 @@ def read_field_lines(path: str) -> dict[str, tuple]:
 
 def _sha256(path: str) -> str | None:
     try:
-        return sha256_file(path, max_bytes=MAX_FILE_BYTES)
+        return sha256_image(path)
     except OSError:
         return None
 

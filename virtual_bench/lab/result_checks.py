@@ -16,13 +16,13 @@ from virtual_bench.core.apparatus import ORIENTATIONS_DEG
 from virtual_bench.core.error_model import BY_NAME
 from virtual_bench.core.thresholds import parse_threshold
 
+from .accuracy import SETUP_NAMES
 from .fit import ALL_METHODS
+from .inputs import SEED_RANGE
 
-MAX_SEED = 2**32 - 1  # the CLI's --seed range
 MAX_TEXT = 1000  # characters of a name or word the report prints
 MIN_F_MM = 1e-3  # a camera's CCD-to-pivot distance, at least (a BCAM's is ~75 mm)
 COV_ROUNDING = 1e-9  # a covariance's diagonal may fall this far below 0 by rounding
-SETUPS = ("freiburg_4m", "freiburg_16m")
 #: the methods a budget cell is named by (and the analytic fit minus the global one)
 CELL_METHODS = (*ALL_METHODS, "analytic-global")
 
@@ -78,21 +78,26 @@ def obj(value, where: str, *, keys=None) -> dict:
     return value
 
 
+def _rms(e, where: str) -> None:
+    """A Freiburg test's figures of one method (measured or predicted): its two RMS."""
+    obj(e, where)
+    for k in ("sagitta_rms_urad", "absolute_rms_urad"):
+        number(e.get(k), f"{where}.{k}", low=0.0)
+
+
 def _cell(cell, where: str) -> None:
     """A budget cell: {"constants": 9 numbers, and per Freiburg setup its two RMS}."""
     obj(cell, where)
     numbers(cell.get("constants"), 9, f"{where}.constants")
-    for s in SETUPS:
+    for s in SETUP_NAMES:
         if s in cell:
-            obj(cell[s], f"{where}.{s}")
-            for k in ("sagitta_rms_urad", "absolute_rms_urad"):
-                number(cell[s].get(k), f"{where}.{s}.{k}", low=0.0)
+            _rms(cell[s], f"{where}.{s}")
 
 
 def check_budget(b) -> None:
     """job.json's error budget (`lab.budget.gather_budget`), as the report reads it."""
     obj(b, "budget")
-    integer(b.get("seed"), "budget.seed", 0, MAX_SEED)
+    integer(b.get("seed"), "budget.seed", *SEED_RANGE)
     integer(b.get("draws"), "budget.draws", 1, 10**6)
     if "pairings" in b:
         integer(b["pairings"], "budget.pairings", 1, 10**6)
@@ -116,7 +121,7 @@ def check_budget(b) -> None:
 def check_job(j: dict) -> None:
     """job.json (`results.Job.to_json`): its words, counts, seconds, repeatability and
     error budget."""
-    integer(j.get("seed"), "seed", 0, MAX_SEED)
+    integer(j.get("seed"), "seed", *SEED_RANGE)
     for key in ("camera_id", "bench_name", "kind"):
         text(j.get(key), key, empty=key == "bench_name")  # a bench's name may be ""
     if j.get("images_taken") is not None:
@@ -201,26 +206,16 @@ def check_calibration(d: dict) -> None:
             numbers(row, 2, f"spot_noise.sigma_um[{r}]", low=0.0)
 
 
-def _bearings(e, where: str, fields: tuple) -> None:
-    obj(e, where)
-    for k in fields:
-        number(e.get(k), f"{where}.{k}", low=0.0)
-
-
 def check_constants(c: dict) -> None:
     """constants.json (`results.CalibrationRun.constants_json`): the seed, the truth's
     kind, the Freiburg tests' setups and the RMS figures the report prints."""
-    integer(c.get("seed"), "seed", 0, MAX_SEED)
+    integer(c.get("seed"), "seed", *SEED_RANGE)
     obj(c.get("truth"), "truth")
     if c.get("freiburg") is None:
         return
-    for s, test in obj(c["freiburg"], "freiburg", keys=SETUPS).items():
+    for s, test in obj(c["freiburg"], "freiburg", keys=SETUP_NAMES).items():
         obj(test, f"freiburg.{s}")
-        for m, e in obj(test.get("measured"), f"freiburg.{s}.measured",
-                        keys=ALL_METHODS).items():
-            _bearings(e, f"freiburg.{s}.measured.{m}", ("sagitta_rms_urad",
-                                                       "absolute_rms_urad"))
-        for m, e in obj(test.get("predicted"), f"freiburg.{s}.predicted",
-                        keys=ALL_METHODS).items():
-            _bearings(e, f"freiburg.{s}.predicted.{m}", ("sagitta_rms_urad",
-                                                        "absolute_rms_urad"))
+        for part in ("measured", "predicted"):
+            where = f"freiburg.{s}.{part}"
+            for m, e in obj(test.get(part), where, keys=ALL_METHODS).items():
+                _rms(e, f"{where}.{m}")

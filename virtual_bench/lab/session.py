@@ -18,9 +18,9 @@ import time
 import numpy as np
 
 from virtual_bench.core.atomic import jsonable, write_json_atomic, write_text_atomic
-from virtual_bench.core.images import (MAX_FILE_BYTES, Image, ImageFileError, check_pitch,
-                                       read_image, write_daq, write_png)
-from virtual_bench.core.reading import load_json, sha256_file
+from virtual_bench.core.images import (Image, ImageFileError, check_pitch, read_image,
+                                       sha256_image, write_daq, write_png)
+from virtual_bench.core.reading import load_json
 
 from .outdir import SESSION_HEADER, OutDirError, claim, clean_leftovers
 
@@ -48,7 +48,7 @@ def write_image_files(image: Image, folder: str, stem: str, *, overwrite: bool =
     write_png(image, paths[-1], overwrite=overwrite)
     side = dict(image.metadata, bounds=list(image.bounds), pitch_um=image.pitch_um,
                 files=[os.path.basename(p) for p in paths],
-                sha256={os.path.basename(p): _sha256(p) for p in paths}, **extra)
+                sha256={os.path.basename(p): sha256_image(p) for p in paths}, **extra)
     paths.append(os.path.join(folder, stem + ".json"))
     write_text_atomic(paths[-1], json.dumps(jsonable(side), indent=1, allow_nan=False) + "\n",
                       overwrite=overwrite)
@@ -66,10 +66,6 @@ def kept_note(out_dir: str) -> str:
     if not n:
         return ""
     return f" (the {n} images taken so far are kept in {out_dir}; go on with --resume)"
-
-
-def _sha256(path: str) -> str:
-    return sha256_file(path, max_bytes=MAX_FILE_BYTES)
 
 
 class SessionError(RuntimeError):
@@ -213,7 +209,7 @@ class Session:
             raise SessionError(f"{side}: no SHA-256 of {os.path.basename(path)}: the image "
                                "cannot be checked")
         try:
-            got = _sha256(path)
+            got = sha256_image(path)
         except OSError as e:
             raise SessionError(f"{path}: cannot read image {name}: {e.strerror}") from None
         if got != want:

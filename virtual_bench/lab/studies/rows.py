@@ -20,9 +20,8 @@ import numpy as np
 
 from virtual_bench.core import constants as nine
 
+from ..accuracy import SETUP_NAMES as FREIBURG_SETUPS
 from ..results import Calibration, CalibrationRun
-
-FREIBURG_SETUPS = ("freiburg_4m", "freiburg_16m")
 FIGURES = ("sagitta_rms_urad", "absolute_rms_urad")
 
 
